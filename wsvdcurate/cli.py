@@ -1,0 +1,123 @@
+"""The command line: run, inspect, recipe show, sample, schema."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+
+import click
+
+from .manifest import read_manifest, write_schema
+from .recipe import RecipeError, load_recipe, recipe_to_toml
+from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, discover
+
+RUN_EPILOG = f"""\b
+Exit status:
+  {EXIT_OK}  every video was processed (accepted or rejected)
+  {EXIT_FAILED}  at least one video failed (see its manifest's error, or `wsvdcurate inspect`)
+  {EXIT_USAGE}  bad arguments, a bad recipe, or --out in use by another run
+"""
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="wsvdcurate")
+def main() -> None:
+    """Curate a depth-supervision dataset from stereo 3D videos (the WSVD pipeline)."""
+
+
+@main.command(epilog=RUN_EPILOG)
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="output folder")
+@click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
+              help="TOML recipe overriding the defaults (repeatable; later wins)")
+@click.option("--workers", type=int, default=None, help="worker processes [default: cores]")
+@click.option("--force", is_flag=True, help="redo videos already done with this recipe")
+@click.option("--log-level", default="info", show_default=True,
+              type=click.Choice(["debug", "info", "warning", "error"]))
+def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
+        force: bool, log_level: str) -> None:
+    """Process videos (files or folders, searched recursively) into OUT."""
+    from .progress import Progress
+
+    try:
+        recipe = load_recipe(*recipes)
+    except RecipeError as exc:
+        raise click.UsageError(str(exc)) from exc
+    missing = [p for p in paths if not p.exists()]
+    for path in missing:
+        click.echo(f"warning: {path} does not exist (skipped)", err=True)
+    inputs = discover(p for p in paths if p.exists())
+    if not inputs:
+        raise click.UsageError("no input videos found: pass video files or folders holding them")
+    with Progress(log_level) as progress:
+        try:
+            summary = Run(out, recipe, workers or os.cpu_count() or 1, force,
+                          progress.update).execute(inputs)
+        except RunLockedError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(EXIT_USAGE)
+    counts = Counter(m.status for m in summary.manifests.values())
+    click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
+        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")
+    click.echo(f"inspect them with: wsvdcurate inspect {out}")
+    sys.exit(summary.exit_code)
+
+
+@main.command()
+@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+def inspect(out: Path, as_json: bool) -> None:
+    """Summarise a dataset: videos by status and format, reason counts, one line per video."""
+    from .inspect import render_text, summarise
+
+    manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    summary = summarise(manifests)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        click.echo(render_text(summary))
+
+
+@main.group()
+def recipe() -> None:
+    """Recipes: the settings of every stage."""
+
+
+@recipe.command("show")
+@click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path))
+def recipe_show(recipes: tuple[Path, ...]) -> None:
+    """Print the effective recipe (defaults overridden by --recipe files) and its hash."""
+    try:
+        effective = load_recipe(*recipes)
+    except RecipeError as exc:
+        raise click.UsageError(str(exc)) from exc
+    click.echo(f"# recipe hash: {effective.digest()}")
+    click.echo(recipe_to_toml(effective), nl=False)
+
+
+@main.command()
+@click.argument("path", type=click.Path(path_type=Path))
+def sample(path: Path) -> None:
+    """Write the embedded sample clip (half-SBS, made from the Middlebury pair) to PATH."""
+    from .sample import make_sample
+
+    make_sample(path)
+    click.echo(f"wrote {path}")
+
+
+@main.command()
+@click.argument("path", type=click.Path(path_type=Path),
+                default=Path("manifests/schema/manifest.schema.json"))
+def schema(path: Path) -> None:
+    """Write the manifest JSON Schema (generated from the models)."""
+    write_schema(path)
+    click.echo(f"wrote {path}")
+
+
+
+if __name__ == "__main__":
+    main()

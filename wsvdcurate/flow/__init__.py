@@ -1,0 +1,45 @@
+"""Optical-flow backends behind one protocol, looked up by name.
+
+`flow(a, b)` takes two RGB uint8 images of one size and returns float32 (H, W, 2) = (u, v) in
+pixels with a(x, y) ≈ b(x + u, y + v). Backends import their heavy dependencies lazily, in their
+constructor, so that listing or naming one costs nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class FlowBackend(Protocol):
+    BACKEND_NAME: str
+
+    def flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray: ...
+
+    def flow_many(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]: ...
+
+    def provenance(self) -> dict[str, Any]: ...
+
+
+class UnknownBackendError(ValueError):
+    pass
+
+
+def create_backend(spec: str, *, threads: int = 1, **options: Any) -> FlowBackend:
+    """A backend from its name: `dis` (OpenCV DIS) or `onnx:PATH` (any ONNX flow model)."""
+    name, _, argument = spec.partition(":")
+    if name == "dis":
+        from .dis import DisFlow
+
+        return DisFlow(**options)
+    if name == "onnx":
+        if not argument:
+            raise UnknownBackendError("the onnx backend needs a model file: use onnx:PATH")
+        from .onnx import OnnxFlow
+
+        return OnnxFlow(argument, threads=threads, **options)
+    raise UnknownBackendError(
+        f"unknown flow backend {spec!r}: use 'dis' or 'onnx:PATH' (a .onnx flow model)"
+    )

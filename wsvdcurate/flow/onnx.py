@@ -1,0 +1,421 @@
+"""Optical-flow backend that runs any ONNX flow network through onnxruntime on the CPU.
+
+The adapter reads the model signature instead of assuming one architecture, so exported
+RAFT / NeuFlow / PWC-style models (two image inputs or one stacked 6-channel input, NCHW
+or NHWC, fixed or dynamic size, full- or low-resolution flow output) all work with at most
+a few options. Flow convention: ``flow(a, b)`` gives (u, v) with a(x, y) ~ b(x + u, y + v).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import cv2
+import numpy as np
+
+if TYPE_CHECKING:  # onnxruntime itself is imported lazily in _open_session
+    import onnxruntime as ort
+
+__all__ = ["FlowModelError", "OnnxFlow"]
+
+_RANGES = ("0-1", "0-255", "-1-1")
+_LAYOUTS = ("nchw", "nhwc")
+_DTYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16}
+_DEFAULTS: dict[str, Any] = {
+    "input_layout": None,
+    "output": None,
+    "output_layout": None,
+    "input_range": "0-255",
+    "mean": None,
+    "std": None,
+    "channel_order": "rgb",
+    "pad_multiple": 8,
+    "flow_scale": 1.0,
+    "batch_size": 4,
+}
+_SIGNATURE_HINT = (
+    "expected two image inputs (N,3,H,W) / (N,H,W,3) or one stacked 6-channel input "
+    "(N,6,H,W) / (N,H,W,6); pass input_layout='nchw'|'nhwc' if the channel axis is "
+    "symbolic, or output=<name|index> to choose the flow output"
+)
+
+
+class FlowModelError(ValueError):
+    """The ONNX model or its options cannot be used as a flow model (message says why)."""
+
+
+@dataclass(frozen=True)
+class _Signature:
+    """What the adapter learnt from the model's inputs and outputs."""
+
+    input_names: tuple[str, ...]
+    stacked: bool  # one 6-channel input holding concat(a, b) along channels
+    layout: str  # "nchw" | "nhwc"
+    dtype: type
+    size: tuple[int | None, int | None]  # fixed (H, W) per axis, None where dynamic
+    batch: int | None  # fixed batch size, None where dynamic
+    output_name: str
+
+
+class OnnxFlow:
+    """Flow backend for ONNX models; see the module docstring for what it accepts."""
+
+    BACKEND_NAME = "onnx"
+
+    def __init__(self, path: str | Path, *, threads: int = 1, **options: Any) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FlowModelError(
+                f"ONNX flow model not found: {self.path}; check the path, or export/download "
+                "the model to that location first"
+            )
+        self.threads = int(threads)
+        self.options = _check_options(options)
+        self._session = _open_session(self.path, self.threads)
+        self.signature = _read_signature(self._session, self.options)
+        self.model_sha256 = _sha256(self.path)
+
+    # ----------------------------------------------------------------- public API
+
+    def flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Flow from ``a`` to ``b`` as float32 (H, W, 2) in pixels of the input images."""
+        return self._run_chunk([(a, b)])[0]
+
+    def flow_many(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """Flow for each pair, batched when the model's batch dimension allows it."""
+        results: list[np.ndarray] = []
+        for chunk in _chunks(list(pairs), self._chunk_size()):
+            results.extend(self._run_chunk(chunk))
+        return results
+
+    def provenance(self) -> dict:
+        """Everything needed to reproduce the flow: model file, hash and effective options."""
+        sig = self.signature
+        effective = dict(self.options)
+        effective.update(
+            input_layout=sig.layout,
+            inputs=list(sig.input_names),
+            stacked_input=sig.stacked,
+            input_dtype=np.dtype(sig.dtype).name,
+            model_size=None if sig.size == (None, None) else list(sig.size),
+            output=sig.output_name,
+            batch_size=self._chunk_size(),
+            threads=self.threads,
+        )
+        return {
+            "backend": self.BACKEND_NAME,
+            "model": str(self.path),
+            "model_sha256": self.model_sha256,
+            "options": effective,
+        }
+
+    # ----------------------------------------------------------------- internals
+
+    def _chunk_size(self) -> int:
+        # A fixed batch dim dictates the chunk size; a dynamic one takes the user's choice.
+        return self.signature.batch or self.options["batch_size"]
+
+    def _run_chunk(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        img_h, img_w = _check_pair(*pairs[0])
+        for a, b in pairs[1:]:
+            if _check_pair(a, b) != (img_h, img_w):
+                raise ValueError("all pairs in one batch must share an image size")
+        work = self._work_size(img_h, img_w)
+        batch_a = np.stack([self._prepare(a, work) for a, _ in pairs])
+        batch_b = np.stack([self._prepare(b, work) for _, b in pairs])
+        count = len(pairs)
+        if self.signature.batch and count < self.signature.batch:
+            # A fixed batch larger than the request is filled with copies, then dropped.
+            fill = self.signature.batch - count
+            batch_a = np.concatenate([batch_a, np.repeat(batch_a[-1:], fill, 0)])
+            batch_b = np.concatenate([batch_b, np.repeat(batch_b[-1:], fill, 0)])
+        raw = self._run(self._feeds(batch_a, batch_b))
+        flows = _as_nhwc_flow(raw, self.options["output_layout"])[:count]
+        return [self._to_image_flow(f, work, (img_h, img_w)) for f in flows]
+
+    def _run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
+        try:
+            return self._session.run([self.signature.output_name], feeds)[0]
+        except Exception as exc:  # ORT's own error types; add what the user can change
+            shapes = {name: arr.shape for name, arr in feeds.items()}
+            raise FlowModelError(
+                f"onnxruntime failed to run {self.path.name} on inputs {shapes}: "
+                f"{str(exc).strip()}; check input_layout and that the model accepts this image "
+                "size (pad_multiple)"
+            ) from exc
+
+    def _work_size(self, img_h: int, img_w: int) -> tuple[int, int]:
+        # Fixed model axes force a resize; dynamic axes keep the image size (padded later).
+        fixed_h, fixed_w = self.signature.size
+        return fixed_h or img_h, fixed_w or img_w
+
+    def _prepare(self, img: np.ndarray, work: tuple[int, int]) -> np.ndarray:
+        """uint8 RGB (H, W, 3) -> normalised, resized and padded (h, w, 3) model array."""
+        if img.shape[:2] != work:
+            shrink = work[0] < img.shape[0] or work[1] < img.shape[1]
+            interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            img = cv2.resize(img, (work[1], work[0]), interpolation=interp)
+        x = _normalise(img, self.options).astype(self.signature.dtype)
+        pad_h, pad_w = self._padding(work)
+        if pad_h or pad_w:
+            x = np.pad(x, ((0, pad_h), (0, pad_w), (0, 0)), mode="edge")
+        return x
+
+    def _padding(self, work: tuple[int, int]) -> tuple[int, int]:
+        # Only dynamic axes are padded; networks with strided pyramids need a multiple.
+        mult = self.options["pad_multiple"]
+        return tuple(
+            0 if fixed else (-length) % mult
+            for fixed, length in zip(self.signature.size, work, strict=True)
+        )
+
+    def _feeds(self, batch_a: np.ndarray, batch_b: np.ndarray) -> dict[str, np.ndarray]:
+        sig = self.signature
+        arrays = [np.concatenate([batch_a, batch_b], -1)] if sig.stacked else [batch_a, batch_b]
+        if sig.layout == "nchw":
+            arrays = [arr.transpose(0, 3, 1, 2) for arr in arrays]
+        named = zip(sig.input_names, arrays, strict=True)
+        return {name: np.ascontiguousarray(arr) for name, arr in named}
+
+    def _to_image_flow(
+        self, flow: np.ndarray, work: tuple[int, int], image: tuple[int, int]
+    ) -> np.ndarray:
+        """Model-output flow -> float32 (H, W, 2) flow in input-image pixels."""
+        flow = flow.astype(np.float32) * np.float32(self.options["flow_scale"])
+        pad_h, pad_w = self._padding(work)
+        flow = _resize_flow(flow, work[0] + pad_h, work[1] + pad_w)  # low-res heads
+        flow = flow[: work[0], : work[1]]
+        return np.ascontiguousarray(_resize_flow(flow, *image))
+
+
+# --------------------------------------------------------------------------- options
+
+
+def _check_options(options: dict[str, Any]) -> dict[str, Any]:
+    unknown = sorted(set(options) - set(_DEFAULTS))
+    if unknown:
+        raise FlowModelError(
+            f"unknown ONNX flow option(s) {unknown}; valid options are {sorted(_DEFAULTS)}"
+        )
+    opts = {**_DEFAULTS, **options}
+    _check_choice(opts, "input_layout", (None, *_LAYOUTS))
+    _check_choice(opts, "output_layout", (None, *_LAYOUTS))
+    _check_choice(opts, "input_range", _RANGES)
+    _check_choice(opts, "channel_order", ("rgb", "bgr"))
+    for key in ("mean", "std"):
+        opts[key] = _per_channel(key, opts[key])
+    if opts["std"] is not None and min(opts["std"]) <= 0:
+        raise FlowModelError(f"std must be positive, got {opts['std']}")
+    for key in ("pad_multiple", "batch_size"):
+        if isinstance(opts[key], bool) or not isinstance(opts[key], int) or opts[key] < 1:
+            raise FlowModelError(f"{key} must be a positive integer, got {opts[key]!r}")
+    opts["flow_scale"] = float(opts["flow_scale"])
+    return opts
+
+
+def _check_choice(opts: dict[str, Any], key: str, allowed: tuple) -> None:
+    if isinstance(opts[key], str):
+        opts[key] = opts[key].lower()
+    if opts[key] not in allowed:
+        shown = [a for a in allowed if a is not None]
+        raise FlowModelError(f"{key} must be one of {shown}, got {opts[key]!r}")
+
+
+def _per_channel(key: str, value: Any) -> list[float] | None:
+    # Accept a scalar or one value per RGB channel; keep a JSON-friendly list.
+    if value is None:
+        return None
+    values = np.atleast_1d(np.asarray(value, dtype=np.float64)).ravel()
+    if values.size == 1:
+        values = np.repeat(values, 3)
+    if values.size != 3:
+        raise FlowModelError(f"{key} needs 1 or 3 values (per channel), got {value!r}")
+    return [float(v) for v in values]
+
+
+def _normalise(img: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
+    """Channel order first, then range scaling, then mean/std in the model's channel order."""
+    x = img[..., ::-1] if opts["channel_order"] == "bgr" else img
+    x = x.astype(np.float32)
+    if opts["input_range"] == "0-1":
+        x /= 255.0
+    elif opts["input_range"] == "-1-1":
+        x = x / 127.5 - 1.0
+    if opts["mean"] is not None:
+        x -= np.asarray(opts["mean"], np.float32)
+    if opts["std"] is not None:
+        x /= np.asarray(opts["std"], np.float32)
+    return x
+
+
+# --------------------------------------------------------------------------- model signature
+
+
+def _open_session(path: Path, threads: int) -> ort.InferenceSession:
+    try:
+        import onnxruntime as ort  # heavy import, only paid by users of this backend
+    except ImportError as exc:
+        raise FlowModelError(
+            "the onnx flow backend needs onnxruntime; install it with `pip install onnxruntime`"
+        ) from exc
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1  # the pipeline parallelises across clips, not inside ORT
+    try:
+        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # ORT raises its own exception types for corrupt/unsupported files
+        raise FlowModelError(
+            f"onnxruntime could not load {path}: {str(exc).strip()}; check that the file is a "
+            "complete ONNX model (re-export or re-download it)"
+        ) from exc
+
+
+def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Signature:
+    inputs = session.get_inputs()
+    if len(inputs) not in (1, 2):
+        raise FlowModelError(
+            f"model has {len(inputs)} inputs {_describe(inputs)}; {_SIGNATURE_HINT}"
+        )
+    stacked = len(inputs) == 1
+    channels = 6 if stacked else 3
+    dims = [_dims(i.shape) for i in inputs]
+    if any(len(d) != 4 for d in dims) or (not stacked and dims[0] != dims[1]):
+        raise FlowModelError(f"unrecognised model signature {_describe(inputs)}; {_SIGNATURE_HINT}")
+    layout = _detect_layout(dims[0], channels, opts["input_layout"], inputs)
+    dtype = _input_dtype(inputs)
+    h_ax, w_ax = (2, 3) if layout == "nchw" else (1, 2)
+    return _Signature(
+        input_names=tuple(i.name for i in inputs),
+        stacked=stacked,
+        layout=layout,
+        dtype=dtype,
+        size=(dims[0][h_ax], dims[0][w_ax]),
+        batch=dims[0][0],
+        output_name=_pick_output(session.get_outputs(), opts["output"]),
+    )
+
+
+def _dims(shape: Any) -> list[int | None]:
+    # ORT reports symbolic dims as strings and unknown ones as None; keep only real sizes.
+    if shape is None:
+        return []
+    return [d if isinstance(d, int) and d > 0 else None for d in shape]
+
+
+def _detect_layout(
+    dims: list[int | None], channels: int, override: str | None, inputs: Sequence[ort.NodeArg]
+) -> str:
+    candidates = [name for name, axis in (("nchw", 1), ("nhwc", 3)) if dims[axis] == channels]
+    if override is not None:
+        # The override is for symbolic channel axes; it may not contradict a visible one.
+        if candidates and override not in candidates:
+            axis = 1 if override == "nchw" else 3
+            raise FlowModelError(
+                f"input_layout={override!r} expects {channels} channels on axis {axis}, but the "
+                f"model is {candidates[0]}: {_describe(inputs)}; drop input_layout or fix it"
+            )
+        return override
+    if not candidates:
+        raise FlowModelError(f"unrecognised model signature {_describe(inputs)}; {_SIGNATURE_HINT}")
+    return candidates[0]  # (N,3,H,3)-like ties are resolved as NCHW, the common export
+
+
+def _input_dtype(inputs: Sequence[ort.NodeArg]) -> type:
+    types = {i.type for i in inputs}
+    if len(types) != 1 or next(iter(types)) not in _DTYPES:
+        raise FlowModelError(
+            f"model inputs have type(s) {sorted(types)}; only float32 or float16 image inputs "
+            "are supported (re-export the model with float inputs)"
+        )
+    return _DTYPES[types.pop()]
+
+
+def _pick_output(outputs: Sequence[ort.NodeArg], choice: str | int | None) -> str:
+    names = [o.name for o in outputs]
+    if isinstance(choice, int | np.integer) and not isinstance(choice, bool):
+        choice = int(choice)
+        if not -len(names) <= choice < len(names):
+            raise FlowModelError(f"output index {choice} out of range; model outputs: {names}")
+        return names[choice]
+    if isinstance(choice, str):
+        if choice not in names:
+            raise FlowModelError(f"model has no output {choice!r}; choose one of {names}")
+        return choice
+    if choice is not None:
+        raise FlowModelError(f"output must be a name or an index, got {choice!r}")
+    for out in outputs:
+        dims = _dims(out.shape)
+        if len(dims) == 4 and 2 in (dims[1], dims[3]):
+            return out.name
+    if len(names) == 1:
+        return names[0]  # shape unknown, but the only candidate; checked on the first run
+    raise FlowModelError(
+        f"cannot tell which output is the flow among {_describe(outputs)}; pass output=<name|index>"
+    )
+
+
+def _describe(args: Sequence[ort.NodeArg]) -> str:
+    return "[" + ", ".join(f"{a.name} {tuple(a.shape or ())} {a.type}" for a in args) + "]"
+
+
+# --------------------------------------------------------------------------- arrays
+
+
+def _check_pair(a: np.ndarray, b: np.ndarray) -> tuple[int, int]:
+    for name, img in (("a", a), ("b", b)):
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(
+                f"image {name} must be uint8 RGB (H, W, 3), got {img.dtype} {img.shape}"
+            )
+    if a.shape != b.shape:
+        raise ValueError(f"images must have the same size, got {a.shape} and {b.shape}")
+    return a.shape[0], a.shape[1]
+
+
+def _as_nhwc_flow(raw: np.ndarray, layout: str | None) -> np.ndarray:
+    """Model output -> (N, h, w, 2); the layout is read from the array when not given."""
+    if raw.ndim == 3:
+        raw = raw[None]  # some exports drop the batch axis for batch size 1
+    if raw.ndim != 4 or 2 not in (raw.shape[1], raw.shape[3]):
+        raise FlowModelError(
+            f"flow output has shape {raw.shape}, expected (N,2,H,W) or (N,H,W,2); "
+            "pass output=<name|index> to choose another output"
+        )
+    if layout is None:
+        layout = "nchw" if raw.shape[1] == 2 else "nhwc"
+    return raw.transpose(0, 2, 3, 1) if layout == "nchw" else raw
+
+
+def _resize_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Bilinear resize of a (h, w, 2) flow field, rescaling u and v to the new pixel size."""
+    h, w = flow.shape[:2]
+    if (h, w) == (height, width):
+        return flow
+    out = cv2.resize(flow, (width, height), interpolation=cv2.INTER_LINEAR)
+    out[..., 0] *= width / w
+    out[..., 1] *= height / h
+    return out
+
+
+def _chunks(items: list, size: int) -> list[list]:
+    """Consecutive runs of at most ``size`` pairs that share one image size."""
+    chunks: list[list] = []
+    for item in items:
+        last = chunks[-1] if chunks else None
+        if last and len(last) < size and last[0][0].shape == item[0].shape:
+            last.append(item)
+        else:
+            chunks.append([item])
+    return chunks
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -1,0 +1,61 @@
+"""Summaries of a dataset's manifests, for a person (`inspect`) or a script (`inspect --json`)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+from .manifest import Manifest
+
+
+def _video_line(m: Manifest) -> dict[str, Any]:
+    accepted = sum(s.status == "accepted" for s in m.shots)
+    reasons = [r.code for r in m.reasons] or sorted(
+        {r.code for s in m.shots for r in s.reasons})
+    return {
+        "id": m.video.id, "path": m.video.path, "status": m.status,
+        "format": m.format.label if m.format else None,
+        "shots": len(m.shots), "accepted": accepted,
+        "frames": sum(len(s.frames) for s in m.shots),
+        "reasons": reasons, "error": m.error.model_dump() if m.error else None,
+    }
+
+
+def summarise(manifests: list[Manifest]) -> dict[str, Any]:
+    reasons: Counter[str] = Counter()
+    for m in manifests:
+        reasons.update(r.code for r in m.reasons)
+        reasons.update(r.code for s in m.shots for r in s.reasons)
+    return {
+        "videos": len(manifests),
+        "by_status": dict(Counter(m.status for m in manifests)),
+        "by_format": dict(Counter(m.format.label if m.format else "unknown" for m in manifests)),
+        "shots": sum(len(m.shots) for m in manifests),
+        "shots_accepted": sum(s.status == "accepted" for m in manifests for s in m.shots),
+        "frames": sum(len(s.frames) for m in manifests for s in m.shots),
+        "reasons": dict(reasons.most_common()),
+        "errors": dict(Counter(m.error.code for m in manifests if m.error)),
+        "per_video": [_video_line(m) for m in manifests],
+    }
+
+
+def render_text(summary: dict[str, Any]) -> str:
+    def counts(d: dict[str, int]) -> str:
+        return ", ".join(f"{k} {v}" for k, v in d.items()) or "none"
+
+    lines = [
+        f"{summary['videos']} videos — by status: {counts(summary['by_status'])}",
+        f"by format: {counts(summary['by_format'])}",
+        f"shots: {summary['shots']} ({summary['shots_accepted']} accepted), "
+        f"frames kept: {summary['frames']}",
+        f"reasons: {counts(summary['reasons'])}",
+    ]
+    if summary["errors"]:
+        lines.append(f"errors: {counts(summary['errors'])}")
+    lines.append("")
+    for v in summary["per_video"]:
+        detail = v["error"]["message"] if v["error"] else (
+            f"{v['accepted']}/{v['shots']} shots, {v['frames']} frames"
+            + (f"; {', '.join(v['reasons'])}" if v["reasons"] else ""))
+        lines.append(f"{v['id']}  {v['status']:<8} {v['format'] or '-':<10} {v['path']}  {detail}")
+    return "\n".join(lines)

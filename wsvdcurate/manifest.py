@@ -1,0 +1,170 @@
+"""Manifest models (the contract other tools rely on), JSON-Schema export and atomic writes.
+
+Field names and reason codes here are listed in DESIGN.md; rename nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SCHEMA_VERSION = "1.0"
+
+ReasonCode = Literal[
+    "not_stereo",
+    "unsupported_format",
+    "dark",
+    "text",
+    "vertical_disparity",
+    "disparity_range",
+    "lr_consistency",
+    "static",
+]
+FormatLabel = Literal["sbs", "top_bottom", "anaglyph", "mono"]
+VideoStatus = Literal["ok", "rejected", "failed"]
+ShotStatus = Literal["accepted", "rejected"]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Reason(_Model):
+    """Why something was rejected: a stable code, the measured value and the threshold."""
+
+    code: ReasonCode
+    stage: str
+    value: float | None = None
+    threshold: float | None = None
+    message: str
+
+
+class ErrorInfo(_Model):
+    """Why a video could not be processed; `message` says what to do about it."""
+
+    code: str
+    message: str
+
+
+class VideoInfo(_Model):
+    path: str = Field(description="the input path as given on the command line")
+    id: str = Field(description="content id: the first 16 hex digits of sha256")
+    sha256: str
+    size_bytes: int
+    width: int | None = None
+    height: int | None = None
+    fps: float | None = None
+    frame_count: int | None = None
+    duration: float | None = Field(None, description="seconds")
+    codec: str | None = None
+    duplicates: list[str] = Field(
+        default_factory=list, description="other input paths with the same content"
+    )
+
+
+class Layout(_Model):
+    """Where the views are in a frame and how to un-squeeze them to display aspect."""
+
+    half: bool | None = Field(None, description="half (squeezed) rather than full resolution")
+    squeeze_x: float = Field(1.0, description="display width / stored width of one view")
+    squeeze_y: float = Field(1.0, description="display height / stored height of one view")
+    view_width: int | None = Field(None, description="stored width of one view, source px")
+    view_height: int | None = Field(None, description="stored height of one view, source px")
+
+
+class Format(_Model):
+    label: FormatLabel
+    confidence: float = Field(ge=0.0, le=1.0)
+    scores: dict[str, float] = Field(description="per-label scores, each in [0, 1]")
+    layout: Layout = Field(default_factory=Layout)
+    frames_sampled: int = 0
+
+
+class Crop(_Model):
+    """Letterbox/pillarbox crop of one view, in source pixels of that view."""
+
+    x: int
+    y: int
+    width: int
+    height: int
+
+
+class Frame(_Model):
+    frame: int = Field(description="source frame number")
+    time: float = Field(description="seconds")
+    image: str = Field(description="left view image, relative to the output root")
+    disparity: str = Field(description="EXR with disparity, vertical, valid; relative path")
+    flow: str | None = Field(None, description="temporal flow EXR, when written")
+    max_flow: float | None = Field(None, description="robust max temporal flow, px")
+    valid_fraction: float | None = None
+
+
+class Shot(_Model):
+    index: int
+    start_frame: int
+    end_frame: int = Field(description="exclusive")
+    status: ShotStatus
+    reasons: list[Reason] = Field(default_factory=list)
+    metrics: dict[str, float] = Field(default_factory=dict)
+    crop: Crop | None = None
+    frames: list[Frame] = Field(default_factory=list)
+
+
+class Manifest(_Model):
+    schema_version: str = SCHEMA_VERSION
+    tool_version: str
+    video: VideoInfo
+    status: VideoStatus
+    error: ErrorInfo | None = None
+    format: Format | None = None
+    reasons: list[Reason] = Field(default_factory=list)
+    crop: Crop | None = Field(None, description="video-level letterbox crop of one view")
+    shots: list[Shot] = Field(default_factory=list)
+    shot_scores: dict[str, list[float | None]] | None = Field(
+        None, description="per-frame shot-detector scores, to re-tune thresholds offline"
+    )
+    stages_run: list[str] = Field(default_factory=list)
+    recipe: dict[str, Any] = Field(default_factory=dict)
+    recipe_hash: str = ""
+    flow: dict[str, Any] | None = Field(None, description="flow backend provenance")
+    timing: dict[str, float] = Field(default_factory=dict, description="seconds per stage")
+
+
+def manifest_schema() -> dict[str, Any]:
+    """The JSON Schema of a manifest, as committed in manifests/schema/."""
+    schema = Manifest.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "wsvdcurate manifest"
+    return schema
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write via a temporary file in the same folder and rename: readers never see half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_manifest(manifest: Manifest, path: Path) -> None:
+    atomic_write_text(path, manifest.model_dump_json(indent=2) + "\n")
+
+
+def read_manifest(path: Path) -> Manifest:
+    return Manifest.model_validate_json(path.read_text(encoding="utf-8"))
+
+
+def write_schema(path: Path) -> None:
+    atomic_write_text(path, json.dumps(manifest_schema(), indent=2) + "\n")

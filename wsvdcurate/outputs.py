@@ -1,0 +1,70 @@
+"""Writers for the per-frame payloads. Every write goes to a temporary name and is renamed."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+DISPARITY_CHANNELS = ("disparity", "vertical", "valid")
+DISPARITY_CONVENTION = "d = x_left - x_right = -u of flow(left, right); px at working resolution"
+_JPEG_QUALITY = 95
+
+
+def _temporary(path: Path) -> Path:
+    # Keep the extension last: OpenImageIO and OpenCV pick the format from it.
+    return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+
+
+def write_exr(
+    path: Path, channels: Mapping[str, np.ndarray], attributes: Mapping[str, str | float | int],
+    compression: str = "zip",
+) -> None:
+    """A float EXR with the named channels (each (H, W)) and string/number attributes."""
+    import OpenImageIO as oiio  # heavy; only workers that write frames need it
+
+    names = tuple(channels)
+    pixels = np.ascontiguousarray(np.stack([channels[n] for n in names], axis=-1), np.float32)
+    height, width = pixels.shape[:2]
+    spec = oiio.ImageSpec(width, height, len(names), oiio.FLOAT)
+    spec.channelnames = names
+    spec.attribute("compression", compression)
+    for key, value in attributes.items():
+        spec.attribute(key, value)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary(path)
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None or not out.open(str(tmp), spec) or not out.write_image(pixels):
+        message = oiio.geterror() if out is None else out.geterror()
+        tmp.unlink(missing_ok=True)
+        raise OSError(f"cannot write {path}: {message}")
+    out.close()
+    os.replace(tmp, path)
+
+
+def read_exr(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    """Channels by name and the attributes of an EXR written by write_exr."""
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(str(path))
+    if image is None:
+        raise OSError(f"cannot read {path}: {oiio.geterror()}")
+    spec = image.spec()
+    pixels = image.read_image(oiio.FLOAT)
+    image.close()
+    channels = {name: pixels[..., i] for i, name in enumerate(spec.channelnames)}
+    attributes = {a.name: a.value for a in spec.extra_attribs}
+    return channels, attributes
+
+
+def write_image(path: Path, rgb: np.ndarray) -> None:
+    """The view as JPEG (q95) or PNG, by the path's extension."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary(path)
+    params = [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY] if path.suffix == ".jpg" else []
+    if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params):
+        raise OSError(f"cannot write {path}")
+    os.replace(tmp, path)

@@ -1,0 +1,269 @@
+"""The two kinds of work unit: a whole-video analysis pass, and one shot.
+
+Each is a plain function of picklable inputs, so any executor can run it. The video unit decodes
+the video once, at a small size; a shot unit seeks to its own range.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import outputs
+from .flow import FlowBackend, create_backend
+from .manifest import Crop, Format, Frame, Reason, Shot
+from .recipe import FlowConfig, Recipe
+from .stages.brightness import check_brightness
+from .stages.frames import is_static, robust_max_flow, static_shot_reason
+from .stages.letterbox import Bars, bars_differ, detect_bars
+from .stages.shots import ShotSplitter
+from .stages.stereo_checks import compute_disparity, stereo_metrics, stereo_reasons
+from .stages.stereo_format import STEREO_LABELS, detect_format
+from .video import (
+    Probe,
+    decode_frames,
+    iter_frames,
+    sample_indices,
+    scaled_size,
+    split_views,
+    to_rgb,
+)
+
+
+@dataclass
+class VideoAnalysis:
+    """What the one decode pass over a whole video found."""
+
+    format: Format
+    shots: list[tuple[int, int]] = field(default_factory=list)
+    shot_scores: dict[str, list[float | None]] = field(default_factory=dict)
+    bars: Bars = field(default_factory=Bars)
+    frames_decoded: int = 0
+
+
+def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
+    """Format, shots and letterbox from a single decode pass."""
+    fmt_cfg, shots_cfg = recipe.stereo_format, recipe.shots
+    sample_at = set(sample_indices(probe.frame_count, fmt_cfg.sample_frames))
+    sample_size = scaled_size(probe.width, probe.height, fmt_cfg.analysis_width)
+    # The layout is not known until the samples are in, so split both ways as we go and keep
+    # the splitter of the layout that wins: one pass, memory independent of the length.
+    small = scaled_size(probe.width, probe.height, 2 * shots_cfg.analysis_width)
+    splitters = {label: ShotSplitter(shots_cfg, probe.fps) for label in STEREO_LABELS}
+    samples: list[np.ndarray] = []
+    last: tuple[int, Any] | None = None
+    count = 0
+    for index, frame in iter_frames(path, fps=probe.fps):
+        rgb = to_rgb(frame, small)
+        for label, splitter in splitters.items():
+            splitter.feed(index, split_views(rgb, label)[0])
+        if index in sample_at:
+            samples.append(to_rgb(frame, sample_size))
+        last, count = (index, frame), count + 1
+    if last is not None and len(samples) < len(sample_at):  # the stream was shorter than probed
+        samples.append(to_rgb(last[1], sample_size))
+    fmt = detect_format(samples, probe.width, probe.height, fmt_cfg)
+    analysis = VideoAnalysis(format=fmt, frames_decoded=count)
+    if fmt.label in STEREO_LABELS:
+        splitter = splitters[fmt.label]
+        analysis.shots = splitter.finish()
+        analysis.shot_scores = splitter.scores()
+        lefts = [split_views(s, fmt.label)[0] for s in samples]
+        analysis.bars = detect_bars(lefts, recipe.letterbox)
+    return analysis
+
+
+@dataclass(frozen=True)
+class ShotTask:
+    """Everything a worker needs to process one shot, picklable."""
+
+    path: Path
+    video_id: str
+    out_root: Path
+    probe: Probe
+    format: Format
+    bars: Bars
+    index: int
+    start_frame: int
+    end_frame: int
+
+
+def working_sizes(probe: Probe, fmt: Format, working_width: int) -> tuple[tuple[int, int], int, int]:
+    """Decode size of the whole frame, and the (width, height) of one un-squeezed view in it."""
+    layout = fmt.layout
+    view_w = (layout.view_width or probe.width) * layout.squeeze_x
+    view_h = (layout.view_height or probe.height) * layout.squeeze_y
+    width, height = scaled_size(int(view_w), int(view_h), working_width)
+    if fmt.label == "sbs":
+        return (2 * width, height), width, height
+    return (width, 2 * height), width, height
+
+
+_BACKENDS: dict[str, FlowBackend] = {}
+_TEXT: dict[str, Any] = {}
+
+
+def flow_backend(cfg: FlowConfig, threads: int = 1) -> FlowBackend:
+    """One backend per worker and configuration (models load once)."""
+    key = cfg.model_dump_json()
+    if key not in _BACKENDS:
+        options = dict(cfg.options)
+        if cfg.backend == "dis":
+            options.setdefault("preset", cfg.preset)
+        _BACKENDS[key] = create_backend(cfg.backend, threads=threads, **options)
+    return _BACKENDS[key]
+
+
+def _text_detector(max_side: int) -> Any:
+    from .stages.text import TextDetector
+
+    if "detector" not in _TEXT:
+        _TEXT["detector"] = TextDetector(threads=1, max_side=max_side)
+    return _TEXT["detector"]
+
+
+def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int) -> np.ndarray:
+    for index, rgb in decode_frames(task.path, size, frame_number, task.probe.fps):
+        if index >= frame_number:
+            return rgb
+    raise ValueError(f"frame {frame_number} of {task.path} could not be decoded")
+
+
+def _views(task: ShotTask, rgb: np.ndarray, bars: Bars) -> tuple[np.ndarray, np.ndarray]:
+    left, right = split_views(rgb, task.format.label)
+    return bars.apply(left), bars.apply(right)
+
+
+def _shot_crop(task: ShotTask, bars: Bars) -> Crop | None:
+    if bars.is_full:
+        return None
+    layout = task.format.layout
+    x, y, w, h = bars.pixels(layout.view_width or 0, layout.view_height or 0)
+    return Crop(x=x, y=y, width=w, height=h)
+
+
+def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
+    """The shot-level filters on the middle frame: brightness, text, stereo checks."""
+    size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
+    middle = (task.start_frame + task.end_frame - 1) // 2
+    rgb = _read_frame(task, size, middle)
+    bars = task.bars
+    own = detect_bars([split_views(rgb, task.format.label)[0]], recipe.letterbox)
+    if bars_differ(own, bars) and not own.is_full:
+        bars = own
+    left, right = _views(task, rgb, bars)
+    shot = Shot(index=task.index, start_frame=task.start_frame, end_frame=task.end_frame,
+                status="accepted", crop=_shot_crop(task, bars) if bars != task.bars else None)
+    luma, reason = check_brightness(left, recipe.brightness)
+    shot.metrics["middle_mean_luma"] = round(luma, 3)
+    if reason is None and recipe.text.enabled:
+        reason = _text_reason(left, right, recipe, shot)
+    if reason is not None:
+        return _rejected(shot, [reason]), bars
+    cfg = recipe.stereo_checks
+    disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
+    metrics = stereo_metrics(disp, cfg)
+    shot.metrics.update(metrics)
+    reasons = stereo_reasons(metrics, cfg)
+    return (_rejected(shot, reasons) if reasons else shot), bars
+
+
+def _text_reason(left: np.ndarray, right: np.ndarray, recipe: Recipe, shot: Shot) -> Reason | None:
+    from .stages.text import text_coverage
+
+    cfg = recipe.text
+    coverage = text_coverage(left, _text_detector(cfg.max_side))
+    shot.metrics["text_coverage"] = round(coverage, 4)
+    if coverage <= cfg.max_coverage:
+        return None
+    return Reason(
+        code="text", stage="text", value=round(coverage, 4), threshold=cfg.max_coverage,
+        message=f"text covers {coverage:.1%} of the middle frame (limit {cfg.max_coverage:.0%}):"
+        " a title card",
+    )
+
+
+def _rejected(shot: Shot, reasons: list[Reason]) -> Shot:
+    shot.status = "rejected"
+    shot.reasons = reasons
+    return shot
+
+
+def process_shot(task: ShotTask, recipe: Recipe) -> Shot:
+    """Check a shot; if it passes, write its kept frames. Returns the shot's manifest entry."""
+    shot_dir = task.out_root / "frames" / task.video_id / f"shot_{task.index:04d}"
+    shutil.rmtree(shot_dir, ignore_errors=True)  # leftovers of an earlier recipe or a kill
+    shot, bars = check_shot(task, recipe)
+    if shot.status == "rejected":
+        return shot
+    return _write_frames(task, recipe, shot, bars, shot_dir)
+
+
+def _write_frames(task: ShotTask, recipe: Recipe, shot: Shot, bars: Bars, shot_dir: Path) -> Shot:
+    cfg = recipe.frames
+    size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
+    backend = flow_backend(recipe.flow)
+    temporal = flow_backend(recipe.frames.temporal_flow)
+    previous: tuple[int, np.ndarray, np.ndarray] | None = None
+    best, checked = 0.0, 0
+    for index, rgb in decode_frames(task.path, size, task.start_frame, task.probe.fps):
+        if index >= task.end_frame:
+            break
+        left, right = _views(task, rgb, bars)
+        if previous is not None:
+            frame_number, prev_left, prev_right = previous
+            motion = temporal.flow(prev_left, left)
+            max_flow = robust_max_flow(motion, cfg.max_flow_percentile)
+            best, checked = max(best, max_flow), checked + 1
+            if not is_static(max_flow, cfg):
+                shot.frames.append(_write_frame(
+                    task, recipe, backend, shot_dir, frame_number, prev_left, prev_right,
+                    motion, max_flow,
+                ))
+        take = (index - task.start_frame) % cfg.stride == 0
+        previous = (index, left, right) if take else None
+    if not shot.frames:
+        return _rejected(shot, [static_shot_reason(checked, best, cfg)])
+    shot.metrics["frames_kept"] = len(shot.frames)
+    shot.metrics["frames_static"] = checked - len(shot.frames)
+    return shot
+
+
+def _write_frame(
+    task: ShotTask, recipe: Recipe, backend: FlowBackend, shot_dir: Path, frame_number: int,
+    left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float,
+) -> Frame:
+    cfg = recipe.frames
+    disp = compute_disparity(left, right, backend, recipe.stereo_checks.lr_tolerance_px)
+    time = frame_number / task.probe.fps
+    stem = shot_dir / f"{frame_number:07d}"
+    scale = (task.format.layout.view_width or left.shape[1]) / (
+        left.shape[1] * task.format.layout.squeeze_x
+    )
+    attributes = {
+        "wsvd:video": task.video_id, "wsvd:frame": frame_number, "wsvd:time": time,
+        "wsvd:flow_backend": recipe.flow.backend, "wsvd:convention": outputs.DISPARITY_CONVENTION,
+        "wsvd:source_px_per_px": float(scale),
+    }
+    outputs.write_exr(stem.with_suffix(".exr"), {
+        "disparity": disp.disparity, "vertical": disp.vertical,
+        "valid": disp.valid.astype(np.float32),
+    }, attributes, cfg.exr_compression)
+    outputs.write_image(stem.with_suffix(f".{cfg.image_format}"), left)
+    flow_path = None
+    if cfg.write_flow:
+        flow_path = stem.with_name(stem.name + "_flow.exr")
+        outputs.write_exr(flow_path, {"u": motion[..., 0], "v": motion[..., 1]}, attributes,
+                          cfg.exr_compression)
+    rel = task.out_root
+    return Frame(
+        frame=frame_number, time=round(time, 6),
+        image=str(stem.with_suffix(f".{cfg.image_format}").relative_to(rel)),
+        disparity=str(stem.with_suffix(".exr").relative_to(rel)),
+        flow=str(flow_path.relative_to(rel)) if flow_path else None,
+        max_flow=round(max_flow, 3), valid_fraction=round(float(disp.valid.mean()), 4),
+    )

@@ -1,0 +1,173 @@
+"""Typed configuration of every stage. The defaults are the paper's values where it gives one.
+
+`stages/wsvd.toml` spells the same defaults out with the paper's value beside each; a recipe file
+may set any subset, and what it leaves out keeps the default.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class _Stage(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class StereoFormatConfig(_Stage):
+    analysis_width: int = Field(960, ge=160, description="width of the whole frame for matching, px")
+    sample_frames: int = Field(8, ge=1, description="frames sampled across the video")
+    ratio_test: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio for feature matches")
+    vertical_tolerance_px: float = Field(
+        1.5, gt=0, description="|dy| of a match from the median dy, at analysis size"
+    )
+    coherence_px: float = Field(
+        2.0, gt=0, description="|dx| of a match from its neighbours' median dx, at analysis size"
+    )
+    min_stereo_score: float = Field(
+        0.06, ge=0, le=1, description="fraction of keypoints that match coherently across views"
+    )
+    min_anaglyph_score: float = Field(
+        0.5, ge=0, le=1, description="share of textured pixels whose red/cyan edges are offset"
+    )
+    anaglyph_max_shift_px: int = Field(40, ge=2, description="search range at 480 px wide")
+    half_max_view_aspect: float = Field(
+        1.2, gt=0, description="a side-by-side view narrower than this (w/h) is squeezed"
+    )
+    half_min_view_aspect_tb: float = Field(
+        2.5, gt=0, description="a top-bottom view wider than this (w/h) is squeezed"
+    )
+
+
+class ShotsConfig(_Stage):
+    detector: Literal["histogram", "content", "adaptive", "hash"] = "histogram"
+    threshold: float | None = Field(
+        None, description="detector threshold; None keeps scenedetect's default for the detector"
+    )
+    min_scene_len: int = Field(15, ge=1, description="frames")
+    analysis_width: int = Field(320, ge=32, description="left view width fed to the detector, px")
+    fade_luma: float = Field(
+        12.0, ge=0, le=255, description="mean luma (0-255) under which a frame is black (fades)"
+    )
+
+
+class LetterboxConfig(_Stage):
+    enabled: bool = True
+    bar_luma: float = Field(24.0, ge=0, le=255, description="max luma of a bar row/column, 0-255")
+    min_bar_px: int = Field(2, ge=0, description="ignore bars thinner than this, analysis px")
+    max_bar_fraction: float = Field(0.35, ge=0, le=0.5, description="per side, of the view size")
+
+
+class BrightnessConfig(_Stage):
+    min_mean_luma: float = Field(
+        20.0, ge=0, le=255, description="mean luma (0-255) of the middle frame; paper: unstated"
+    )
+
+
+class TextConfig(_Stage):
+    enabled: bool = True
+    max_coverage: float = Field(
+        0.05, ge=0, le=1, description="fraction of the middle frame covered by detected text"
+    )
+    max_side: int = Field(960, ge=64, description="detector input size, px")
+
+
+class FlowConfig(_Stage):
+    backend: str = Field("dis", description="'dis' or 'onnx:PATH'")
+    preset: Literal["ultrafast", "fast", "medium"] = "medium"
+    options: dict[str, Any] = Field(default_factory=dict, description="backend options")
+
+
+class StereoChecksConfig(_Stage):
+    working_width: int = Field(640, ge=64, description="width of one un-squeezed view, px")
+    vertical_px: float = Field(1.0, gt=0, description="paper: 1 px")
+    max_vertical_fraction: float = Field(0.10, ge=0, le=1, description="paper: 10 %")
+    min_range_px: float = Field(5.0, ge=0, description="paper: 5 px")
+    range_percentiles: tuple[float, float] = Field(
+        (2.0, 98.0), description="robust range of disparity over consistent pixels"
+    )
+    min_lr_fraction: float = Field(0.70, ge=0, le=1, description="paper: 70 %")
+    lr_tolerance_px: float = Field(1.0, gt=0, description="|f_LR + f_RL| for a consistent pixel")
+
+
+class FramesConfig(_Stage):
+    temporal_flow: FlowConfig = Field(
+        default_factory=lambda: FlowConfig(preset="fast"),
+        description="flow between consecutive left views; only its magnitude is used",
+    )
+    stride: int = Field(1, ge=1, description="keep every n-th frame of an accepted shot")
+    static_max_flow_px: float = Field(8.0, ge=0, description="paper: 8 px, at working_width")
+    max_flow_percentile: float = Field(
+        99.0, gt=0, le=100, description="robust maximum of the temporal flow magnitude"
+    )
+    write_flow: bool = False
+    image_format: Literal["jpg", "png"] = "jpg"
+    exr_compression: str = Field("zip", description="OpenImageIO compression name")
+
+
+class Recipe(_Stage):
+    name: str = "wsvd"
+    stereo_format: StereoFormatConfig = Field(default_factory=StereoFormatConfig)
+    shots: ShotsConfig = Field(default_factory=ShotsConfig)
+    letterbox: LetterboxConfig = Field(default_factory=LetterboxConfig)
+    brightness: BrightnessConfig = Field(default_factory=BrightnessConfig)
+    text: TextConfig = Field(default_factory=TextConfig)
+    flow: FlowConfig = Field(default_factory=FlowConfig)
+    stereo_checks: StereoChecksConfig = Field(default_factory=StereoChecksConfig)
+    frames: FramesConfig = Field(default_factory=FramesConfig)
+
+    def digest(self) -> str:
+        """sha256 of the canonical JSON of the effective recipe (the name excluded)."""
+        data = self.model_dump(mode="json", exclude={"name"})
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+class RecipeError(ValueError):
+    pass
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def load_recipe(*paths: Path) -> Recipe:
+    """The defaults, overridden by each TOML file in turn."""
+    data: dict[str, Any] = Recipe().model_dump(mode="python")
+    for path in paths:
+        try:
+            data = _merge(data, tomllib.loads(Path(path).read_text(encoding="utf-8")))
+        except FileNotFoundError as exc:
+            raise RecipeError(f"recipe {path} not found: pass an existing TOML file") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise RecipeError(f"recipe {path} is not valid TOML: {exc}") from exc
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as exc:
+        raise RecipeError(f"recipe {', '.join(map(str, paths))} is invalid:\n{exc}") from exc
+
+
+def recipe_to_toml(recipe: Recipe) -> str:
+    """The effective recipe as TOML (flat tables; enough for our value types)."""
+    data = recipe.model_dump(mode="json")
+    lines = [f"name = {json.dumps(data.pop('name'))}"]
+    for section, values in data.items():
+        lines.append(f"\n[{section}]")
+        nested = {k: v for k, v in values.items() if isinstance(v, dict)}
+        for key, value in values.items():
+            if key not in nested and value is not None:
+                lines.append(f"{key} = {json.dumps(value)}")
+        for key, table in nested.items():
+            lines.append(f"\n[{section}.{key}]")
+            lines.extend(f"{k} = {json.dumps(v)}" for k, v in table.items())
+    return "\n".join(lines) + "\n"

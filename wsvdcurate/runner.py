@@ -1,0 +1,485 @@
+"""Work units, executors and resume.
+
+A video is one unit (probe, format, shots: one decode pass), then each of its shots is one.
+Results land in OUT/cache/<id>/ as they finish (atomically, keyed by the settings that produced
+them); a video's manifest is written last, from the cache, once all its shots are in. A killed run
+therefore loses at most the shots in flight, and a rerun with a changed threshold redoes only the
+units whose settings changed.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .manifest import (
+    ErrorInfo,
+    Format,
+    Manifest,
+    Reason,
+    Shot,
+    VideoInfo,
+    atomic_write_text,
+    read_manifest,
+    write_manifest,
+)
+from .pipeline import ShotTask, VideoAnalysis, analyse_video, process_shot
+from .recipe import Recipe
+from .stages.letterbox import Bars
+from .stages.stereo_format import STEREO_LABELS
+from .video import VIDEO_EXTENSIONS, Probe, VideoError, probe, sha256_file
+
+log = logging.getLogger("wsvdcurate")
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class RunLockedError(RuntimeError):
+    pass
+
+
+# ---------------------------------------------------------------- inputs
+
+
+def discover(paths: Iterable[Path]) -> list[Path]:
+    """Files given directly, and in folders (recursively) every file that probes as a video."""
+    found: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            for child in sorted(p for p in path.rglob("*") if p.is_file()):
+                if not child.name.startswith(".") and _looks_like_video(child):
+                    found.append(child)
+        else:
+            found.append(path)
+    return list(dict.fromkeys(found))
+
+
+def _looks_like_video(path: Path) -> bool:
+    """A video extension is enough to be tried (and fail loudly); otherwise it must probe."""
+    if path.suffix.lower() in VIDEO_EXTENSIONS:
+        return True
+    try:
+        probe(path)
+    except VideoError:
+        return False
+    return True
+
+
+# ---------------------------------------------------------------- keys and cache
+
+
+def _digest(data: Any) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def flow_identity(recipe: Recipe) -> dict[str, Any]:
+    """The flow settings and, for a model file, its content hash: a changed model redoes shots."""
+    identity: dict[str, Any] = {"backend": recipe.flow.backend}
+    name, _, model = recipe.flow.backend.partition(":")
+    if name == "onnx" and Path(model).is_file():
+        identity["model_sha256"] = sha256_file(Path(model))
+    return identity
+
+
+@dataclass(frozen=True)
+class Keys:
+    analysis: str
+    shots: str
+    video: str
+
+    @classmethod
+    def of(cls, recipe: Recipe) -> Keys:
+        data = recipe.model_dump(mode="json")
+        analysis = _digest([__version__, data["stereo_format"], data["shots"], data["letterbox"]])
+        shots = _digest([analysis, data, flow_identity(recipe)])
+        return cls(analysis=analysis, shots=shots, video=shots)
+
+
+class Cache:
+    """OUT/cache/<id>/: analysis.json and shot_NNNN.json, each tagged with its key."""
+
+    def __init__(self, out: Path, video_id: str) -> None:
+        self.root = out / "cache" / video_id
+
+    def _read(self, name: str, key: str) -> dict[str, Any] | None:
+        path = self.root / name
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return data["value"] if data.get("key") == key else None
+
+    def _write(self, name: str, key: str, value: Any) -> None:
+        atomic_write_text(self.root / name, json.dumps({"key": key, "value": value}) + "\n")
+
+    def analysis(self, key: str) -> VideoAnalysis | None:
+        data = self._read("analysis.json", key)
+        if data is None:
+            return None
+        return VideoAnalysis(
+            format=Format.model_validate(data["format"]),
+            shots=[tuple(s) for s in data["shots"]], shot_scores=data["shot_scores"],
+            bars=Bars(*data["bars"]), frames_decoded=data["frames_decoded"],
+        )
+
+    def store_analysis(self, key: str, a: VideoAnalysis) -> None:
+        b = a.bars
+        self._write("analysis.json", key, {
+            "format": a.format.model_dump(mode="json"), "shots": a.shots,
+            "shot_scores": a.shot_scores, "bars": [b.left, b.top, b.right, b.bottom],
+            "frames_decoded": a.frames_decoded,
+        })
+
+    def shot(self, index: int, key: str) -> Shot | None:
+        data = self._read(f"shot_{index:04d}.json", key)
+        return Shot.model_validate(data) if data is not None else None
+
+    def store_shot(self, key: str, shot: Shot) -> None:
+        self._write(f"shot_{shot.index:04d}.json", key, shot.model_dump(mode="json"))
+
+
+# ---------------------------------------------------------------- executors
+
+
+class InlineExecutor(Executor):
+    """Runs each unit at submit time in this process: one worker, easy to debug and profile."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # delivered through the future, like a pool would
+            future.set_exception(exc)
+        return future
+
+
+def init_worker(threads: int) -> None:
+    """Per-worker thread limits, so that N workers share the cores instead of fighting."""
+    import cv2
+
+    cv2.setNumThreads(threads)
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+
+
+def make_executor(workers: int) -> Executor:
+    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+    init_worker(threads)
+    if workers <= 1:
+        return InlineExecutor()
+    return ProcessPoolExecutor(max_workers=workers, initializer=init_worker, initargs=(threads,))
+
+
+# ---------------------------------------------------------------- units (run in workers)
+
+
+def video_unit(path: Path, info: Probe, recipe: Recipe) -> VideoAnalysis | VideoError:
+    try:
+        return analyse_video(path, info, recipe)
+    except VideoError as exc:
+        return exc
+
+
+def shot_unit(task: ShotTask, recipe: Recipe) -> Shot | VideoError:
+    try:
+        return process_shot(task, recipe)
+    except VideoError as exc:
+        return exc
+
+
+# ---------------------------------------------------------------- the run
+
+
+@dataclass
+class VideoJob:
+    info: VideoInfo
+    path: Path
+    probe: Probe | None = None
+    analysis: VideoAnalysis | None = None
+    shots: dict[int, Shot] = field(default_factory=dict)
+    error: VideoError | None = None
+    started: float = field(default_factory=time.monotonic)
+
+    @property
+    def id(self) -> str:
+        return self.info.id
+
+
+@dataclass
+class RunSummary:
+    manifests: dict[str, Manifest] = field(default_factory=dict)
+    index: list[dict[str, str]] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        failed = any(m.status == "failed" for m in self.manifests.values())
+        return EXIT_FAILED if failed else EXIT_OK
+
+
+@contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Refuse a second run on the same output folder while the first is alive."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / ".wsvdcurate.lock"
+    with open(path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise RunLockedError(
+                f"{out} is in use by another wsvdcurate run ({holder}); wait for it to finish "
+                "or pass a different --out"
+            ) from exc
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()}")
+        handle.flush()
+        yield
+
+
+def _remove_temporaries(out: Path) -> None:
+    """Temporary files a killed run left behind (finished files are never temporary)."""
+    for tmp in out.rglob(".*.tmp*"):
+        tmp.unlink(missing_ok=True)
+
+
+class Run:
+    def __init__(self, out: Path, recipe: Recipe, workers: int, force: bool,
+                 progress: Any | None = None) -> None:
+        self.out, self.recipe, self.workers, self.force = out, recipe, workers, force
+        self.keys = Keys.of(recipe)
+        self.progress = progress
+        self.summary = RunSummary()
+
+    def execute(self, inputs: list[Path]) -> RunSummary:
+        with run_lock(self.out):
+            _remove_temporaries(self.out)
+            jobs = self._ingest(inputs)
+            self._report("videos_total", len(jobs))
+            with make_executor(self.workers) as executor:
+                self._schedule(executor, jobs)
+            self._write_index()
+        return self.summary
+
+    # -- ingest: content ids, duplicates, what is already done
+    def _ingest(self, inputs: list[Path]) -> list[VideoJob]:
+        by_sha: dict[str, VideoJob] = {}
+        jobs: list[VideoJob] = []
+        for path in inputs:
+            job = self._new_job(path)
+            first = by_sha.get(job.info.sha256)
+            if first is not None and job.error is None:
+                first.info.duplicates.append(str(path))
+                self.summary.index.append({"path": str(path), "id": first.id,
+                                           "duplicate_of": str(first.path)})
+                log.info("%s has the same content as %s: processed once", path, first.path)
+                continue
+            by_sha[job.info.sha256] = job
+            self.summary.index.append({"path": str(path), "id": job.id})
+            jobs.append(job)
+        return jobs
+
+    def _new_job(self, path: Path) -> VideoJob:
+        try:
+            sha, size = sha256_file(path), path.stat().st_size
+        except OSError as exc:
+            sha = hashlib.sha256(str(path.resolve()).encode()).hexdigest()
+            info = VideoInfo(path=str(path), id="unreadable-" + sha[:16], sha256="", size_bytes=0)
+            why = exc.strerror or str(exc)
+            return VideoJob(info, path, error=VideoError("unreadable", f"cannot read {path}: "
+                                                         f"{why}; check that it exists and its mode"))
+        info = VideoInfo(path=str(path), id=sha[:16], sha256=sha, size_bytes=size)
+        return VideoJob(info, path)
+
+    def _manifest_path(self, video_id: str) -> Path:
+        return self.out / "manifests" / f"{video_id}.json"
+
+    def _is_done(self, job: VideoJob) -> bool:
+        path = self._manifest_path(job.id)
+        if self.force or not path.is_file():
+            return False
+        try:
+            old = read_manifest(path)
+        except ValueError:
+            return False
+        return old.recipe_hash == self.keys.video and old.video.duplicates == job.info.duplicates
+
+    # -- scheduling
+    def _schedule(self, executor: Executor, jobs: list[VideoJob]) -> None:
+        pending: dict[Future, tuple[VideoJob, int | None]] = {}
+        for job in jobs:
+            if job.error is None and self._is_done(job):
+                log.info("%s: done before with this recipe, skipped (--force redoes it)", job.path)
+                self.summary.manifests[job.id] = read_manifest(self._manifest_path(job.id))
+                self._report("video_done", 1)
+                continue
+            self._start(executor, job, pending)
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                job, index = pending.pop(future)
+                self._collect(executor, job, index, future, pending)
+
+    def _start(self, executor: Executor, job: VideoJob, pending: dict) -> None:
+        if job.error is None:
+            try:
+                job.probe = probe(job.path)
+            except VideoError as exc:
+                job.error = exc
+        if job.error is not None:
+            self._finish(job)
+            return
+        cached = Cache(self.out, job.id).analysis(self.keys.analysis)
+        if cached is not None:
+            job.analysis = cached
+            self._start_shots(executor, job, pending)
+            return
+        pending[executor.submit(video_unit, job.path, job.probe, self.recipe)] = (job, None)
+
+    def _collect(self, executor: Executor, job: VideoJob, index: int | None,
+                 future: Future, pending: dict) -> None:
+        try:
+            result = future.result()
+        except Exception as exc:  # a bug or a crash in a worker: fail this video, not the run
+            log.exception("%s: unexpected error", job.path)
+            result = VideoError("internal_error", f"{type(exc).__name__}: {exc} (please report)")
+        if isinstance(result, VideoError):
+            job.error = job.error or result
+        elif index is None:
+            job.analysis = result
+            Cache(self.out, job.id).store_analysis(self.keys.analysis, result)
+            self._start_shots(executor, job, pending)
+            return
+        else:
+            job.shots[index] = result
+            Cache(self.out, job.id).store_shot(self.keys.shots, result)
+            self._report("shot_done", 1, frames=len(result.frames))
+        if not any(j is job for j, _ in pending.values()):
+            self._finish(job)
+
+    def _start_shots(self, executor: Executor, job: VideoJob, pending: dict) -> None:
+        analysis, cache = job.analysis, Cache(self.out, job.id)
+        assert analysis is not None and job.probe is not None
+        if analysis.format.label in STEREO_LABELS:
+            self._report("shots_total", len(analysis.shots))
+        for index, (start, end) in enumerate(analysis.shots if analysis.format.label
+                                             in STEREO_LABELS else []):
+            shot = cache.shot(index, self.keys.shots)
+            if shot is not None:
+                job.shots[index] = shot
+                self._report("shot_done", 1, frames=len(shot.frames))
+                continue
+            task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
+                            index, start, end)
+            pending[executor.submit(shot_unit, task, self.recipe)] = (job, index)
+        if not any(j is job for j, _ in pending.values()):
+            self._finish(job)
+
+    # -- manifests
+    def _finish(self, job: VideoJob) -> None:
+        manifest = self._manifest(job)
+        write_manifest(manifest, self._manifest_path(job.id))
+        self._prune_frames(job)
+        self.summary.manifests[job.id] = manifest
+        self._report("video_done", 1)
+        log.info("%s: %s%s", job.path, manifest.status,
+                 f" ({manifest.error.code}: {manifest.error.message})" if manifest.error else "")
+
+    def _manifest(self, job: VideoJob) -> Manifest:
+        info = job.info
+        if job.probe is not None:
+            p = job.probe
+            info = info.model_copy(update={
+                "width": p.width, "height": p.height, "fps": p.fps, "frame_count": p.frame_count,
+                "duration": p.duration, "codec": p.codec,
+            })
+        manifest = Manifest(
+            tool_version=__version__, video=info, status="ok",
+            recipe=self.recipe.model_dump(mode="json"), recipe_hash=self.keys.video,
+            timing={"wall": round(time.monotonic() - job.started, 3)},
+        )
+        if job.error is not None:
+            manifest.status = "failed"
+            manifest.error = ErrorInfo(code=job.error.code, message=job.error.message)
+            manifest.stages_run = ["ingest"]
+            return manifest
+        return self._fill(manifest, job)
+
+    def _fill(self, manifest: Manifest, job: VideoJob) -> Manifest:
+        analysis = job.analysis
+        assert analysis is not None
+        fmt = analysis.format
+        manifest.format = fmt
+        manifest.stages_run = ["ingest", "stereo_format"]
+        if fmt.label == "mono":
+            manifest.status = "rejected"
+            manifest.reasons = [_format_reason("not_stereo", fmt, self.recipe)]
+            return manifest
+        if fmt.label == "anaglyph":
+            manifest.status = "rejected"
+            manifest.reasons = [_format_reason("unsupported_format", fmt, self.recipe)]
+            return manifest
+        manifest.stages_run += ["shots", "letterbox", "brightness", "text", "stereo_checks",
+                                "frames"]
+        manifest.shot_scores = analysis.shot_scores
+        manifest.crop = _video_crop(fmt, analysis.bars)
+        manifest.shots = [job.shots[i] for i in sorted(job.shots)]
+        from .pipeline import flow_backend
+
+        manifest.flow = {**flow_backend(self.recipe.flow).provenance(),
+                         **flow_identity(self.recipe)}
+        return manifest
+
+    def _prune_frames(self, job: VideoJob) -> None:
+        """Frame folders of shots that no longer exist (the shot split changed)."""
+        root = self.out / "frames" / job.id
+        if not root.is_dir():
+            return
+        keep = {f"shot_{i:04d}" for i, s in job.shots.items() if s.frames}
+        for child in root.iterdir():
+            if child.name not in keep:
+                shutil.rmtree(child, ignore_errors=True)
+
+    def _write_index(self) -> None:
+        rows = [dict(r, status=self.summary.manifests[r["id"]].status)
+                if r["id"] in self.summary.manifests else r for r in self.summary.index]
+        atomic_write_text(self.out / "index.json", json.dumps(rows, indent=2) + "\n")
+
+    def _report(self, event: str, amount: int, **extra: Any) -> None:
+        if self.progress is not None:
+            self.progress(event, amount, **extra)
+
+
+def _format_reason(code: str, fmt: Format, recipe: Recipe) -> Reason:
+    cfg = recipe.stereo_format
+    if code == "not_stereo":
+        best = max(fmt.scores.get("sbs", 0.0), fmt.scores.get("top_bottom", 0.0))
+        return Reason(code="not_stereo", stage="stereo_format", value=best,
+                      threshold=cfg.min_stereo_score,
+                      message=f"no left/right views: best stereo match score {best:.3f} < "
+                      f"{cfg.min_stereo_score:g} (the halves do not match point to point)")
+    score = fmt.scores.get("anaglyph", 0.0)
+    return Reason(code="unsupported_format", stage="stereo_format", value=score,
+                  threshold=cfg.min_anaglyph_score,
+                  message="red-cyan anaglyph: the views cannot be separated cleanly; "
+                  "find a side-by-side version of this video")
+
+
+def _video_crop(fmt: Format, bars: Bars) -> Any:
+    from .manifest import Crop
+
+    if bars.is_full:
+        return None
+    x, y, w, h = bars.pixels(fmt.layout.view_width or 0, fmt.layout.view_height or 0)
+    return Crop(x=x, y=y, width=w, height=h)

@@ -1,0 +1,92 @@
+"""Stereo checks on a shot's middle frame: vertical disparity, disparity range, L-R consistency.
+
+Measured naively over whole images these fail on good stereo: occlusions, textureless areas
+and borders produce wild flow there. So the vertical and range statistics are taken over the
+pixels that pass the left-right check, where the flow is trustworthy, and the range is a
+percentile range rather than max - min.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..flow import FlowBackend
+from ..manifest import Reason
+from ..recipe import StereoChecksConfig
+
+_OUT_OF_VIEW = 1e4  # flow sampled outside the image: fails any consistency test
+
+
+@dataclass(frozen=True)
+class Disparity:
+    """d = x_left - x_right (= -u of flow(left, right)), its vertical part and validity."""
+
+    disparity: np.ndarray  # float32 (H, W), px at working resolution
+    vertical: np.ndarray  # float32 (H, W), v of flow(left, right)
+    valid: np.ndarray  # bool (H, W), passes the left-right check
+
+
+def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float) -> np.ndarray:
+    """p is valid where |f_LR(p) + f_RL(p + f_LR(p))| < tolerance."""
+    h, w = flow_lr.shape[:2]
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    back = cv2.remap(
+        flow_rl, xs + flow_lr[..., 0], ys + flow_lr[..., 1], cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT, borderValue=(_OUT_OF_VIEW, _OUT_OF_VIEW),
+    )
+    return np.hypot(*(flow_lr + back).transpose(2, 0, 1)) < tolerance_px
+
+
+def compute_disparity(
+    left: np.ndarray, right: np.ndarray, backend: FlowBackend, tolerance_px: float
+) -> Disparity:
+    flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
+    valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
+    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid)
+
+
+def stereo_metrics(disp: Disparity, cfg: StereoChecksConfig) -> dict[str, float]:
+    lr_fraction = float(disp.valid.mean())
+    if not disp.valid.any():
+        return {"lr_fraction": 0.0, "vertical_fraction": 1.0, "disparity_range": 0.0,
+                "disparity_min": 0.0, "disparity_max": 0.0}
+    d = disp.disparity[disp.valid]
+    low, high = np.percentile(d, cfg.range_percentiles)
+    vertical = float((np.abs(disp.vertical[disp.valid]) > cfg.vertical_px).mean())
+    return {
+        "lr_fraction": round(lr_fraction, 4),
+        "vertical_fraction": round(vertical, 4),
+        "disparity_range": round(float(high - low), 3),
+        "disparity_min": round(float(low), 3),
+        "disparity_max": round(float(high), 3),
+    }
+
+
+def stereo_reasons(metrics: dict[str, float], cfg: StereoChecksConfig) -> list[Reason]:
+    """One reason per failed check, in the paper's order."""
+    reasons = []
+    if metrics["vertical_fraction"] > cfg.max_vertical_fraction:
+        reasons.append(Reason(
+            code="vertical_disparity", stage="stereo_checks",
+            value=metrics["vertical_fraction"], threshold=cfg.max_vertical_fraction,
+            message=f"{metrics['vertical_fraction']:.1%} of consistent pixels have vertical "
+            f"disparity > {cfg.vertical_px:g} px (limit {cfg.max_vertical_fraction:.0%})",
+        ))
+    if metrics["disparity_range"] < cfg.min_range_px:
+        reasons.append(Reason(
+            code="disparity_range", stage="stereo_checks",
+            value=metrics["disparity_range"], threshold=cfg.min_range_px,
+            message=f"disparity range {metrics['disparity_range']:.2f} px < {cfg.min_range_px:g}"
+            " px: near-zero baseline or a flat scene",
+        ))
+    if metrics["lr_fraction"] < cfg.min_lr_fraction:
+        reasons.append(Reason(
+            code="lr_consistency", stage="stereo_checks",
+            value=metrics["lr_fraction"], threshold=cfg.min_lr_fraction,
+            message=f"{metrics['lr_fraction']:.1%} of pixels pass the left-right check "
+            f"(need {cfg.min_lr_fraction:.0%})",
+        ))
+    return reasons

@@ -1,0 +1,138 @@
+"""Stereo-format detection: side-by-side, top-bottom, red-cyan anaglyph or mono.
+
+Comparing the two halves by MSE (the paper's first test) is not enough: the halves of real stereo
+with a large disparity and a convergence shift can differ more than the halves of a mono frame.
+What does hold is that the two views of a stereo frame match *point to point* with a common
+vertical offset and a locally smooth horizontal disparity. We test exactly that with feature
+matches; Lowe's ratio test discards the ambiguous matches that repetitive mono texture (brick,
+tiles, text) produces, and the smoothness test discards the chance matches that survive it.
+An anaglyph is a stereo pair hidden in the colour channels: the red channel's edges sit at a
+horizontal offset from the cyan channels' edges, where in natural images they coincide.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..manifest import Format, Layout
+from ..recipe import StereoFormatConfig
+from ..video import split_views
+
+STEREO_LABELS = ("sbs", "top_bottom")
+_ORB_FEATURES = 1500
+_MIN_MATCHES = 8
+_NEIGHBOURS = 5
+_ANAGLYPH_WIDTH = 480  # anaglyph_max_shift_px is stated at this width
+_ANAGLYPH_WINDOW = 15
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+
+
+def coherent_match_fraction(a: np.ndarray, b: np.ndarray, cfg: StereoFormatConfig) -> float:
+    """Fraction of keypoints matching unambiguously across a/b as a stereo pair would."""
+    orb = cv2.ORB_create(nfeatures=_ORB_FEATURES, fastThreshold=10)
+    keys_a, desc_a = orb.detectAndCompute(_gray(a), None)
+    keys_b, desc_b = orb.detectAndCompute(_gray(b), None)
+    if desc_a is None or desc_b is None or min(len(keys_a), len(keys_b)) < _MIN_MATCHES:
+        return 0.0
+    pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(desc_a, desc_b, k=2)
+    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < cfg.ratio_test * p[1].distance]
+    if len(good) < _MIN_MATCHES:
+        return 0.0
+    pa = np.array([keys_a[m.queryIdx].pt for m in good], np.float32)
+    pb = np.array([keys_b[m.trainIdx].pt for m in good], np.float32)
+    dy, dx = pb[:, 1] - pa[:, 1], pb[:, 0] - pa[:, 0]
+    level = np.abs(dy - np.median(dy)) <= cfg.vertical_tolerance_px
+    if level.sum() < _MIN_MATCHES:
+        return 0.0
+    pa, dx = pa[level], dx[level]
+    _, neighbours = cKDTree(pa).query(pa, k=min(_NEIGHBOURS + 1, len(pa)))
+    local_dx = np.median(dx[neighbours[:, 1:]], axis=1)
+    coherent = np.abs(local_dx - dx) <= cfg.coherence_px
+    return float(coherent.sum() / min(len(keys_a), len(keys_b)))
+
+
+def anaglyph_score(image: np.ndarray, cfg: StereoFormatConfig) -> float:
+    """Share of textured pixels whose red edges match the cyan edges only at a horizontal shift."""
+    h, w = image.shape[:2]
+    scale = _ANAGLYPH_WIDTH / w
+    small = cv2.resize(image, (_ANAGLYPH_WIDTH, max(8, round(h * scale))), cv2.INTER_AREA)
+    small = small.astype(np.float32)
+    red = cv2.Sobel(small[..., 0], cv2.CV_32F, 1, 0)
+    cyan = cv2.Sobel((small[..., 1] + small[..., 2]) / 2, cv2.CV_32F, 1, 0)
+
+    def box(x: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(x, -1, (_ANAGLYPH_WINDOW, _ANAGLYPH_WINDOW))
+
+    energy = box(red * red)
+    best = np.full(red.shape, -1.0, np.float32)
+    best_shift = np.zeros(red.shape, np.int32)
+    at_zero = best
+    for shift in range(-cfg.anaglyph_max_shift_px, cfg.anaglyph_max_shift_px + 1):
+        shifted = np.roll(cyan, shift, axis=1)
+        ncc = box(red * shifted) / np.sqrt(energy * box(shifted * shifted) + 1e-6)
+        if shift == 0:
+            at_zero = ncc
+        better = ncc > best
+        best[better], best_shift[better] = ncc[better], shift
+    margin = cfg.anaglyph_max_shift_px
+    textured = energy > max(100.0, float(np.median(energy)))
+    textured[:, :margin] = textured[:, -margin:] = False
+    offset = textured & (np.abs(best_shift) >= 2) & (best > 0.5) & (best - at_zero > 0.2)
+    aligned = textured & (np.abs(best_shift) < 2) & (at_zero > 0.5)
+    decided = offset.sum() + aligned.sum()
+    return float(offset.sum() / decided) if decided else 0.0
+
+
+def layout_for(label: str, width: int, height: int, cfg: StereoFormatConfig) -> Layout:
+    """Half or full: a side-by-side view much narrower than wide screens is squeezed 2x."""
+    if label == "sbs":
+        view_w, view_h = width // 2, height
+        half = view_w / view_h < cfg.half_max_view_aspect
+        return Layout(half=half, squeeze_x=2.0 if half else 1.0, view_width=view_w, view_height=view_h)
+    if label == "top_bottom":
+        view_w, view_h = width, height // 2
+        half = view_w / view_h > cfg.half_min_view_aspect_tb
+        return Layout(half=half, squeeze_y=2.0 if half else 1.0, view_width=view_w, view_height=view_h)
+    return Layout(view_width=width, view_height=height)
+
+
+def detect_format(
+    samples: Sequence[np.ndarray], width: int, height: int, cfg: StereoFormatConfig
+) -> Format:
+    """Label a video from frames sampled across it (RGB, whole frame, at analysis size)."""
+    per_label: dict[str, list[float]] = {"sbs": [], "top_bottom": [], "anaglyph": []}
+    for frame in samples:
+        for label in STEREO_LABELS:
+            per_label[label].append(coherent_match_fraction(*split_views(frame, label), cfg))
+        per_label["anaglyph"].append(anaglyph_score(frame, cfg))
+    scores = {k: float(np.median(v)) if v else 0.0 for k, v in per_label.items()}
+    stereo = max(STEREO_LABELS, key=lambda k: scores[k])
+    if scores[stereo] >= cfg.min_stereo_score:
+        label = stereo
+        confidence = _confidence(scores[stereo], cfg.min_stereo_score)
+    elif scores["anaglyph"] >= cfg.min_anaglyph_score:
+        label = "anaglyph"
+        confidence = _confidence(scores["anaglyph"], cfg.min_anaglyph_score)
+    else:
+        label = "mono"
+        nearest = max(scores[stereo] / cfg.min_stereo_score, scores["anaglyph"] / cfg.min_anaglyph_score)
+        confidence = float(np.clip(1.0 - nearest, 0.0, 1.0))
+    scores["mono"] = 1.0 - max(min(1.0, scores[stereo] / cfg.min_stereo_score),
+                               min(1.0, scores["anaglyph"] / cfg.min_anaglyph_score))
+    return Format(
+        label=label, confidence=round(confidence, 4),
+        scores={k: round(v, 4) for k, v in scores.items()},
+        layout=layout_for(label, width, height, cfg), frames_sampled=len(samples),
+    )
+
+
+def _confidence(score: float, threshold: float) -> float:
+    """0 at the threshold, 1 at twice the threshold or more."""
+    return float(np.clip((score - threshold) / threshold, 0.0, 1.0))

@@ -1,0 +1,111 @@
+"""Text detection for rejecting shots that show large titles or credits.
+
+WSVD drops shots whose middle frame carries a large text title. We only need *where* text is,
+not what it says, so only rapidocr's DB text-detection network runs (no angle classifier, no
+recogniser), and the shot is judged by the fraction of the frame that detected text covers.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import cv2
+import numpy as np
+
+if TYPE_CHECKING:
+    from rapidocr import RapidOCR
+
+# rapidocr's own logger is chatty at INFO (model paths, "detection result is empty" warnings
+# for every frame without text); only its errors are worth showing in a batch job.
+_RAPIDOCR_LOG_LEVEL = "error"
+# Each worker process runs one inference at a time, so inter-op parallelism buys nothing.
+_INTER_OP_THREADS = 1
+
+
+def _rapidocr_params(threads: int, max_side: int) -> dict[str, Any]:
+    """Parameters for a detection-only RapidOCR pipeline on CPU onnxruntime."""
+    return {
+        "Global.use_det": True,
+        "Global.use_cls": False,
+        "Global.use_rec": False,
+        "Global.log_level": _RAPIDOCR_LOG_LEVEL,
+        # Downscale large frames once, up front; titles are big, so 960 px is plenty.
+        "Global.max_side_len": max_side,
+        # rapidocr's default ("min", 736) *upscales* the short side of a 640x360 frame to 736,
+        # quadrupling the work; "max" only ever shrinks, like PaddleOCR's own det default.
+        "Det.limit_type": "max",
+        "Det.limit_side_len": max_side,
+        "EngineConfig.onnxruntime.intra_op_num_threads": threads,
+        "EngineConfig.onnxruntime.inter_op_num_threads": _INTER_OP_THREADS,
+    }
+
+
+class TextDetector:
+    """rapidocr's text *detection* model only (no recognition), loaded once per worker.
+
+    The onnxruntime session is created on first use and dropped when pickled, so a detector can
+    be built in a parent process and shipped to workers, each of which loads its own copy.
+    """
+
+    def __init__(self, *, threads: int = 1, max_side: int = 960) -> None:
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        if max_side < 32:  # the DB network works on multiples of 32 px
+            raise ValueError(f"max_side must be >= 32, got {max_side}")
+        self.threads = threads
+        self.max_side = max_side
+        self._engine: RapidOCR | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # onnxruntime sessions cannot be pickled; the receiving process reloads lazily.
+        return {**self.__dict__, "_engine": None}
+
+    def _get_engine(self) -> RapidOCR:
+        if self._engine is None:
+            # Heavy import (onnxruntime, shapely, omegaconf ...) only where detection runs.
+            from rapidocr import RapidOCR
+
+            self._engine = RapidOCR(params=_rapidocr_params(self.threads, self.max_side))
+        return self._engine
+
+    def boxes(self, image_rgb: np.ndarray) -> list[np.ndarray]:
+        """Text quadrilaterals, each (4, 2) float32 in `image_rgb` pixel coordinates."""
+        _check_rgb(image_rgb)
+        # rapidocr passes ndarrays straight to the model, which was trained on BGR (cv2) input.
+        image_bgr = np.ascontiguousarray(image_rgb[..., ::-1])
+        result = self._get_engine()(image_bgr)
+        # With no text, rapidocr returns an empty output object whose boxes are None.
+        found = getattr(result, "boxes", None)
+        if found is None:
+            return []
+        return [np.asarray(box, dtype=np.float32).reshape(4, 2) for box in found]
+
+    def coverage(self, image_rgb: np.ndarray) -> float:
+        """Fraction of the image area covered by the union of detected text boxes."""
+        height, width = image_rgb.shape[:2]
+        return _union_fraction(self.boxes(image_rgb), height, width)
+
+
+def text_coverage(image_rgb: np.ndarray, detector: TextDetector) -> float:
+    """Fraction of `image_rgb` covered by detected text (0 = none, 1 = all)."""
+    return detector.coverage(image_rgb)
+
+
+def is_title(image_rgb: np.ndarray, detector: TextDetector, threshold: float) -> bool:
+    """True when text covers more than `threshold` of the frame (a large title / credits card)."""
+    return text_coverage(image_rgb, detector) > threshold
+
+
+def _union_fraction(quads: list[np.ndarray], height: int, width: int) -> float:
+    """Rasterise the polygons into one mask so that overlapping boxes are counted once."""
+    if not quads or height == 0 or width == 0:
+        return 0.0
+    mask = np.zeros((height, width), dtype=np.uint8)
+    polygons = [np.round(quad).astype(np.int32) for quad in quads]
+    cv2.fillPoly(mask, polygons, color=1)
+    return float(np.count_nonzero(mask)) / float(height * width)
+
+
+def _check_rgb(image: np.ndarray) -> None:
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an HxWx3 uint8 RGB image, got {image.shape} {image.dtype}")

@@ -1,0 +1,181 @@
+"""Probing, decoding, seeking and view splitting. FFmpeg (via PyAV) does all scaling."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+
+VIDEO_EXTENSIONS = frozenset(
+    ".mp4 .m4v .mov .mkv .webm .avi .ts .mts .m2ts .flv .wmv .mpg .mpeg .3gp .ogv".split()
+)
+
+
+class VideoError(Exception):
+    """A video that cannot be processed. `code` is stable; `message` says what to do."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+@dataclass(frozen=True)
+class Probe:
+    width: int
+    height: int
+    fps: float
+    frame_count: int
+    duration: float
+    codec: str
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _open(path: Path) -> av.container.InputContainer:
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise VideoError("unreadable", f"cannot read {path}: {exc.strerror}") from exc
+    if size == 0:
+        raise VideoError("empty_file", f"{path} is empty (0 bytes): re-download or remove it")
+    if not os.access(path, os.R_OK):
+        raise VideoError("unreadable", f"cannot read {path}: permission denied; fix its mode")
+    try:
+        return av.open(str(path), metadata_errors="ignore")
+    except av.error.PermissionError as exc:
+        raise VideoError("unreadable", f"cannot read {path}: permission denied") from exc
+    except (av.error.InvalidDataError, av.error.ValueError, UnicodeDecodeError) as exc:
+        raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc
+    except av.error.FFmpegError as exc:
+        raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc
+
+
+def _not_a_video_message(path: Path, exc: Exception) -> str:
+    with open(path, "rb") as f:
+        head = f.read(12)
+    if b"ftyp" in head:
+        return (
+            f"{path} starts like an MP4 but FFmpeg cannot read it ({exc}); it is probably "
+            "truncated (an interrupted download): download it again"
+        )
+    return f"{path} is not a video FFmpeg can read ({exc}); check the file or remove it"
+
+
+def probe(path: Path) -> Probe:
+    """Resolution, rate, length and codec; raises VideoError when the file is no video."""
+    with _open(path) as container:
+        if not container.streams.video:
+            raise VideoError("no_video_stream", f"{path} has no video stream (audio only?)")
+        stream = container.streams.video[0]
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        if not rate or not stream.codec_context.width:
+            raise VideoError(
+                "no_frame_rate",
+                f"cannot obtain the frame rate or size of {path}: re-mux it (e.g. to MP4)",
+            )
+        fps = float(rate)
+        duration = _duration(container, stream)
+        frames = stream.frames or round(duration * fps)
+        if frames <= 0:
+            raise VideoError("no_frames", f"{path} has no video frames: it is probably truncated")
+        return Probe(
+            stream.codec_context.width, stream.codec_context.height, fps, frames, duration,
+            stream.codec_context.name,
+        )
+
+
+def _duration(container: av.container.InputContainer, stream: av.video.stream.VideoStream) -> float:
+    if stream.duration and stream.time_base:
+        return float(stream.duration * stream.time_base)
+    if container.duration:
+        return container.duration / av.time_base
+    return 0.0
+
+
+def _decode_error(path: Path, index: int, exc: Exception) -> VideoError:
+    return VideoError(
+        "decode_error",
+        f"{path} fails to decode at frame {index} ({exc}); the file is damaged: "
+        "download it again or re-encode it",
+    )
+
+
+def iter_frames(
+    path: Path, start_frame: int = 0, fps: float | None = None
+) -> Iterator[tuple[int, av.VideoFrame]]:
+    """Yield (source frame number, decoded frame) from start_frame on.
+
+    Seeks to the key frame before start_frame when the stream allows it, then decodes forward;
+    frame numbers come from timestamps so that they agree with a decode from the start.
+    """
+    with _open(path) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        rate = fps or float(stream.average_rate or stream.guessed_rate)
+        origin = stream.start_time or 0
+        if start_frame > 0 and stream.time_base:
+            target = origin + int(start_frame / rate / stream.time_base)
+            try:
+                container.seek(target, backward=True, any_frame=False, stream=stream)
+            except av.error.FFmpegError:
+                container.seek(origin, stream=stream)
+        index = -1
+        try:
+            for frame in container.decode(stream):
+                if frame.pts is not None and stream.time_base:
+                    index = max(index + 1, round(float((frame.pts - origin) * stream.time_base) * rate))
+                else:
+                    index += 1
+                if index >= start_frame:
+                    yield index, frame
+        except av.error.FFmpegError as exc:
+            raise _decode_error(path, index + 1, exc) from exc
+
+
+def to_rgb(frame: av.VideoFrame, size: tuple[int, int]) -> np.ndarray:
+    """The frame as RGB at size = (width, height), scaled by FFmpeg."""
+    return frame.reformat(size[0], size[1], format="rgb24").to_ndarray()
+
+
+def decode_frames(
+    path: Path, size: tuple[int, int], start_frame: int = 0, fps: float | None = None
+) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield (source frame number, RGB frame at size = (width, height)) from start_frame on."""
+    for index, frame in iter_frames(path, start_frame, fps):
+        yield index, to_rgb(frame, size)
+
+
+def scaled_size(width: int, height: int, target_width: int) -> tuple[int, int]:
+    """(w, h) with w = target_width (never upscaling) and h keeping the aspect, both even."""
+    scale = min(1.0, target_width / width)
+    return max(2, 2 * round(width * scale / 2)), max(2, 2 * round(height * scale / 2))
+
+
+def split_views(frame: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right views of a stereo frame (top is left for top-bottom)."""
+    h, w = frame.shape[:2]
+    if label == "sbs":
+        return frame[:, : w // 2], frame[:, w // 2 : 2 * (w // 2)]
+    if label == "top_bottom":
+        return frame[: h // 2], frame[h // 2 : 2 * (h // 2)]
+    raise ValueError(f"no views to split in a {label!r} frame")
+
+
+def sample_indices(frame_count: int, count: int) -> list[int]:
+    """`count` frame numbers spread evenly over the video, away from its first and last frames."""
+    count = max(1, min(count, frame_count))
+    step = frame_count / (count + 1)
+    return sorted({min(frame_count - 1, math.floor(step * (i + 1))) for i in range(count)})
