@@ -20,6 +20,11 @@ if TYPE_CHECKING:
 _RAPIDOCR_LOG_LEVEL = "error"
 # Each worker process runs one inference at a time, so inter-op parallelism buys nothing.
 _INTER_OP_THREADS = 1
+# The DB detector sometimes marks a large smooth object (a cup, a cat's face, a flat-coloured
+# frame) as one squat "text" blob covering up to the whole frame; such boxes are at most ~1.8:1
+# (a whole-frame box is 16:9). A line of two or more Latin letters is wider than that, and a
+# vertical CJK column is as elongated the other way, so squat boxes are dropped.
+MIN_TEXT_LINE_ASPECT = 2.0
 
 
 def _rapidocr_params(threads: int, max_side: int) -> dict[str, Any]:
@@ -47,13 +52,16 @@ class TextDetector:
     be built in a parent process and shipped to workers, each of which loads its own copy.
     """
 
-    def __init__(self, *, threads: int = 1, max_side: int = 960) -> None:
+    def __init__(
+        self, *, threads: int = 1, max_side: int = 960, min_aspect: float = MIN_TEXT_LINE_ASPECT
+    ) -> None:
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         if max_side < 32:  # the DB network works on multiples of 32 px
             raise ValueError(f"max_side must be >= 32, got {max_side}")
         self.threads = threads
         self.max_side = max_side
+        self.min_aspect = min_aspect
         self._engine: RapidOCR | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -69,7 +77,11 @@ class TextDetector:
         return self._engine
 
     def boxes(self, image_rgb: np.ndarray) -> list[np.ndarray]:
-        """Text quadrilaterals, each (4, 2) float32 in `image_rgb` pixel coordinates."""
+        """Text-line quadrilaterals, each (4, 2) float32 in `image_rgb` pixel coordinates.
+
+        Boxes squatter than `min_aspect` (long side / short side) are dropped as blob false
+        positives; pass min_aspect=0 to get everything the network found.
+        """
         _check_rgb(image_rgb)
         # rapidocr passes ndarrays straight to the model, which was trained on BGR (cv2) input.
         image_bgr = np.ascontiguousarray(image_rgb[..., ::-1])
@@ -78,7 +90,8 @@ class TextDetector:
         found = getattr(result, "boxes", None)
         if found is None:
             return []
-        return [np.asarray(box, dtype=np.float32).reshape(4, 2) for box in found]
+        quads = [np.asarray(box, dtype=np.float32).reshape(4, 2) for box in found]
+        return [quad for quad in quads if _aspect(quad) >= self.min_aspect]
 
     def coverage(self, image_rgb: np.ndarray) -> float:
         """Fraction of the image area covered by the union of detected text boxes."""
@@ -94,6 +107,13 @@ def text_coverage(image_rgb: np.ndarray, detector: TextDetector) -> float:
 def is_title(image_rgb: np.ndarray, detector: TextDetector, threshold: float) -> bool:
     """True when text covers more than `threshold` of the frame (a large title / credits card)."""
     return text_coverage(image_rgb, detector) > threshold
+
+
+def _aspect(quad: np.ndarray) -> float:
+    """Long side over short side of the quad's minimum-area rectangle (rotation invariant)."""
+    _, (w, h), _ = cv2.minAreaRect(quad)
+    short, long = sorted((w, h))
+    return float("inf") if short <= 0 else long / short
 
 
 def _union_fraction(quads: list[np.ndarray], height: int, width: int) -> float:

@@ -1,0 +1,93 @@
+"""Test videos made from real content. Each builder says how its clip was made."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import skimage.data as skdata
+
+from wsvdcurate.sample import Pair, encode, render_views, side_by_side, title_card
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+VIEW = (640, 360)
+
+
+def rgb(image: np.ndarray) -> np.ndarray:
+    return image if image.ndim == 3 else np.dstack([image] * 3)
+
+
+def photo_pair(image: np.ndarray) -> Pair:
+    """A mono photo as a 'pair' (both views the same), to pan over like the stereo pair."""
+    image = rgb(image)
+    return Pair(image, image, np.zeros(image.shape[:2], np.float32))
+
+
+def pan(image: np.ndarray, frames: int, size: tuple[int, int] = VIEW, speed: float = 10.0):
+    """A camera panning over a photograph: the left view of `render_views` on a mono pair."""
+    return [v.left for v in render_views(photo_pair(image), size, frames, speed_px=speed)]
+
+
+def middlebury_sbs(path: Path, frames: int = 30, half: bool = True, offset_px: float = 0.0,
+                   vertical_px: float = 0.0) -> Path:
+    """Middlebury motorcycle pair panned (camera motion), side by side, H.264.
+    `offset_px` shifts the right view (convergence), `vertical_px` shifts it down (bad rig)."""
+    out = []
+    for v in render_views(Pair.middlebury(), VIEW, frames, offset_px=offset_px):
+        right = v.right
+        if vertical_px:
+            m = np.float32([[1, 0, 0], [0, 1, vertical_px]])
+            right = cv2.warpAffine(right, m, VIEW, borderMode=cv2.BORDER_REFLECT)
+        out.append(side_by_side(v.left, right, half=half))
+    return encode(path, out)
+
+
+def middlebury_top_bottom(path: Path, frames: int = 24) -> Path:
+    """Middlebury pair panned, left view on top of the right view (full resolution)."""
+    return encode(path, [np.vstack([v.left, v.right])
+                         for v in render_views(Pair.middlebury(), VIEW, frames)])
+
+
+def middlebury_anaglyph(path: Path, frames: int = 24) -> Path:
+    """Red-cyan colour anaglyph of the panned Middlebury pair: R from left, G and B from right."""
+    return encode(path, [np.dstack([v.left[..., 0], v.right[..., 1], v.right[..., 2]])
+                         for v in render_views(Pair.middlebury(), (1280, 720), frames)])
+
+
+def mono_video(path: Path, image: np.ndarray, frames: int = 24, size=(1280, 720)) -> Path:
+    """A mono camera panning over one real photograph, at a 16:9 frame size."""
+    return encode(path, pan(image, frames, size))
+
+
+def brick_wall(path: Path, frames: int = 24) -> Path:
+    """Mono footage of repetitive texture: a pan over scikit-image's brick-wall photograph.
+    (Not tiled: tiling would put pixel-identical copies in both halves, a zero-baseline pair.)"""
+    return encode(path, pan(skdata.brick(), frames, (1280, 720), 6.0))
+
+
+# Shot layout of `cuts_video`: (content, frames). Boundaries fall at the cumulative sums.
+CUTS_LAYOUT = (("moto", 30), ("black", 20), ("title", 20), ("moto_offset", 30), ("same", 24))
+
+
+def cuts_video(path: Path) -> tuple[Path, list[int]]:
+    """Half-SBS clip with hard cuts between real-content shots: the Middlebury pan, a black
+    stretch, a title card in both views, the pair with a convergence offset (negative
+    disparities) starting elsewhere, and the same view in both halves (zero baseline).
+    Returns the path and the true cut frames."""
+    pair = Pair.middlebury()
+    card = title_card(VIEW, ["THE END", "OF PART ONE"], background=rgb(skdata.coffee()))
+    makers = {
+        "moto": lambda n: [side_by_side(v.left, v.right) for v in render_views(pair, VIEW, n)],
+        "black": lambda n: [np.zeros((VIEW[1], VIEW[0], 3), np.uint8)] * n,
+        "title": lambda n: [side_by_side(card, card)] * n,
+        "moto_offset": lambda n: [side_by_side(v.left, v.right) for v in
+                                  render_views(pair, VIEW, n, window=0.55, offset_px=30.0)],
+        "same": lambda n: [side_by_side(f, f) for f in pan(skdata.astronaut(), n)],
+    }
+    frames, cuts = [], []
+    for name, count in CUTS_LAYOUT:
+        if frames:
+            cuts.append(len(frames))
+        frames += makers[name](count)
+    return encode(path, frames), cuts

@@ -1,0 +1,86 @@
+"""Stereo-format detection through `wsvdcurate run`, on real content."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import skimage.data as skdata
+from conftest import manifests, run_cli
+from fixtures import (
+    brick_wall,
+    middlebury_anaglyph,
+    middlebury_sbs,
+    middlebury_top_bottom,
+    mono_video,
+)
+
+RECIPE_FORMAT_ONLY = """
+[shots]
+min_scene_len = 1000
+[text]
+enabled = false
+"""
+
+
+@pytest.fixture(scope="module")
+def format_run(tmp_path_factory: pytest.TempPathFactory, shared: Path) -> dict[str, dict]:
+    videos = tmp_path_factory.mktemp("videos")
+    middlebury_sbs(videos / "half_sbs.mp4", frames=16, offset_px=-25.0)
+    middlebury_sbs(videos / "full_sbs.mp4", frames=16, half=False)
+    middlebury_top_bottom(videos / "top_bottom.mp4", frames=16)
+    middlebury_anaglyph(videos / "anaglyph.mp4", frames=16)
+    mono_video(videos / "mono_astronaut.mp4", skdata.astronaut())
+    mono_video(videos / "mono_coffee.mp4", skdata.coffee())
+    brick_wall(videos / "mono_brick.mp4")
+    for name in ("stereopix_viewer_examples/fox.mp4", "gvr_android_sdk/congo.mp4",
+                 "pyscenedetect_resources/testvideo.mp4"):
+        shutil.copy(shared / name, videos / Path(name).name)
+    recipe = videos.parent / "format_only.toml"
+    recipe.write_text(RECIPE_FORMAT_ONLY)
+    out = tmp_path_factory.mktemp("out")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
+                           "--recipe", str(recipe), "--log-level", "warning")
+    assert code == 0, output
+    return manifests(out)
+
+
+@pytest.mark.parametrize(("name", "label", "half"), [
+    ("half_sbs.mp4", "sbs", True),
+    ("full_sbs.mp4", "sbs", False),
+    ("top_bottom.mp4", "top_bottom", False),
+    ("fox.mp4", "sbs", False),
+    ("congo.mp4", "top_bottom", True),
+])
+def test_stereo_videos_are_labelled_with_their_layout(format_run, name, label, half):
+    fmt = format_run[name]["format"]
+    assert fmt["label"] == label, fmt
+    assert fmt["layout"]["half"] is half
+    assert fmt["confidence"] > 0.5
+    assert format_run[name]["status"] == "ok"
+
+
+@pytest.mark.parametrize("name", ["mono_astronaut.mp4", "mono_coffee.mp4", "mono_brick.mp4",
+                                  "testvideo.mp4"])
+def test_mono_videos_are_rejected_not_stereo(format_run, name):
+    m = format_run[name]
+    assert m["format"]["label"] == "mono", m["format"]
+    assert m["status"] == "rejected"
+    assert [r["code"] for r in m["reasons"]] == ["not_stereo"]
+    assert m["reasons"][0]["value"] < m["reasons"][0]["threshold"]
+
+
+def test_anaglyph_is_rejected_unsupported(format_run):
+    m = format_run["anaglyph.mp4"]
+    assert m["format"]["label"] == "anaglyph", m["format"]
+    assert m["status"] == "rejected"
+    assert [r["code"] for r in m["reasons"]] == ["unsupported_format"]
+
+
+def test_probe_fields_are_recorded(format_run):
+    video = format_run["fox.mp4"]["video"]
+    assert (video["width"], video["height"], video["frame_count"]) == (3840, 1080, 61)
+    assert video["fps"] == pytest.approx(25.0)
+    assert video["codec"] == "h264"
+    assert len(video["sha256"]) == 64 and video["id"] == video["sha256"][:16]
