@@ -57,7 +57,7 @@ def _open(path: Path) -> av.container.InputContainer:
         return av.open(str(path), metadata_errors="ignore")
     except av.error.PermissionError as exc:
         raise VideoError("unreadable", f"cannot read {path}: permission denied") from exc
-    except (av.error.InvalidDataError, av.error.ValueError, UnicodeDecodeError) as exc:
+    except (av.error.InvalidDataError, UnicodeDecodeError) as exc:
         raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc
     except av.error.FFmpegError as exc:
         raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc

@@ -20,10 +20,11 @@ if TYPE_CHECKING:
 _RAPIDOCR_LOG_LEVEL = "error"
 # Each worker process runs one inference at a time, so inter-op parallelism buys nothing.
 _INTER_OP_THREADS = 1
-# The DB detector sometimes marks a large smooth object (a cup, a cat's face, a flat-coloured
-# frame) as one squat "text" blob covering up to the whole frame; such boxes are at most ~1.8:1
-# (a whole-frame box is 16:9). A line of two or more Latin letters is wider than that, and a
-# vertical CJK column is as elongated the other way, so squat boxes are dropped.
+# The DB network sometimes marks a large smooth object (a cup, a cat's face, a flat-coloured
+# frame) as one squat "text" blob covering up to the whole frame; measured blobs were at most
+# 1.8:1 (a whole 16:9 frame). Lines of four or more characters measure >= 2.2:1 (a vertical CJK
+# column is as elongated the other way), so squat boxes are dropped. The cost: lines of one or
+# two characters (<= 1.6:1) are dropped too, and three-character lines sit at 1.96-2.24:1.
 MIN_TEXT_LINE_ASPECT = 2.0
 
 

@@ -1,0 +1,71 @@
+"""Broken inputs fail with a clear error in their manifest; the run goes on with the others."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from conftest import manifests, run_cli
+from fixtures import middlebury_sbs
+
+
+@pytest.fixture(scope="module")
+def broken_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, dict[str, dict]]:
+    videos = tmp_path_factory.mktemp("broken")
+    good = middlebury_sbs(videos / "good.mp4", frames=12)
+    (videos / "empty.mp4").write_bytes(b"")
+    (videos / "notes.mp4").write_text("this is a text file, not a video\n" * 20)
+    data = good.read_bytes()
+    (videos / "truncated.mp4").write_bytes(data[: len(data) // 3])
+    (videos / "random.mkv").write_bytes(os.urandom(50_000))
+    (videos / "README.txt").write_text("not a video, and not named like one: ignored")
+    (videos / "copy_of_good.mp4").write_bytes(data)
+    out = tmp_path_factory.mktemp("out")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
+                           "--log-level", "warning", "--recipe", str(_no_text(videos.parent)))
+    return code, output, manifests(out)
+
+
+def _no_text(folder: Path) -> Path:
+    recipe = folder / "no_text.toml"
+    recipe.write_text("[text]\nenabled = false\n")
+    return recipe
+
+
+@pytest.mark.parametrize(("name", "code", "words"), [
+    ("empty.mp4", "empty_file", "empty"),
+    ("notes.mp4", "not_a_video", "not a video"),
+    ("truncated.mp4", "not_a_video", "truncated"),
+    ("random.mkv", "not_a_video", "not a video"),
+])
+def test_broken_file_fails_with_code_and_message(broken_run, name, code, words):
+    _, _, found = broken_run
+    m = found[name]
+    assert m["status"] == "failed"
+    assert m["error"]["code"] == code
+    assert words in m["error"]["message"]
+    assert m["shots"] == []
+
+
+def test_run_goes_on_and_exit_status_says_some_failed(broken_run):
+    exit_code, output, found = broken_run
+    assert exit_code == 1, output
+    good = found.get("good.mp4") or found["copy_of_good.mp4"]
+    assert good["status"] == "ok"
+    assert good["format"]["label"] == "sbs"
+    assert "README.txt" not in found
+
+
+def test_duplicate_content_is_processed_once_and_recorded(broken_run):
+    _, _, found = broken_run
+    names = {"good.mp4", "copy_of_good.mp4"}
+    (kept,) = names & found.keys()
+    (duplicate,) = names - {kept}
+    assert [Path(p).name for p in found[kept]["video"]["duplicates"]] == [duplicate]
+
+
+def test_help_documents_exit_status():
+    code, output = run_cli("run", "--help")
+    assert code == 0
+    assert "Exit status" in output and "failed" in output
