@@ -82,7 +82,7 @@ def cuts_video(path: Path) -> tuple[Path, list[int]]:
         "black": lambda n: [np.zeros((VIEW[1], VIEW[0], 3), np.uint8)] * n,
         "title": lambda n: [side_by_side(card, card)] * n,
         "moto_offset": lambda n: [side_by_side(v.left, v.right) for v in
-                                  render_views(pair, VIEW, n, window=0.55, offset_px=30.0)],
+                                  render_views(pair, VIEW, n, offset_px=30.0)],
         "same": lambda n: [side_by_side(f, f) for f in pan(skdata.astronaut(), n)],
     }
     frames, cuts = [], []

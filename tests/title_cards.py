@@ -123,10 +123,11 @@ def title_blurred_rocket() -> Frame:
 
 
 def title_plain_colour() -> Frame:
-    """A flat background in chelsea()'s mean colour, dimmed, with a DUPLEX scale-2.2 title."""
+    """A flat plate in chelsea()'s mean colour, dimmed, with two lines of DUPLEX scale 2.2."""
     mean_colour = photo("chelsea").reshape(-1, 3).mean(axis=0) * DIM_FACTOR
     plate = np.broadcast_to(mean_colour.astype(np.uint8), (FRAME_H, FRAME_W, 3)).copy()
-    return draw_lines(plate, ["THE CAT"], font=DUPLEX, scale=2.2, centre_y=FRAME_H // 2)
+    lines = ["THE CAT", "RETURNS"]
+    return draw_lines(plate, lines, font=DUPLEX, scale=2.2, centre_y=FRAME_H // 2)
 
 
 def title_stereo_pair() -> tuple[Frame, Frame]:
@@ -145,11 +146,16 @@ def title_stereo_pair() -> tuple[Frame, Frame]:
 # --- ordinary scenes with a little text: must be kept -------------------------------------
 
 
-def scene_subtitle(name: str = "astronaut") -> Frame:
-    """A photo with a long one-line burnt-in subtitle (SIMPLEX 0.8, outlined) near the bottom."""
-    line = ["I think we should head back before it gets dark."]
-    return draw_lines(photo(name), line, font=SIMPLEX, scale=SUBTITLE_SCALE, centre_y=FRAME_H - 30,
-                      outline=True)
+SUBTITLE_LINES = ("I think we should head back before it gets dark.", "No, wait. Look at that.")
+
+
+def scene_subtitle(name: str = "astronaut", n_lines: int = 1) -> Frame:
+    """A photo with long burnt-in subtitle lines (SIMPLEX 0.8, outlined) near the bottom."""
+    lines = SUBTITLE_LINES[:n_lines]
+    centre_y = FRAME_H - 30 - 20 * (n_lines - 1)
+    return draw_lines(
+        photo(name), lines, font=SIMPLEX, scale=SUBTITLE_SCALE, centre_y=centre_y, outline=True
+    )
 
 
 def scene_watermark(name: str = "coffee") -> Frame:
@@ -196,4 +202,17 @@ NON_TITLES: dict[str, Callable[[], Frame]] = {
     "watermark_coffee": scene_watermark,
     "copyright_rocket": scene_copyright,
     "sign_chelsea": scene_sign,
+}
+
+
+def short_title() -> Frame:
+    """A one-line, seven-character title on black (DUPLEX scale 2.0, ~44 px cap height)."""
+    return draw_lines(black(), ["THE END"], font=DUPLEX, scale=2.0, centre_y=FRAME_H // 2)
+
+
+# Measured for the threshold report but not asserted: text area alone cannot tell these apart
+# from their opposite class (see tests/test_text.py).
+BORDERLINE: dict[str, Callable[[], Frame]] = {
+    "short_title_one_line": short_title,
+    "subtitle_two_lines": lambda: scene_subtitle("astronaut", n_lines=2),
 }

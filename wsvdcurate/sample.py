@@ -39,7 +39,7 @@ class ViewFrame:
 
 
 def render_views(
-    pair: Pair, size: tuple[int, int] = (640, 360), frames: int = 48, window: float = 0.7,
+    pair: Pair, size: tuple[int, int] = (640, 360), frames: int = 48, window: float = 0.85,
     speed_px: float = 12.0, offset_px: float = 0.0,
 ) -> Iterator[ViewFrame]:
     """A camera panning over the pair: a window of `window` x the image moves `speed_px` per frame

@@ -27,6 +27,7 @@ class Disparity:
     disparity: np.ndarray  # float32 (H, W), px at working resolution
     vertical: np.ndarray  # float32 (H, W), v of flow(left, right)
     valid: np.ndarray  # bool (H, W), passes the left-right check
+    in_view: np.ndarray  # bool (H, W), the match x - d falls inside the right view
 
 
 def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float) -> np.ndarray:
@@ -45,11 +46,16 @@ def compute_disparity(
 ) -> Disparity:
     flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
     valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
-    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid)
+    match_x = np.arange(left.shape[1], dtype=np.float32)[None, :] + flow_lr[..., 0]
+    in_view = (match_x >= 0) & (match_x <= left.shape[1] - 1)
+    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view)
 
 
 def stereo_metrics(disp: Disparity, cfg: StereoChecksConfig) -> dict[str, float]:
-    lr_fraction = float(disp.valid.mean())
+    # Pixels whose match falls outside the other view cannot be checked at all (a convergence
+    # shift makes a whole strip of them); they are left out of the left-right fraction.
+    checkable = disp.in_view if disp.in_view.any() else np.ones_like(disp.valid)
+    lr_fraction = float(disp.valid[checkable].mean())
     if not disp.valid.any():
         return {"lr_fraction": 0.0, "vertical_fraction": 1.0, "disparity_range": 0.0,
                 "disparity_min": 0.0, "disparity_max": 0.0}
