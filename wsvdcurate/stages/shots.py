@@ -59,6 +59,7 @@ class ShotSplitter:
         self._detectors = [_make_detector(self.cfg), *fades]
         for detector in self._detectors:
             detector.stats_manager = self._stats
+            self._stats.register_metrics(detector.get_metrics())
 
     def feed(self, frame_number: int, left_view_rgb: np.ndarray) -> None:
         timecode = FrameTimecode(frame_number, fps=self.fps)

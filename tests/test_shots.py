@@ -1,0 +1,85 @@
+"""Shot split and shot filters on a clip with known cuts made from real images."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import manifests, run_cli
+from fixtures import CUTS_LAYOUT, cuts_video
+
+
+@pytest.fixture(scope="module")
+def cuts_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[int], Path]:
+    videos = tmp_path_factory.mktemp("cuts")
+    _, cuts = cuts_video(videos / "cuts.mp4")
+    out = tmp_path_factory.mktemp("out")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2",
+                           "--log-level", "warning")
+    assert code == 0, output
+    return manifests(out)["cuts.mp4"], cuts, out
+
+
+def test_shot_boundaries_are_exact(cuts_run):
+    manifest, cuts, _ = cuts_run
+    starts = [s["start_frame"] for s in manifest["shots"]]
+    assert len(starts) == len(CUTS_LAYOUT)
+    for found, true in zip(starts[1:], cuts, strict=True):
+        assert abs(found - true) <= 1
+    ends = [s["end_frame"] for s in manifest["shots"]]
+    assert ends[:-1] == starts[1:]
+    assert ends[-1] == sum(n for _, n in CUTS_LAYOUT)
+
+
+def test_each_shot_gets_the_verdict_of_its_content(cuts_run):
+    manifest, _, _ = cuts_run
+    verdicts = [(s["status"], [r["code"] for r in s["reasons"]]) for s in manifest["shots"]]
+    assert verdicts == [
+        ("accepted", []),                   # Middlebury pan
+        ("rejected", ["dark"]),             # black stretch
+        ("rejected", ["text"]),             # title card in both views
+        ("accepted", []),                   # convergence offset: negative disparities too
+        ("rejected", ["disparity_range"]),  # the same view in both halves
+    ]
+
+
+def test_reasons_carry_value_and_threshold(cuts_run):
+    manifest, _, _ = cuts_run
+    dark = manifest["shots"][1]["reasons"][0]
+    assert dark["value"] < dark["threshold"] == manifest["recipe"]["brightness"]["min_mean_luma"]
+    text = manifest["shots"][2]["reasons"][0]
+    assert text["value"] > text["threshold"] == manifest["recipe"]["text"]["max_coverage"]
+    assert manifest["shots"][3]["metrics"]["disparity_min"] < 0
+
+
+def test_per_frame_detector_scores_are_kept(cuts_run):
+    manifest, _, _ = cuts_run
+    frames = sum(n for _, n in CUTS_LAYOUT)
+    scores = manifest["shot_scores"]
+    assert scores and all(len(v) == frames for v in scores.values())
+    assert any(k.startswith("hist_diff") for k in scores)
+
+
+def test_threshold_change_rerun_equals_fresh_run(cuts_run, tmp_path):
+    manifest, _, out = cuts_run
+    recipe = tmp_path / "strict.toml"
+    recipe.write_text("[stereo_checks]\nmin_range_px = 60.0\n")
+    videos = Path(manifest["video"]["path"]).parent
+    fresh = tmp_path / "fresh"
+    for target in (out, fresh):
+        code, output = run_cli("run", str(videos), "--out", str(target), "--workers", "1",
+                               "--recipe", str(recipe), "--log-level", "warning")
+        assert code == 0, output
+    rerun, new = manifests(out)["cuts.mp4"], manifests(fresh)["cuts.mp4"]
+    assert [s["reasons"] for s in rerun["shots"]] == [s["reasons"] for s in new["shots"]]
+    assert rerun["recipe_hash"] == new["recipe_hash"] != manifest["recipe_hash"]
+    assert [r["code"] for r in rerun["shots"][0]["reasons"]] == ["disparity_range"]
+    assert not (out / "frames" / manifest["video"]["id"] / "shot_0000").exists()
+
+
+def test_recipe_show_prints_effective_recipe(tmp_path):
+    recipe = tmp_path / "r.toml"
+    recipe.write_text("[brightness]\nmin_mean_luma = 33.0\n")
+    code, output = run_cli("recipe", "show", "--recipe", str(recipe))
+    assert code == 0
+    assert "min_mean_luma = 33.0" in output and "# recipe hash:" in output
