@@ -13,6 +13,7 @@ import fcntl
 import hashlib
 import json
 import logging
+import multiprocessing
 import os
 import shutil
 import time
@@ -177,7 +178,10 @@ def make_executor(workers: int) -> Executor:
     init_worker(threads)
     if workers <= 1:
         return InlineExecutor()
-    return ProcessPoolExecutor(max_workers=workers, initializer=init_worker, initargs=(threads,))
+    # spawn, not fork: FFmpeg, OpenCV and onnxruntime keep thread pools that a forked child
+    # inherits half-locked (seen here as a worker hanging in swscale).
+    return ProcessPoolExecutor(max_workers=workers, initializer=init_worker, initargs=(threads,),
+                               mp_context=multiprocessing.get_context("spawn"))
 
 
 # ---------------------------------------------------------------- units (run in workers)

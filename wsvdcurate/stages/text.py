@@ -122,8 +122,10 @@ def _union_fraction(quads: list[np.ndarray], height: int, width: int) -> float:
     if not quads or height == 0 or width == 0:
         return 0.0
     mask = np.zeros((height, width), dtype=np.uint8)
-    polygons = [np.round(quad).astype(np.int32) for quad in quads]
-    cv2.fillPoly(mask, polygons, color=1)
+    for quad in quads:
+        # One polygon per call: fillPoly with several polygons fills by crossing parity, which
+        # would leave the overlap of two boxes empty.
+        cv2.fillPoly(mask, [np.round(quad).astype(np.int32)], color=1)
     return float(np.count_nonzero(mask)) / float(height * width)
 
 

@@ -1,0 +1,122 @@
+"""Disparity from DIS flow: accuracy against Middlebury ground truth, stereo-check verdicts, EXRs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import skimage.data as skdata
+from conftest import manifests, run_cli
+from fixtures import VIEW, middlebury_sbs, pan, rgb
+
+from wsvdcurate.flow import create_backend
+from wsvdcurate.outputs import DISPARITY_CHANNELS, read_exr
+from wsvdcurate.recipe import Recipe
+from wsvdcurate.sample import Pair, encode, render_views, side_by_side
+from wsvdcurate.stages.stereo_checks import compute_disparity, stereo_metrics, stereo_reasons
+from wsvdcurate.video import decode_frames
+
+
+def _decoded_views(path: Path, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    for _, rgb_frame in decode_frames(path, (2 * VIEW[0], VIEW[1]), frame):
+        return rgb_frame[:, : VIEW[0]], rgb_frame[:, VIEW[0]:]
+    raise AssertionError("no frame")
+
+
+@pytest.mark.parametrize("offset_px", [0.0, 30.0, -20.0])
+def test_dis_disparity_matches_middlebury_ground_truth(tmp_path, offset_px):
+    """Full SBS at 640x360 per view, H.264; mean |d - d_gt| over GT-valid pixels marked valid."""
+    views = list(render_views(Pair.middlebury(), VIEW, 12, offset_px=offset_px))
+    path = encode(tmp_path / "pair.mp4", [side_by_side(v.left, v.right, half=False)
+                                          for v in views])
+    cfg = Recipe().stereo_checks
+    backend = create_backend("dis", preset="medium")
+    for frame in (3, 8):
+        left, right = _decoded_views(path, frame)
+        disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
+        truth = views[frame].disparity
+        known = np.isfinite(truth)
+        scored = known & disp.valid
+        error = float(np.abs(disp.disparity - truth)[scored].mean())
+        assert error <= 2.0, error
+        assert scored.sum() / known.sum() >= 0.70
+        assert stereo_reasons(stereo_metrics(disp, cfg), cfg) == []
+
+
+@pytest.fixture(scope="module")
+def bad_stereo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    videos = tmp_path_factory.mktemp("stereo")
+    middlebury_sbs(videos / "good.mp4", frames=14)
+    middlebury_sbs(videos / "good_offset.mp4", frames=14, offset_px=-25.0)
+    middlebury_sbs(videos / "vertical_shift.mp4", frames=14, vertical_px=2.5)
+    astronaut = pan(skdata.astronaut(), 14)
+    encode(videos / "zero_baseline.mp4", [side_by_side(f, f) for f in astronaut])
+    # Mostly good stereo (so the video is side by side), then a shot with unrelated halves.
+    good = [side_by_side(v.left, v.right) for v in render_views(Pair.middlebury(), VIEW, 30)]
+    others = pan(rgb(skdata.chelsea()), 16)
+    lefts = pan(rgb(skdata.coffee()), 16)
+    encode(videos / "unrelated.mp4", good + [side_by_side(a, b) for a, b in zip(lefts, others,
+                                                                             strict=True)])
+    out = tmp_path_factory.mktemp("out")
+    (out.parent / "no_text.toml").write_text("[text]\nenabled = false\n[frames]\nstride = 3\n")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2",
+                           "--recipe", str(out.parent / "no_text.toml"), "--log-level", "warning")
+    assert code == 0, output
+    return manifests(out), out
+
+
+@pytest.mark.parametrize(("name", "codes"), [
+    ("good.mp4", []),
+    ("good_offset.mp4", []),
+    ("vertical_shift.mp4", ["vertical_disparity"]),
+    ("zero_baseline.mp4", ["disparity_range"]),
+    ("unrelated.mp4", ["lr_consistency"]),
+])
+def test_stereo_checks_verdicts(bad_stereo_run, name, codes):
+    found, _ = bad_stereo_run
+    m = found[name]
+    assert m["format"]["label"] == "sbs", m["format"]
+    shot = m["shots"][-1]
+    assert len(m["shots"]) == (2 if name == "unrelated.mp4" else 1)
+    got = [r["code"] for r in shot["reasons"]]
+    if codes:
+        assert codes[0] in got, (got, shot["metrics"])
+        assert shot["status"] == "rejected"
+    else:
+        assert shot["status"] == "accepted", (shot["reasons"], shot["metrics"])
+    for reason in shot["reasons"]:
+        assert reason["value"] is not None and reason["threshold"] is not None
+
+
+def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
+    found, out = bad_stereo_run
+    m = found["good.mp4"]
+    (shot,) = m["shots"]
+    assert shot["frames"], shot
+    for frame in shot["frames"]:
+        assert (out / frame["image"]).is_file()
+        channels, attributes = read_exr(out / frame["disparity"])
+        assert set(channels) == set(DISPARITY_CHANNELS)  # EXR stores channels sorted by name
+        assert channels["disparity"].shape == (VIEW[1], VIEW[0])
+        assert set(np.unique(channels["valid"])) <= {0.0, 1.0}
+        assert channels["valid"].mean() > 0.7
+        assert attributes["wsvd:video"] == m["video"]["id"]
+        assert attributes["wsvd:frame"] == frame["frame"]
+        assert attributes["wsvd:flow_backend"] == "dis"
+        assert "x_left - x_right" in attributes["wsvd:convention"]
+        assert frame["max_flow"] >= m["recipe"]["frames"]["static_max_flow_px"]
+    assert m["flow"]["backend"] == "dis"
+
+
+def test_static_shot_is_rejected_static(tmp_path):
+    """A still stereo frame held for a second: no frame moves 8 px."""
+    view = next(render_views(Pair.middlebury(), VIEW, 1))
+    encode(tmp_path / "v" / "still.mp4", [side_by_side(view.left, view.right)] * 20)
+    (tmp_path / "r.toml").write_text("[text]\nenabled = false\n")
+    code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
+                           "--workers", "1", "--recipe", str(tmp_path / "r.toml"))
+    assert code == 0, output
+    (shot,) = manifests(tmp_path / "o")["still.mp4"]["shots"]
+    assert [r["code"] for r in shot["reasons"]] == ["static"]
+    assert shot["frames"] == []
