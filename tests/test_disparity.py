@@ -1,4 +1,4 @@
-"""Disparity from DIS flow: accuracy against Middlebury ground truth, stereo-check verdicts, EXRs."""
+"""DIS disparity: accuracy against Middlebury ground truth, stereo-check verdicts, EXRs."""
 
 from __future__ import annotations
 

@@ -92,7 +92,9 @@ class ShotTask:
     end_frame: int
 
 
-def working_sizes(probe: Probe, fmt: Format, working_width: int) -> tuple[tuple[int, int], int, int]:
+def working_sizes(
+    probe: Probe, fmt: Format, working_width: int
+) -> tuple[tuple[int, int], int, int]:
     """Decode size of the whole frame, and the (width, height) of one un-squeezed view in it."""
     layout = fmt.layout
     view_w = (layout.view_width or probe.width) * layout.squeeze_x

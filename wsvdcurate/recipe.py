@@ -20,7 +20,7 @@ class _Stage(BaseModel):
 
 
 class StereoFormatConfig(_Stage):
-    analysis_width: int = Field(960, ge=160, description="width of the whole frame for matching, px")
+    analysis_width: int = Field(960, ge=160, description="whole-frame width for matching, px")
     sample_frames: int = Field(8, ge=1, description="frames sampled across the video")
     ratio_test: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio for feature matches")
     vertical_tolerance_px: float = Field(

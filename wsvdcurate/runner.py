@@ -301,8 +301,8 @@ class Run:
             sha = hashlib.sha256(str(path.resolve()).encode()).hexdigest()
             info = VideoInfo(path=str(path), id="unreadable-" + sha[:16], sha256="", size_bytes=0)
             why = exc.strerror or str(exc)
-            return VideoJob(info, path, error=VideoError("unreadable", f"cannot read {path}: "
-                                                         f"{why}; check that it exists and its mode"))
+            message = f"cannot read {path}: {why}; check that it exists and its mode"
+            return VideoJob(info, path, error=VideoError("unreadable", message))
         info = VideoInfo(path=str(path), id=sha[:16], sha256=sha, size_bytes=size)
         return VideoJob(info, path)
 

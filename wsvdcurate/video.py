@@ -13,7 +13,8 @@ import av
 import numpy as np
 
 VIDEO_EXTENSIONS = frozenset(
-    ".mp4 .m4v .mov .mkv .webm .avi .ts .mts .m2ts .flv .wmv .mpg .mpeg .3gp .ogv".split()
+    [".mp4", ".m4v", ".mov", ".mkv", ".webm", ".avi", ".ts", ".mts", ".m2ts", ".flv", ".wmv",
+     ".mpg", ".mpeg", ".3gp", ".ogv"]
 )
 
 
@@ -136,7 +137,8 @@ def iter_frames(
         try:
             for frame in container.decode(stream):
                 if frame.pts is not None and stream.time_base:
-                    index = max(index + 1, round(float((frame.pts - origin) * stream.time_base) * rate))
+                    seconds = float((frame.pts - origin) * stream.time_base)
+                    index = max(index + 1, round(seconds * rate))
                 else:
                     index += 1
                 if index >= start_frame:

@@ -8,6 +8,7 @@ brightness filter then rejects) instead of bleeding into its neighbours.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import cv2
@@ -76,7 +77,7 @@ class ShotSplitter:
             self._cuts.update(int(tc.frame_num) for tc in detector.post_process(end))
         cuts = sorted(c for c in self._cuts if 0 < c <= self._last)
         bounds = [0, *cuts, self._last + 1]
-        return [(a, b) for a, b in zip(bounds, bounds[1:], strict=False) if b > a]
+        return [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
     def scores(self) -> dict[str, list[float | None]]:
         """Every metric the detectors stored, one value per frame (None where none)."""

@@ -95,11 +95,13 @@ def layout_for(label: str, width: int, height: int, cfg: StereoFormatConfig) -> 
     if label == "sbs":
         view_w, view_h = width // 2, height
         half = view_w / view_h < cfg.half_max_view_aspect
-        return Layout(half=half, squeeze_x=2.0 if half else 1.0, view_width=view_w, view_height=view_h)
+        return Layout(half=half, squeeze_x=2.0 if half else 1.0, view_width=view_w,
+                      view_height=view_h)
     if label == "top_bottom":
         view_w, view_h = width, height // 2
         half = view_w / view_h > cfg.half_min_view_aspect_tb
-        return Layout(half=half, squeeze_y=2.0 if half else 1.0, view_width=view_w, view_height=view_h)
+        return Layout(half=half, squeeze_y=2.0 if half else 1.0, view_width=view_w,
+                      view_height=view_h)
     return Layout(view_width=width, view_height=height)
 
 
@@ -121,11 +123,13 @@ def detect_format(
         label = "anaglyph"
         confidence = _confidence(scores["anaglyph"], cfg.min_anaglyph_score)
     else:
-        label = "mono"
-        nearest = max(scores[stereo] / cfg.min_stereo_score, scores["anaglyph"] / cfg.min_anaglyph_score)
-        confidence = float(np.clip(1.0 - nearest, 0.0, 1.0))
-    scores["mono"] = 1.0 - max(min(1.0, scores[stereo] / cfg.min_stereo_score),
-                               min(1.0, scores["anaglyph"] / cfg.min_anaglyph_score))
+        label, confidence = "mono", 0.0
+    # How close the best non-mono label came to its threshold, 1 = at it.
+    nearest = min(1.0, max(scores[stereo] / cfg.min_stereo_score,
+                           scores["anaglyph"] / cfg.min_anaglyph_score))
+    if label == "mono":
+        confidence = 1.0 - nearest
+    scores["mono"] = 1.0 - nearest
     return Format(
         label=label, confidence=round(confidence, 4),
         scores={k: round(v, 4) for k, v in scores.items()},

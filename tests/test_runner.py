@@ -1,0 +1,89 @@
+"""Resume after kill -9, the run lock, skipping done videos, inspect."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import manifests, run_cli
+from fixtures import cuts_video, middlebury_sbs
+
+from wsvdcurate.runner import run_lock
+
+VOLATILE = {"timing"}
+
+
+def _stable(manifest: dict) -> dict:
+    return {k: v for k, v in manifest.items() if k not in VOLATILE}
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "wsvdcurate.cli", *args]
+
+
+@pytest.fixture(scope="module")
+def videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("videos")
+    cuts_video(folder / "cuts.mp4")
+    middlebury_sbs(folder / "pan.mp4", frames=20, offset_px=-20.0)
+    return folder
+
+
+def test_killed_run_resumes_to_identical_manifests(videos, tmp_path):
+    reference, killed = tmp_path / "reference", tmp_path / "killed"
+    code, output = run_cli("run", str(videos), "--out", str(reference), "--workers", "1")
+    assert code == 0, output
+    process = subprocess.Popen(_cli("run", str(videos), "--out", str(killed), "--workers", "2"),
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list((killed / "cache").glob("*/shot_*.json")):
+        time.sleep(0.05)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    code, output = run_cli("run", str(videos), "--out", str(killed), "--workers", "2")
+    assert code == 0, output
+    want, got = manifests(reference), manifests(killed)
+    assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
+    assert not [p for p in killed.rglob("*") if ".tmp" in p.name]
+    frames = sorted(p.relative_to(killed) for p in (killed / "frames").rglob("*.exr"))
+    assert frames == sorted(p.relative_to(reference) for p in (reference / "frames").rglob("*.exr"))
+
+
+def test_finished_video_is_skipped_unless_forced(videos, tmp_path):
+    out = tmp_path / "out"
+    assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1")[0] == 0
+    path = next((out / "manifests").glob("*.json"))
+    before = path.stat().st_mtime_ns
+    assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1")[0] == 0
+    assert path.stat().st_mtime_ns == before
+    assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1",
+                   "--force")[0] == 0
+    assert path.stat().st_mtime_ns != before
+
+
+def test_second_run_on_same_out_is_refused(videos, tmp_path):
+    with run_lock(tmp_path):
+        second = subprocess.run(_cli("run", str(videos / "pan.mp4"), "--out", str(tmp_path)),
+                                capture_output=True, text=True)
+    assert second.returncode == 2
+    assert "in use by another wsvdcurate run" in second.stderr
+    assert not (tmp_path / "manifests").exists()
+
+
+def test_inspect_counts_reasons(videos, tmp_path):
+    out = tmp_path / "out"
+    assert run_cli("run", str(videos / "cuts.mp4"), "--out", str(out), "--workers", "1")[0] == 0
+    code, text = run_cli("inspect", str(out))
+    assert code == 0
+    assert "dark 1" in text and "text 1" in text and "disparity_range 1" in text
+    code, raw = run_cli("inspect", str(out), "--json")
+    summary = json.loads(raw)
+    assert summary["by_status"] == {"ok": 1}
+    assert summary["reasons"] == {"dark": 1, "text": 1, "disparity_range": 1}
+    assert summary["per_video"][0]["accepted"] == 2
