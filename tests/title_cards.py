@@ -1,7 +1,9 @@
 """Fixture frames for the large-text-title filter, built from real photographs.
 
 Every frame is 640x360 RGB uint8 (a 16:9 video frame). Backgrounds are scikit-image's bundled
-photographs (offline, no download); text is drawn with OpenCV's Hershey fonts via cv2.putText.
+photographs (offline, no download); text is drawn by cv2.putText with FONT_HERSHEY_SIMPLEX /
+FONT_HERSHEY_DUPLEX (OpenCV 5.x renders these as filled sans-serif glyphs; OpenCV 4's stroke
+fonts would give somewhat different coverages).
 Title cards are what WSVD wants to drop (opening titles, chapter cards, credits); non-titles are
 ordinary footage that merely contains a little text, which must be kept.
 """

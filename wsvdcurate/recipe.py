@@ -72,7 +72,7 @@ class BrightnessConfig(_Stage):
 class TextConfig(_Stage):
     enabled: bool = True
     max_coverage: float = Field(
-        0.05, ge=0, le=1, description="fraction of the middle frame covered by detected text"
+        0.10, ge=0, le=1, description="fraction of the middle frame covered by detected text"
     )
     max_side: int = Field(960, ge=64, description="detector input size, px")
 

@@ -16,7 +16,8 @@ if TYPE_CHECKING:
     from rapidocr import RapidOCR
 
 # rapidocr's own logger is chatty at INFO (model paths, "detection result is empty" warnings
-# for every frame without text); only its errors are worth showing in a batch job.
+# for every frame without text); only its errors are worth showing in a batch job. RapidOCR
+# applies this to its own "RapidOCR" logger only; the root logger is left alone.
 _RAPIDOCR_LOG_LEVEL = "error"
 # Each worker process runs one inference at a time, so inter-op parallelism buys nothing.
 _INTER_OP_THREADS = 1

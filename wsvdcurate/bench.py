@@ -1,0 +1,486 @@
+"""Throughput, memory, scaling and accuracy benchmark (`make bench`, `python -m wsvdcurate.bench`).
+
+Every number is measured on clips rendered here from the Middlebury pair (nothing is downloaded)
+and printed as plain tables, with ratios against a baseline measured in the same run. Nothing is
+asserted about wall-clock times: targets are reported as met or not.
+
+    python -m wsvdcurate.bench          # full: a 20 s 1080p clip and more (~5 min on 2 cores)
+    python -m wsvdcurate.bench --quick  # shorter clips everywhere (~2 min); says so in its output
+    python -m wsvdcurate.bench --out DIR    # where clips and outputs go [default: bench-out]
+
+Generated clips are kept in the output folder and reused by a later run with the same settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+from .flow import create_backend
+from .manifest import read_manifest
+from .pipeline import analyse_video
+from .recipe import load_recipe
+from .sample import Pair, render_views, side_by_side
+from .stages.stereo_checks import compute_disparity
+from .video import decode_frames, probe, split_views
+
+FPS = 24
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Clip lengths in seconds; `--quick` shortens all of them."""
+
+    name: str
+    main_s: float  # the 1080p half-SBS clip (sections 2-4)
+    rss_s: float  # the shorter RSS clip; the longer one is 4x this
+    worker_clips: int
+    worker_s: float
+    accuracy_frames: int
+
+
+FULL = Scale("full", main_s=20.0, rss_s=4.0, worker_clips=4, worker_s=3.0, accuracy_frames=8)
+QUICK = Scale("quick", main_s=6.0, rss_s=2.0, worker_clips=4, worker_s=1.5, accuracy_frames=4)
+
+
+@dataclass(frozen=True)
+class ShotSpec:
+    """One shot of a rendered clip: camera window, convergence shift, exposure, orientation."""
+
+    window: float = 0.85
+    offset_px: float = 0.0
+    speed_px: float = 12.0
+    gain: float = 1.0
+    flip: bool = False
+
+
+# Four visibly different shots (a different crop and exposure each), so that there are cuts.
+MAIN_SHOTS = (
+    ShotSpec(),
+    ShotSpec(window=0.75, offset_px=15.0, gain=0.6),
+    ShotSpec(window=0.8, offset_px=-10.0, flip=True),
+    ShotSpec(window=0.7, gain=1.35, speed_px=8.0),
+)
+
+
+# ---------------------------------------------------------------- printing
+
+
+def table(title: str, headers: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    """A plain left-aligned text table."""
+    cells = [[str(h) for h in headers]] + [[_cell(v) for v in row] for row in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    line = "  ".join("-" * w for w in widths)
+    print(f"\n## {title}")
+    for i, row in enumerate(cells):
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+        if i == 0:
+            print(line)
+    sys.stdout.flush()
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+    return str(value)
+
+
+def ratio(a: float, b: float) -> float:
+    return a / b if b else float("nan")
+
+
+def verdict(value: float, target: float, higher_is_better: bool = True) -> str:
+    met = value >= target if higher_is_better else value <= target
+    return "met" if met else "NOT met"
+
+
+def print_environment(scale: Scale, out: Path) -> None:
+    import onnxruntime
+
+    table("environment", ["item", "value"], [
+        ("cpu count", os.cpu_count()),
+        ("python", platform.python_version()),
+        ("platform", platform.platform()),
+        ("av (PyAV)", av.__version__),
+        ("cv2 (OpenCV)", cv2.__version__),
+        ("onnxruntime", onnxruntime.__version__),
+        ("scenedetect", _scenedetect_version()),
+        ("scale", f"{scale.name}" + (" (--quick: shortened clips)" if scale is QUICK else "")),
+        ("output folder", out),
+    ])
+
+
+def _scenedetect_version() -> str:
+    import scenedetect
+
+    return scenedetect.__version__
+
+
+# ---------------------------------------------------------------- clips
+
+
+def shot_frames(pair: Pair, view: tuple[int, int], spec: ShotSpec, frames: int,
+                half: bool) -> Iterator[np.ndarray]:
+    """SBS frames of one shot, rendered at `view` per eye."""
+    for v in render_views(pair, view, frames, spec.window, spec.speed_px, spec.offset_px):
+        left, right = v.left, v.right
+        if spec.gain != 1.0:
+            left, right = (np.clip(x * spec.gain, 0, 255).astype(np.uint8) for x in (left, right))
+        if spec.flip:  # upside down keeps the views rectified and the disparities horizontal
+            left, right = left[::-1], right[::-1]
+        yield side_by_side(left, right, half=half)
+
+
+def clip_frames(shots: Sequence[tuple[ShotSpec, int]], view: tuple[int, int],
+                size: tuple[int, int], half: bool = True) -> Iterator[np.ndarray]:
+    """A clip's frames, one shot after another, scaled to `size` (streamed: low memory)."""
+    pair = Pair.middlebury()
+    for spec, frames in shots:
+        for sbs in shot_frames(pair, view, spec, frames, half):
+            if sbs.shape[1::-1] != size:
+                sbs = cv2.resize(sbs, size, interpolation=cv2.INTER_LINEAR)
+            yield sbs
+
+
+def write_clip(path: Path, frames: Iterator[np.ndarray]) -> tuple[Path, float]:
+    """Encode to a temporary name, then rename: a reused clip is always complete."""
+    from .sample import encode
+
+    if path.is_file():
+        return path, 0.0
+    start = time.perf_counter()
+    tmp = path.with_name(f".{path.stem}.partial.mp4")
+    encode(tmp, frames, fps=FPS)
+    tmp.replace(path)
+    return path, time.perf_counter() - start
+
+
+def split_evenly(specs: Sequence[ShotSpec], seconds: float) -> list[tuple[ShotSpec, int]]:
+    total = round(seconds * FPS)
+    return [(s, total // len(specs) + (i < total % len(specs))) for i, s in enumerate(specs)]
+
+
+def make_main_clip(out: Path, scale: Scale) -> tuple[Path, float]:
+    """1080p half SBS, rendered at 960x540 per view (the source is 741 px wide) and upscaled."""
+    shots = split_evenly(MAIN_SHOTS, scale.main_s)
+    path = out / "clips" / f"main_1080p_{scale.main_s:g}s.mp4"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_clip(path, clip_frames(shots, (960, 540), (1920, 1080)))
+
+
+# ---------------------------------------------------------------- measurements
+
+
+def decode_only(path: Path) -> tuple[int, float]:
+    """Frames and seconds for a threaded PyAV decode, no conversion: the floor."""
+    start = time.perf_counter()
+    count = 0
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        for _ in container.decode(stream):
+            count += 1
+    return count, time.perf_counter() - start
+
+
+def analysis_pass(path: Path) -> tuple[int, float, int]:
+    """Frames decoded, seconds and shots found by the whole-video pass (format + shots)."""
+    start = time.perf_counter()
+    analysis = analyse_video(path, probe(path), load_recipe())
+    return analysis.frames_decoded, time.perf_counter() - start, len(analysis.shots)
+
+
+def _bin(name: str) -> str:
+    """A console script of this environment (next to the interpreter), else from PATH."""
+    local = Path(sys.executable).parent / name
+    return str(local) if local.is_file() else (shutil.which(name) or name)
+
+
+@dataclass(frozen=True)
+class Child:
+    seconds: float
+    max_rss_mib: float
+    returncode: int
+    output: str
+
+
+def run_child(command: Sequence[str]) -> Child:
+    """Run a command; its own peak RSS comes from wait4 (per child, unlike RUSAGE_CHILDREN)."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    output = proc.stdout.read()  # to EOF; not communicate(), which would reap the child
+    proc.stdout.close()
+    _, status, usage = os.wait4(proc.pid, 0)
+    seconds = time.perf_counter() - start
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return Child(seconds, usage.ru_maxrss / 1024, proc.returncode, output)
+
+
+def curate(paths: Sequence[Path], out: Path, workers: int) -> Child:
+    """`wsvdcurate run` with the default recipe, in a fresh process (fresh thread settings)."""
+    shutil.rmtree(out, ignore_errors=True)
+    command = [_bin("wsvdcurate"), "run", *map(str, paths), "--out", str(out),
+               "--workers", str(workers), "--force", "--log-level", "warning"]
+    child = run_child(command)
+    if child.returncode != 0:
+        print(f"warning: {' '.join(command)} exited {child.returncode}:\n{child.output[-2000:]}")
+    return child
+
+
+def kept_summary(out: Path) -> str:
+    """Shots accepted / total, frames written and rejection reasons, from the run's manifests."""
+    accepted = total = frames = 0
+    reasons: Counter[str] = Counter()
+    for path in sorted((out / "manifests").glob("*.json")):
+        for shot in read_manifest(path).shots:
+            total += 1
+            accepted += shot.status == "accepted"
+            frames += len(shot.frames)
+            reasons.update(r.code for r in shot.reasons)
+    why = ", ".join(f"{code} x{n}" for code, n in sorted(reasons.items()))
+    return f"{accepted}/{total} shots accepted, {frames} frames written" + (
+        f" (rejections: {why})" if why else "")
+
+
+# ---------------------------------------------------------------- sections 2-4
+
+
+def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
+    """Decode floor, analysis pass and end to end on the main clip; returns the decode floor."""
+    frames, decode_s = decode_only(clip)
+    decode_fps = frames / decode_s
+    analysed, analysis_s, _ = analysis_pass(clip)
+    workers = os.cpu_count() or 1
+    run = curate([clip], out / "runs" / "main", workers)
+    e2e_fps = frames / run.seconds
+    table(f"throughput on {clip.name} ({frames} frames, 1920x1080 half SBS H.264)",
+          ["pass", "seconds", "frames/s", "x decode-only", "target", "status"], [
+              ("decode only (PyAV, threads AUTO)", decode_s, decode_fps, 1.0, "", ""),
+              ("analysis pass (format + shots + bars)", analysis_s, analysed / analysis_s,
+               ratio(analysed / analysis_s, decode_fps), "", ""),
+              (f"end to end, `wsvdcurate run --workers {workers}`", run.seconds, e2e_fps,
+               ratio(e2e_fps, decode_fps), ">= 0.5x", verdict(ratio(e2e_fps, decode_fps), 0.5)),
+          ])
+    print(f"end to end: {kept_summary(out / 'runs' / 'main')}; wall time includes process start "
+          f"and imports; DIS medium (two flows) + EXR + JPEG per kept frame at 640 px per view")
+    return frames, decode_s
+
+
+def scenedetect_cli(clip: Path) -> tuple[float, int | None]:
+    """`scenedetect -i CLIP detect-hist list-scenes -n`: seconds and scenes it reports."""
+    child = run_child([_bin("scenedetect"), "-i", str(clip), "detect-hist", "list-scenes", "-n"])
+    found = re.search(r"Detected (\d+) scenes", child.output)
+    if child.returncode != 0:
+        print(f"warning: scenedetect exited {child.returncode}:\n{child.output[-2000:]}")
+    return child.seconds, int(found.group(1)) if found else None
+
+
+def bench_shots(clip: Path, frames: int) -> None:
+    ours_frames, ours_s, ours_shots = analysis_pass(clip)
+    theirs_s, theirs_shots = scenedetect_cli(clip)
+    table(f"shot detection on {clip.name} (rendered with {len(MAIN_SHOTS)} shots)",
+          ["tool", "seconds", "frames/s", "x scenedetect", "shots found"], [
+              ("scenedetect CLI: detect-hist list-scenes -n", theirs_s, frames / theirs_s, 1.0,
+               theirs_shots if theirs_shots is not None else "?"),
+              ("wsvdcurate analyse_video (format + shots + bars)", ours_s, ours_frames / ours_s,
+               ratio(ours_frames / ours_s, frames / theirs_s), ours_shots),
+          ])
+    print("scenedetect: its defaults (OpenCV backend, automatic downscale, 0.6 s min scene); "
+          "its time includes process start. Ours: one pass, also format and letterbox, "
+          "shots on the left view at 320 px.")
+
+
+# ---------------------------------------------------------------- section 5: memory
+
+
+def rss_clips(out: Path, scale: Scale) -> tuple[Path, Path]:
+    """640x360 half SBS: N s moving, and the same N s followed by 3N s of a slow, static pan."""
+    moving = (ShotSpec(), round(scale.rss_s * FPS))
+    slow = (ShotSpec(speed_px=0.05), round(3 * scale.rss_s * FPS))
+    folder = out / "clips"
+    short, _ = write_clip(folder / f"rss_{scale.rss_s:g}s.mp4",
+                          clip_frames([moving], (640, 360), (640, 360)))
+    long, _ = write_clip(folder / f"rss_{4 * scale.rss_s:g}s.mp4",
+                         clip_frames([moving, slow], (640, 360), (640, 360)))
+    return short, long
+
+
+def bench_memory(out: Path, scale: Scale) -> None:
+    rows = []
+    peaks = []
+    for clip in rss_clips(out, scale):
+        run = curate([clip], out / "runs" / f"rss_{clip.stem}", 1)
+        peaks.append(run.max_rss_mib)
+        info = probe(clip)
+        rows.append((clip.name, info.frame_count, run.seconds, run.max_rss_mib,
+                     kept_summary(out / "runs" / f"rss_{clip.stem}")))
+    table("peak RSS, `wsvdcurate run --workers 1` (one process: the whole run)",
+          ["clip (640x360 half SBS)", "frames", "seconds", "peak RSS MiB", "result"], rows)
+    growth = ratio(peaks[1], peaks[0])
+    print(f"peak RSS 4x clip / 1x clip = {growth:.3f} (target ~1: independent of length): "
+          f"{verdict(growth, 1.1, higher_is_better=False)} (<= 1.10). The 4x clip is the 1x clip "
+          "followed by a slow pan (static frames: decoded and flow-checked, not written).")
+
+
+# ---------------------------------------------------------------- section 6: workers
+
+
+def worker_clips(out: Path, scale: Scale) -> list[Path]:
+    """Distinct short clips (a different shift each, so no two are duplicates)."""
+    folder = out / "clips" / f"workers_{scale.worker_s:g}s"
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = round(scale.worker_s * FPS)
+    paths = []
+    for i in range(scale.worker_clips):
+        spec = ShotSpec(offset_px=4.0 * i, speed_px=10.0 + i)
+        path, _ = write_clip(folder / f"clip_{i}.mp4",
+                             clip_frames([(spec, frames)], (640, 360), (640, 360)))
+        paths.append(path)
+    return paths
+
+
+def bench_workers(out: Path, scale: Scale) -> None:
+    clips = worker_clips(out, scale)
+    folder = clips[0].parent
+    runs = {n: curate([folder], out / "runs" / f"workers_{n}", n) for n in (1, 2)}
+    speedup = ratio(runs[1].seconds, runs[2].seconds)
+    table(f"workers on a folder of {len(clips)} clips x {scale.worker_s:g} s (640x360 half SBS)",
+          ["workers", "seconds", "speedup vs 1", "target", "status", "result"], [
+              (1, runs[1].seconds, 1.0, "", "", kept_summary(out / "runs" / "workers_1")),
+              (2, runs[2].seconds, speedup, ">= 1.8x", verdict(speedup, 1.8),
+               kept_summary(out / "runs" / "workers_2")),
+          ])
+    print(f"on {os.cpu_count()} cores; 1 worker gives OpenCV all cores, 2 workers one core each")
+
+
+# ---------------------------------------------------------------- section 7: accuracy
+
+
+SGBM_MIN, SGBM_NUM = -48, 144  # one fixed search range for every offset: d in [-48, 96)
+
+
+def sgbm_matcher() -> cv2.StereoSGBM:
+    block = 5
+    return cv2.StereoSGBM.create(
+        minDisparity=SGBM_MIN, numDisparities=SGBM_NUM, blockSize=block,
+        P1=8 * 3 * block**2, P2=32 * 3 * block**2, disp12MaxDiff=-1, uniquenessRatio=10,
+        speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+
+
+def sgbm_disparity(left: np.ndarray, right: np.ndarray,
+                   tolerance_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """SGBM disparity (d = x_left - x_right) and validity: SGBM's own plus a left-right check.
+
+    The right view's disparity is SGBM on the mirrored pair (mirrored right as the left image):
+    the same sign and range, so the same matcher serves both.
+    """
+    matcher = sgbm_matcher()
+    gl, gr = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (left, right))
+    d_left = matcher.compute(gl, gr).astype(np.float32) / 16
+    d_right = matcher.compute(gr[:, ::-1].copy(), gl[:, ::-1].copy())[:, ::-1]
+    d_right = d_right.astype(np.float32) / 16
+    own = (d_left > SGBM_MIN - 1) & np.isfinite(d_left)
+    xs = np.arange(left.shape[1])[None, :] - np.round(d_left).astype(int)
+    inside = (xs >= 0) & (xs < left.shape[1])
+    back = np.take_along_axis(d_right, np.clip(xs, 0, left.shape[1] - 1), axis=1)
+    consistent = inside & (back > SGBM_MIN - 1) & (np.abs(d_left - back) <= tolerance_px)
+    return d_left, own & consistent
+
+
+def score(d: np.ndarray, valid: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
+    """Mean |d - gt| and >2 px fraction over GT-valid pixels marked valid; their coverage."""
+    known = np.isfinite(gt)
+    both = known & valid
+    if not both.any():
+        return float("nan"), 0.0, float("nan")
+    err = np.abs(d[both] - gt[both])
+    return float(err.mean()), float(both.sum() / known.sum()), float((err > 2).mean())
+
+
+def accuracy_pair(out: Path, offset: float, frames: int) -> list[tuple[str, tuple]]:
+    """Render, encode (full SBS, 640x360 per view), decode back; score both methods per frame."""
+    from .sample import encode
+
+    views = list(render_views(Pair.middlebury(), (640, 360), frames, offset_px=offset))
+    path = out / "clips" / f"accuracy_offset_{offset:+g}.mp4"
+    encode(path, (side_by_side(v.left, v.right, half=False) for v in views), fps=FPS)
+    backend = create_backend("dis", preset="medium")
+    results: list[tuple[str, tuple]] = []
+    for (_, rgb), view in zip(decode_frames(path, (1280, 360)), views, strict=True):
+        left, right = split_views(rgb, "sbs")
+        disp = compute_disparity(left, right, backend, 1.0)
+        results.append(("DIS medium + LR check (ours)",
+                        score(disp.disparity, disp.valid, view.disparity)))
+        results.append(("OpenCV SGBM 3-way + LR check",
+                        score(*sgbm_disparity(left, right), view.disparity)))
+    return results
+
+
+def bench_accuracy(out: Path, scale: Scale) -> None:
+    rows = []
+    for offset in (0.0, 30.0, -20.0):
+        results = accuracy_pair(out, offset, scale.accuracy_frames)
+        gt = next(render_views(Pair.middlebury(), (640, 360), 1, offset_px=offset)).disparity
+        for method in dict.fromkeys(name for name, _ in results):
+            values = np.array([r for name, r in results if name == method])
+            mean_err, coverage, bad = np.nanmean(values, axis=0)
+            rows.append((f"{offset:+g}", f"{np.nanmin(gt):.0f}..{np.nanmax(gt):.0f}", method,
+                         mean_err, f"{coverage:.1%}", f"{bad:.1%}"))
+    table(f"accuracy vs Middlebury ground truth ({scale.accuracy_frames} frames per offset, "
+          "640x360 per view, full SBS H.264 round trip)",
+          ["offset px", "GT d range", "method", "mean |d-gt| px", "GT px marked valid",
+           "valid >2 px off"], rows)
+    print(f"SGBM: fixed range [{SGBM_MIN}, {SGBM_MIN + SGBM_NUM}) for all offsets, block 5; "
+          "valid = its own valid disparities and |d_L - d_R| <= 1 px. DIS: LR tolerance 1 px.")
+
+
+# ---------------------------------------------------------------- main
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m wsvdcurate.bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true",
+                        help=f"shorter clips: main {QUICK.main_s:g} s instead of "
+                        f"{FULL.main_s:g} s, RSS {QUICK.rss_s:g}/{4 * QUICK.rss_s:g} s, "
+                        f"workers {QUICK.worker_clips} x {QUICK.worker_s:g} s")
+    parser.add_argument("--out", type=Path, default=Path("bench-out"),
+                        help="clips and outputs [default: bench-out]")
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    scale = QUICK if args.quick else FULL
+    out: Path = args.out
+    start = time.perf_counter()
+    print_environment(scale, out)
+    clip, made_s = make_main_clip(out, scale)
+    print(f"\nmain clip: {clip} " + (f"(rendered and encoded in {made_s:.1f} s)" if made_s
+                                       else "(reused from an earlier run)"))
+    frames, _ = bench_throughput(clip, out)
+    bench_shots(clip, frames)
+    bench_memory(out, scale)
+    bench_workers(out, scale)
+    bench_accuracy(out, scale)
+    print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
