@@ -21,6 +21,11 @@ def broken_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, dict
     (videos / "random.mkv").write_bytes(os.urandom(50_000))
     (videos / "README.txt").write_text("not a video, and not named like one: ignored")
     (videos / "copy_of_good.mp4").write_bytes(data)
+    damaged = bytearray(middlebury_sbs(videos.parent / "for_damage.mp4", frames=30).read_bytes())
+    third = len(damaged) // 3
+    damaged[third : 2 * third] = os.urandom(third)  # garbage in the middle of the stream
+    (videos / "damaged_middle.mp4").write_bytes(bytes(damaged))
+    (videos / "x ..; rm -rf ~ ünïcode 'quoted'.mp4").write_bytes(data[: len(data) // 2])
     out = tmp_path_factory.mktemp("out")
     code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
                            "--log-level", "warning", "--recipe", str(_no_text(videos.parent)))
@@ -38,6 +43,7 @@ def _no_text(folder: Path) -> Path:
     ("notes.mp4", "not_a_video", "not a video"),
     ("truncated.mp4", "not_a_video", "truncated"),
     ("random.mkv", "not_a_video", "not a video"),
+    ("damaged_middle.mp4", "decode_error", "fails to decode at frame"),
 ])
 def test_broken_file_fails_with_code_and_message(broken_run, name, code, words):
     _, _, found = broken_run
@@ -69,3 +75,13 @@ def test_help_documents_exit_status():
     code, output = run_cli("run", "--help")
     assert code == 0
     assert "Exit status" in output and "failed" in output
+
+
+def test_nothing_is_written_outside_out_whatever_the_names(broken_run, tmp_path):
+    _, _, found = broken_run
+    odd = found["x ..; rm -rf ~ ünïcode 'quoted'.mp4"]
+    assert odd["status"] == "failed"
+    folder = Path(odd["video"]["path"]).parent
+    inputs = {"empty.mp4", "notes.mp4", "truncated.mp4", "random.mkv", "README.txt",
+              "copy_of_good.mp4", "good.mp4", "damaged_middle.mp4", Path(odd["video"]["path"]).name}
+    assert {p.name for p in folder.iterdir()} == inputs

@@ -6,7 +6,7 @@ asserted about wall-clock times: targets are reported as met or not.
 
     python -m wsvdcurate.bench          # full: a 20 s 1080p clip and more (~5 min on 2 cores)
     python -m wsvdcurate.bench --quick  # shorter clips everywhere (~2 min); says so in its output
-    python -m wsvdcurate.bench --out DIR    # where clips and outputs go [default: bench-out]
+    python -m wsvdcurate.bench --out DIR  # where clips and outputs go [default: bench-out]
 
 Generated clips are kept in the output folder and reused by a later run with the same settings.
 """
