@@ -86,7 +86,7 @@ def _digest(data: Any) -> str:
 
 def flow_identity(recipe: Recipe) -> dict[str, Any]:
     """The flow settings and, for a model file, its content hash: a changed model redoes shots."""
-    identity: dict[str, Any] = {"backend": recipe.flow.backend}
+    identity: dict[str, Any] = {"spec": recipe.flow.backend}
     name, _, model = recipe.flow.backend.partition(":")
     if name == "onnx" and Path(model).is_file():
         identity["model_sha256"] = sha256_file(Path(model))
