@@ -107,16 +107,23 @@ def working_sizes(
 
 _BACKENDS: dict[str, FlowBackend] = {}
 _TEXT: dict[str, Any] = {}
+_WORKER = {"threads": 1}
 
 
-def flow_backend(cfg: FlowConfig, threads: int = 1) -> FlowBackend:
+def set_worker_threads(threads: int) -> None:
+    """Threads each model (onnxruntime flow, text detector) of this worker may use."""
+    _WORKER["threads"] = max(1, threads)
+
+
+def flow_backend(cfg: FlowConfig, threads: int | None = None) -> FlowBackend:
     """One backend per worker and configuration (models load once)."""
     key = cfg.model_dump_json()
     if key not in _BACKENDS:
         options = dict(cfg.options)
         if cfg.backend == "dis":
             options.setdefault("preset", cfg.preset)
-        _BACKENDS[key] = create_backend(cfg.backend, threads=threads, **options)
+        _BACKENDS[key] = create_backend(cfg.backend, threads=threads or _WORKER["threads"],
+                                        **options)
     return _BACKENDS[key]
 
 
@@ -124,7 +131,7 @@ def _text_detector(max_side: int) -> Any:
     from .stages.text import TextDetector
 
     if "detector" not in _TEXT:
-        _TEXT["detector"] = TextDetector(threads=1, max_side=max_side)
+        _TEXT["detector"] = TextDetector(threads=_WORKER["threads"], max_side=max_side)
     return _TEXT["detector"]
 
 

@@ -169,8 +169,10 @@ def init_worker(threads: int) -> None:
     """Per-worker thread limits, so that N workers share the cores instead of fighting."""
     import cv2
 
+    from .pipeline import set_worker_threads
+
     cv2.setNumThreads(threads)
-    os.environ["OMP_NUM_THREADS"] = str(threads)
+    set_worker_threads(threads)
 
 
 def make_executor(workers: int) -> Executor:
