@@ -147,11 +147,11 @@ def _views(task: ShotTask, rgb: np.ndarray, bars: Bars) -> tuple[np.ndarray, np.
     return bars.apply(left), bars.apply(right)
 
 
-def _shot_crop(task: ShotTask, bars: Bars) -> Crop | None:
+def crop_of(bars: Bars, fmt: Format) -> Crop | None:
+    """The manifest's crop (source pixels of one view) for letterbox bars, or None."""
     if bars.is_full:
         return None
-    layout = task.format.layout
-    x, y, w, h = bars.pixels(layout.view_width or 0, layout.view_height or 0)
+    x, y, w, h = bars.pixels(fmt.layout.view_width or 0, fmt.layout.view_height or 0)
     return Crop(x=x, y=y, width=w, height=h)
 
 
@@ -166,7 +166,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
         bars = own
     left, right = _views(task, rgb, bars)
     shot = Shot(index=task.index, start_frame=task.start_frame, end_frame=task.end_frame,
-                status="accepted", crop=_shot_crop(task, bars) if bars != task.bars else None)
+                status="accepted", crop=crop_of(bars, task.format) if bars != task.bars else None)
     luma, reason = check_brightness(left, recipe.brightness)
     shot.metrics["middle_mean_luma"] = round(luma, 3)
     if reason is None and recipe.text.enabled:

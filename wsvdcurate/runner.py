@@ -36,7 +36,7 @@ from .manifest import (
     read_manifest,
     write_manifest,
 )
-from .pipeline import ShotTask, VideoAnalysis, analyse_video, process_shot
+from .pipeline import ShotTask, VideoAnalysis, analyse_video, crop_of, flow_backend, process_shot
 from .recipe import Recipe
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
@@ -439,10 +439,8 @@ class Run:
         manifest.stages_run += ["shots", "letterbox", "brightness", "text", "stereo_checks",
                                 "frames"]
         manifest.shot_scores = analysis.shot_scores
-        manifest.crop = _video_crop(fmt, analysis.bars)
+        manifest.crop = crop_of(analysis.bars, fmt)
         manifest.shots = [job.shots[i] for i in sorted(job.shots)]
-        from .pipeline import flow_backend
-
         manifest.flow = {**flow_backend(self.recipe.flow).provenance(),
                          **flow_identity(self.recipe)}
         return manifest
@@ -480,12 +478,3 @@ def _format_reason(code: str, fmt: Format, recipe: Recipe) -> Reason:
                   threshold=cfg.min_anaglyph_score,
                   message="red-cyan anaglyph: the views cannot be separated cleanly; "
                   "find a side-by-side version of this video")
-
-
-def _video_crop(fmt: Format, bars: Bars) -> Any:
-    from .manifest import Crop
-
-    if bars.is_full:
-        return None
-    x, y, w, h = bars.pixels(fmt.layout.view_width or 0, fmt.layout.view_height or 0)
-    return Crop(x=x, y=y, width=w, height=h)
