@@ -83,3 +83,31 @@ def test_recipe_show_prints_effective_recipe(tmp_path):
     code, output = run_cli("recipe", "show", "--recipe", str(recipe))
     assert code == 0
     assert "min_mean_luma = 33.0" in output and "# recipe hash:" in output
+
+
+def test_letterbox_bars_are_found_cropped_and_recorded(tmp_path):
+    """The Middlebury pan letterboxed: 40 px black bars above and below each 640x360 view."""
+    import numpy as np
+
+    from wsvdcurate.sample import Pair, encode, render_views, side_by_side
+
+    def letterbox(view: np.ndarray) -> np.ndarray:
+        boxed = view.copy()
+        boxed[:40], boxed[-40:] = 0, 0
+        return boxed
+
+    frames = [side_by_side(letterbox(v.left), letterbox(v.right))
+              for v in render_views(Pair.middlebury(), (640, 360), 20)]
+    encode(tmp_path / "v" / "boxed.mp4", frames)
+    (tmp_path / "r.toml").write_text("[text]\nenabled = false\n[frames]\nstride = 5\n")
+    code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
+                           "--workers", "1", "--recipe", str(tmp_path / "r.toml"))
+    assert code == 0, output
+    m = manifests(tmp_path / "o")["boxed.mp4"]
+    crop = m["crop"]
+    assert crop is not None
+    assert abs(crop["y"] - 40) <= 2 and abs(crop["height"] - 280) <= 4
+    assert crop["x"] == 0 and crop["width"] == 320  # half SBS: a view is 320 px stored
+    (shot,) = m["shots"]
+    assert shot["status"] == "accepted", shot["reasons"]
+    assert shot["metrics"]["middle_mean_luma"] > 60  # measured inside the crop, not on the bars
