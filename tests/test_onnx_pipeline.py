@@ -14,6 +14,7 @@ try:
 except ImportError:  # tests/ is not a package under pytest's default rootdir import
     import onnx_models
 
+from wsvdcurate import pipeline
 from wsvdcurate.outputs import read_exr
 
 
@@ -28,11 +29,14 @@ def test_onnx_backend_runs_the_pipeline_and_is_recorded(tmp_path):
                       # a toy integer-ish matcher: looser checks, as a user would set them
                       "[stereo_checks]\nmax_vertical_fraction = 0.3\nmin_lr_fraction = 0.5\n")
     out = tmp_path / "out"
-    code, output = run_cli("run", str(tmp_path / "videos"), "--out", str(out), "--workers", "1",
+    code, output = run_cli("run", str(tmp_path / "videos"), "--out", str(out), "--workers", "2",
                            "--recipe", str(recipe), "--log-level", "warning")
     assert code == 0, output
     m = manifests(out)["pan.mp4"]
+    # The provenance comes back from the worker that ran the model; this process never loads it.
+    assert not any("onnx:" in key for key in pipeline._BACKENDS)
     assert m["flow"]["backend"] == "onnx"
+    assert m["flow"]["options"]["inputs"]  # read from the model's signature, in the worker
     assert m["flow"]["model_sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
     assert m["flow"]["options"]["input_range"] == "0-1"
     (shot,) = m["shots"]

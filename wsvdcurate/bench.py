@@ -22,7 +22,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,11 +32,20 @@ import numpy as np
 
 from .flow import create_backend
 from .manifest import read_manifest
-from .pipeline import analyse_video
+from .outputs import write_exr, write_image
+from .pipeline import analyse_video, working_sizes
 from .recipe import load_recipe
 from .sample import Pair, render_views, side_by_side
 from .stages.stereo_checks import compute_disparity
-from .video import decode_frames, probe, split_views
+from .video import (
+    decode_frames,
+    iter_frames,
+    probe,
+    scaled_size,
+    set_decode_threads,
+    split_views,
+    to_rgb,
+)
 
 FPS = 24
 
@@ -216,6 +225,12 @@ class Child:
     max_rss_mib: float
     returncode: int
     output: str
+    cpu_s: float = 0.0  # user + system, the child and the workers it waited for
+
+    @property
+    def cores_busy(self) -> float:
+        """Average number of cores kept busy over the run."""
+        return self.cpu_s / self.seconds if self.seconds else 0.0
 
 
 def run_child(command: Sequence[str]) -> Child:
@@ -228,14 +243,17 @@ def run_child(command: Sequence[str]) -> Child:
     _, status, usage = os.wait4(proc.pid, 0)
     seconds = time.perf_counter() - start
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return Child(seconds, usage.ru_maxrss / 1024, proc.returncode, output)
+    return Child(seconds, usage.ru_maxrss / 1024, proc.returncode, output,
+                 usage.ru_utime + usage.ru_stime)
 
 
-def curate(paths: Sequence[Path], out: Path, workers: int) -> Child:
+def curate(paths: Sequence[Path], out: Path, workers: int, threads: int | None = None) -> Child:
     """`wsvdcurate run` with the default recipe, in a fresh process (fresh thread settings)."""
     shutil.rmtree(out, ignore_errors=True)
     command = [_bin("wsvdcurate"), "run", *map(str, paths), "--out", str(out),
                "--workers", str(workers), "--force", "--log-level", "warning"]
+    if threads is not None:
+        command += ["--threads", str(threads)]
     child = run_child(command)
     if child.returncode != 0:
         print(f"warning: {' '.join(command)} exited {child.returncode}:\n{child.output[-2000:]}")
@@ -260,6 +278,80 @@ def kept_summary(out: Path) -> str:
 # ---------------------------------------------------------------- sections 2-4
 
 
+def _per_call_ms(fn: Callable[[], object], repeat: int) -> float:
+    fn()  # warm up (allocations, lazy imports)
+    start = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - start) / repeat * 1000
+
+
+def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, float]]:
+    """Milliseconds per frame of each step a kept frame goes through, on one thread."""
+    recipe = load_recipe()
+    info = probe(clip)
+    fmt = analyse_video(clip, info, recipe).format
+    size, width, height = working_sizes(info, fmt, recipe.stereo_checks.working_width)
+    small = scaled_size(info.width, info.height, 2 * recipe.shots.analysis_width)
+    cv2.setNumThreads(1)
+    set_decode_threads(1)
+    try:
+        start, frames = time.perf_counter(), []
+        for _, frame in iter_frames(clip):
+            frames.append(frame)
+            if len(frames) == sample:
+                break
+        decode_ms = (time.perf_counter() - start) / len(frames) * 1000
+        frame = frames[len(frames) // 2]
+        left, right = split_views(to_rgb(frame, size), fmt.label)
+        left, right = np.ascontiguousarray(left), np.ascontiguousarray(right)
+        disparity = create_backend("dis", preset=recipe.flow.preset)
+        temporal = create_backend("dis", preset=recipe.frames.temporal_flow.preset)
+        tiny = scaled_size(width, height, recipe.frames.temporal_width)
+        a, b = (cv2.resize(v, tiny, interpolation=cv2.INTER_AREA) for v in (left, right))
+        disp = compute_disparity(left, right, disparity, recipe.stereo_checks.lr_tolerance_px)
+        channels = {"disparity": disp.disparity, "vertical": disp.vertical,
+                    "valid": disp.valid.astype(np.float32)}
+        scratch = out / "scratch"
+        costs = [
+            ("decode 1080p (FFmpeg, 1 thread)", decode_ms),
+            (f"scale to {small[0]}x{small[1]} for the shot split", _per_call_ms(
+                lambda: to_rgb(frame, small), 20)),
+            ("decode again in the shot unit", decode_ms),
+            (f"scale to {size[0]}x{size[1]} (working size)", _per_call_ms(
+                lambda: to_rgb(frame, size), 20)),
+            (f"disparity: DIS {recipe.flow.preset} L->R and R->L + LR check", _per_call_ms(
+                lambda: compute_disparity(left, right, disparity, 1.0), 10)),
+            (f"temporal flow: DIS {recipe.frames.temporal_flow.preset} at {tiny[0]} px",
+             _per_call_ms(lambda: temporal.flow(a, b), 20)),
+            (f"EXR write ({recipe.frames.exr_compression}, 3 float channels)", _per_call_ms(
+                lambda: write_exr(scratch / "f.exr", channels, {}, recipe.frames.exr_compression),
+                10)),
+            ("JPEG write (q95)", _per_call_ms(lambda: write_image(scratch / "f.jpg", left), 20)),
+        ]
+        shutil.rmtree(scratch, ignore_errors=True)
+        return costs
+    finally:
+        cv2.setNumThreads(os.cpu_count() or 1)
+        set_decode_threads(0)
+
+
+def bench_costs(clip: Path, out: Path, decode_fps: float) -> float:
+    """Where a kept frame's time goes, and the best frames/s this design allows; returns it."""
+    costs = frame_costs(clip, out)
+    total = sum(ms for _, ms in costs)
+    cores = os.cpu_count() or 1
+    table("cost of one kept frame, one thread (the shot unit decodes its frames again)",
+          ["step", "ms per frame", "share"],
+          [(name, ms, f"{ms / total:.0%}") for name, ms in costs] + [("total", total, "100%")])
+    ceiling = cores * 1000 / total
+    print(f"ceiling on {cores} cores with every core busy: {ceiling:.1f} frames/s = "
+          f"{ratio(ceiling, decode_fps):.2f}x decode-only; the decode-only floor itself uses "
+          f"{cores} threads. Per-frame disparity alone caps it at "
+          f"{cores * 1000 / costs[4][1]:.1f} frames/s.")
+    return ceiling
+
+
 def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
     """Decode floor, analysis pass and end to end on the main clip; returns the decode floor."""
     frames, decode_s = decode_only(clip)
@@ -268,6 +360,7 @@ def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
     workers = os.cpu_count() or 1
     run = curate([clip], out / "runs" / "main", workers)
     e2e_fps = frames / run.seconds
+    ceiling = bench_costs(clip, out, decode_fps)
     table(f"throughput on {clip.name} ({frames} frames, 1920x1080 half SBS H.264)",
           ["pass", "seconds", "frames/s", "x decode-only", "target", "status"], [
               ("decode only (PyAV, threads AUTO)", decode_s, decode_fps, 1.0, "", ""),
@@ -276,8 +369,9 @@ def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
               (f"end to end, `wsvdcurate run --workers {workers}`", run.seconds, e2e_fps,
                ratio(e2e_fps, decode_fps), ">= 0.5x", verdict(ratio(e2e_fps, decode_fps), 0.5)),
           ])
-    print(f"end to end: {kept_summary(out / 'runs' / 'main')}; wall time includes process start "
-          f"and imports; DIS medium (two flows) + EXR + JPEG per kept frame at 640 px per view")
+    print(f"end to end: {kept_summary(out / 'runs' / 'main')}; {run.cores_busy:.2f} of "
+          f"{workers} cores busy on average; {ratio(e2e_fps, ceiling):.0%} of the ceiling above. "
+          "Wall time includes process start and imports.")
     return frames, decode_s
 
 

@@ -34,11 +34,13 @@ def main() -> None:
 @click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
               help="TOML recipe overriding the defaults (repeatable; later wins)")
 @click.option("--workers", type=int, default=None, help="worker processes [default: cores]")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="threads per worker (OpenCV, decoder, models) [default: cores / workers]")
 @click.option("--force", is_flag=True, help="redo videos already done with this recipe")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["debug", "info", "warning", "error"]))
 def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
-        force: bool, log_level: str) -> None:
+        threads: int | None, force: bool, log_level: str) -> None:
     """Process videos (files or folders, searched recursively) into OUT."""
     from .progress import Progress
 
@@ -55,7 +57,7 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     with Progress(log_level) as progress:
         try:
             summary = Run(out, recipe, workers or os.cpu_count() or 1, force,
-                          progress.update).execute(inputs)
+                          progress.update, threads).execute(inputs)
         except RunLockedError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(EXIT_USAGE)

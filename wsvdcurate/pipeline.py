@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from . import outputs
@@ -29,6 +30,7 @@ from .video import (
     iter_frames,
     sample_indices,
     scaled_size,
+    set_decode_threads,
     split_views,
     to_rgb,
 )
@@ -111,8 +113,13 @@ _WORKER = {"threads": 1}
 
 
 def set_worker_threads(threads: int) -> None:
-    """Threads each model (onnxruntime flow, text detector) of this worker may use."""
+    """The threads this worker may use: OpenCV, the FFmpeg decoder and each model (onnxruntime
+    flow, text detector), so that N workers share the cores instead of fighting over them."""
+    import cv2
+
     _WORKER["threads"] = max(1, threads)
+    cv2.setNumThreads(_WORKER["threads"])
+    set_decode_threads(_WORKER["threads"])
 
 
 def flow_backend(cfg: FlowConfig, threads: int | None = None) -> FlowBackend:
@@ -125,6 +132,12 @@ def flow_backend(cfg: FlowConfig, threads: int | None = None) -> FlowBackend:
         _BACKENDS[key] = create_backend(cfg.backend, threads=threads or _WORKER["threads"],
                                         **options)
     return _BACKENDS[key]
+
+
+def flow_provenance(cfg: FlowConfig) -> dict[str, Any] | None:
+    """The provenance of the backend for cfg if this worker has run it, else None."""
+    backend = _BACKENDS.get(cfg.model_dump_json())
+    return backend.provenance() if backend is not None else None
 
 
 def _text_detector(max_side: int) -> Any:
@@ -216,17 +229,17 @@ def _write_frames(task: ShotTask, recipe: Recipe, shot: Shot, bars: Bars, shot_d
     cfg = recipe.frames
     size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
     backend = flow_backend(recipe.flow)
-    temporal = flow_backend(recipe.frames.temporal_flow)
-    previous: tuple[int, np.ndarray, np.ndarray] | None = None
+    motion_of = _TemporalFlow(recipe)
+    previous: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
     best, checked = 0.0, 0
     for index, rgb in decode_frames(task.path, size, task.start_frame, task.probe.fps):
         if index >= task.end_frame:
             break
         left, right = _views(task, rgb, bars)
+        small = motion_of.prepare(left)
         if previous is not None:
-            frame_number, prev_left, prev_right = previous
-            motion = temporal.flow(prev_left, left)
-            max_flow = robust_max_flow(motion, cfg.max_flow_percentile)
+            frame_number, prev_left, prev_right, prev_small = previous
+            motion, max_flow = motion_of(prev_small, small)
             best, checked = max(best, max_flow), checked + 1
             if not is_static(max_flow, cfg):
                 shot.frames.append(_write_frame(
@@ -234,12 +247,40 @@ def _write_frames(task: ShotTask, recipe: Recipe, shot: Shot, bars: Bars, shot_d
                     motion, max_flow,
                 ))
         take = (index - task.start_frame) % cfg.stride == 0
-        previous = (index, left, right) if take else None
+        previous = (index, left, right, small) if take else None
     if not shot.frames:
         return _rejected(shot, [static_shot_reason(checked, best, cfg)])
     shot.metrics["frames_kept"] = len(shot.frames)
     shot.metrics["frames_static"] = checked - len(shot.frames)
     return shot
+
+
+class _TemporalFlow:
+    """Flow between consecutive left views for the static check, at `temporal_width`.
+
+    The paper's 8 px is a magnitude at the working width, so magnitudes measured on the smaller
+    views are scaled back up. Written flow (`write_flow`) is computed at the working width.
+    """
+
+    def __init__(self, recipe: Recipe) -> None:
+        self.cfg = recipe.frames
+        self.backend = flow_backend(self.cfg.temporal_flow)
+        self.width = None if self.cfg.write_flow else self.cfg.temporal_width
+        self.scale = 1.0
+
+    def prepare(self, view: np.ndarray) -> np.ndarray:
+        """The view at the size the flow runs at."""
+        h, w = view.shape[:2]
+        if self.width is None or self.width >= w:
+            return view
+        small = scaled_size(w, h, self.width)
+        self.scale = w / small[0]
+        return cv2.resize(view, small, interpolation=cv2.INTER_AREA)
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+        """The flow and its robust maximum magnitude in working-width pixels."""
+        motion = self.backend.flow(a, b)
+        return motion, robust_max_flow(motion, self.cfg.max_flow_percentile) * self.scale
 
 
 def _write_frame(

@@ -100,6 +100,10 @@ class FramesConfig(_Stage):
         default_factory=lambda: FlowConfig(preset="fast"),
         description="flow between consecutive left views; only its magnitude is used",
     )
+    temporal_width: int = Field(
+        320, ge=16, description="px; the static check's flow runs at this width and its "
+        "magnitudes are scaled to working_width (write_flow runs it at working_width)",
+    )
     stride: int = Field(1, ge=1, description="keep every n-th frame of an accepted shot")
     static_max_flow_px: float = Field(8.0, ge=0, description="paper: 8 px, at working_width")
     max_flow_percentile: float = Field(

@@ -36,7 +36,15 @@ from .manifest import (
     read_manifest,
     write_manifest,
 )
-from .pipeline import ShotTask, VideoAnalysis, analyse_video, crop_of, flow_backend, process_shot
+from .pipeline import (
+    ShotTask,
+    VideoAnalysis,
+    analyse_video,
+    crop_of,
+    flow_provenance,
+    process_shot,
+    set_worker_threads,
+)
 from .recipe import Recipe
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
@@ -142,12 +150,18 @@ class Cache:
             "frames_decoded": a.frames_decoded,
         })
 
-    def shot(self, index: int, key: str) -> Shot | None:
+    def shot(self, index: int, key: str) -> ShotResult | None:
         data = self._read(f"shot_{index:04d}.json", key)
-        return Shot.model_validate(data) if data is not None else None
+        if data is None:
+            return None
+        try:
+            return ShotResult(Shot.model_validate(data["shot"]), data["flow"])
+        except (KeyError, TypeError, ValueError):  # written by another version: redo the shot
+            return None
 
-    def store_shot(self, key: str, shot: Shot) -> None:
-        self._write(f"shot_{shot.index:04d}.json", key, shot.model_dump(mode="json"))
+    def store_shot(self, key: str, result: ShotResult) -> None:
+        self._write(f"shot_{result.shot.index:04d}.json", key,
+                    {"shot": result.shot.model_dump(mode="json"), "flow": result.flow})
 
 
 # ---------------------------------------------------------------- executors
@@ -165,25 +179,20 @@ class InlineExecutor(Executor):
         return future
 
 
-def init_worker(threads: int) -> None:
-    """Per-worker thread limits, so that N workers share the cores instead of fighting."""
-    import cv2
+def threads_per_worker(workers: int) -> int:
+    """Each worker's share of the cores (at least one)."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
 
-    from .pipeline import set_worker_threads
 
-    cv2.setNumThreads(threads)
+def make_executor(workers: int, threads: int | None = None) -> Executor:
+    threads = threads or threads_per_worker(workers)
     set_worker_threads(threads)
-
-
-def make_executor(workers: int) -> Executor:
-    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
-    init_worker(threads)
     if workers <= 1:
         return InlineExecutor()
     # spawn, not fork: FFmpeg, OpenCV and onnxruntime keep thread pools that a forked child
     # inherits half-locked (seen here as a worker hanging in swscale).
-    return ProcessPoolExecutor(max_workers=workers, initializer=init_worker, initargs=(threads,),
-                               mp_context=multiprocessing.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=workers, initializer=set_worker_threads,
+                               initargs=(threads,), mp_context=multiprocessing.get_context("spawn"))
 
 
 # ---------------------------------------------------------------- units (run in workers)
@@ -196,11 +205,21 @@ def video_unit(path: Path, info: Probe, recipe: Recipe) -> VideoAnalysis | Video
         return exc
 
 
-def shot_unit(task: ShotTask, recipe: Recipe) -> Shot | VideoError:
+@dataclass(frozen=True)
+class ShotResult:
+    """A shot's manifest entry, and the provenance of the flow backend if this worker has run it
+    (None when it has not: every shot it saw was rejected before the stereo checks)."""
+
+    shot: Shot
+    flow: dict[str, Any] | None
+
+
+def shot_unit(task: ShotTask, recipe: Recipe) -> ShotResult | VideoError:
     try:
-        return process_shot(task, recipe)
+        shot = process_shot(task, recipe)
     except VideoError as exc:
         return exc
+    return ShotResult(shot, flow_provenance(recipe.flow))
 
 
 # ---------------------------------------------------------------- the run
@@ -213,6 +232,7 @@ class VideoJob:
     probe: Probe | None = None
     analysis: VideoAnalysis | None = None
     shots: dict[int, Shot] = field(default_factory=dict)
+    flow: dict[str, Any] | None = None  # provenance, as reported by a worker that ran the flow
     error: VideoError | None = None
     started: float = field(default_factory=time.monotonic)
 
@@ -262,8 +282,9 @@ def _remove_temporaries(out: Path) -> None:
 
 class Run:
     def __init__(self, out: Path, recipe: Recipe, workers: int, force: bool,
-                 progress: Any | None = None) -> None:
+                 progress: Any | None = None, threads: int | None = None) -> None:
         self.out, self.recipe, self.workers, self.force = out, recipe, workers, force
+        self.threads = threads
         self.keys = Keys.of(recipe)
         self.progress = progress
         self.summary = RunSummary()
@@ -273,7 +294,7 @@ class Run:
             _remove_temporaries(self.out)
             jobs = self._ingest(inputs)
             self._report("videos_total", len(jobs))
-            with make_executor(self.workers) as executor:
+            with make_executor(self.workers, self.threads) as executor:
                 self._schedule(executor, jobs)
             self._write_index()
         return self.summary
@@ -368,9 +389,8 @@ class Run:
             self._start_shots(executor, job, pending)
             return
         else:
-            job.shots[index] = result
+            self._add_shot(job, result)
             Cache(self.out, job.id).store_shot(self.keys.shots, result)
-            self._report("shot_done", 1, frames=len(result.frames))
         if not any(j is job for j, _ in pending.values()):
             self._finish(job)
 
@@ -381,16 +401,20 @@ class Run:
             self._report("shots_total", len(analysis.shots))
         for index, (start, end) in enumerate(analysis.shots if analysis.format.label
                                              in STEREO_LABELS else []):
-            shot = cache.shot(index, self.keys.shots)
-            if shot is not None:
-                job.shots[index] = shot
-                self._report("shot_done", 1, frames=len(shot.frames))
+            cached = cache.shot(index, self.keys.shots)
+            if cached is not None:
+                self._add_shot(job, cached)
                 continue
             task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
                             index, start, end)
             pending[executor.submit(shot_unit, task, self.recipe)] = (job, index)
         if not any(j is job for j, _ in pending.values()):
             self._finish(job)
+
+    def _add_shot(self, job: VideoJob, result: ShotResult) -> None:
+        job.shots[result.shot.index] = result.shot
+        job.flow = job.flow or result.flow
+        self._report("shot_done", 1, frames=len(result.shot.frames))
 
     # -- manifests
     def _finish(self, job: VideoJob) -> None:
@@ -441,8 +465,9 @@ class Run:
         manifest.shot_scores = analysis.shot_scores
         manifest.crop = crop_of(analysis.bars, fmt)
         manifest.shots = [job.shots[i] for i in sorted(job.shots)]
-        manifest.flow = {**flow_backend(self.recipe.flow).provenance(),
-                         **flow_identity(self.recipe)}
+        # From the workers: the parent never loads a model just to describe it.
+        ran = job.flow or {"backend": self.recipe.flow.backend.partition(":")[0]}
+        manifest.flow = {**ran, **flow_identity(self.recipe)}
         return manifest
 
     def _prune_frames(self, job: VideoJob) -> None:

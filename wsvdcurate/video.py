@@ -18,6 +18,14 @@ VIDEO_EXTENSIONS = frozenset(
 )
 
 
+_DECODE = {"threads": 0}  # FFmpeg decoder threads; 0 lets FFmpeg pick (one per core)
+
+
+def set_decode_threads(threads: int) -> None:
+    """Decoder threads for this process: a worker gets its share of the cores, not all of them."""
+    _DECODE["threads"] = max(0, threads)
+
+
 class VideoError(Exception):
     """A video that cannot be processed. `code` is stable; `message` says what to do."""
 
@@ -125,6 +133,8 @@ def iter_frames(
     with _open(path) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
+        if _DECODE["threads"]:
+            stream.codec_context.thread_count = _DECODE["threads"]
         rate = fps or float(stream.average_rate or stream.guessed_rate)
         origin = stream.start_time or 0
         if start_frame > 0 and stream.time_base:
