@@ -85,3 +85,53 @@ def test_nothing_is_written_outside_out_whatever_the_names(broken_run, tmp_path)
     inputs = {"empty.mp4", "notes.mp4", "truncated.mp4", "random.mkv", "README.txt",
               "copy_of_good.mp4", "good.mp4", "damaged_middle.mp4", Path(odd["video"]["path"]).name}
     assert {p.name for p in folder.iterdir()} == inputs
+
+
+def _without_dac_override() -> None:
+    """In the child, before exec: drop root's power to read any file whatever its mode.
+
+    Removing CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH from the bounding set keeps them out of
+    the executed program too, so a file of mode 000 gives it EACCES like any user.
+    """
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_capbset_drop, cap_dac_override, cap_dac_read_search = 24, 1, 2
+    for cap in (cap_dac_override, cap_dac_read_search):
+        if libc.prctl(pr_capbset_drop, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) failed")
+
+
+def test_unreadable_file_fails_and_the_run_goes_on(tmp_path):
+    """A file without read permission: `unreadable`, and the other video is still processed.
+
+    Root reads any file whatever its mode, so as root the run is made without that privilege.
+    """
+    import subprocess
+    import sys
+
+    from fixtures import mono_video
+    from skimage import data
+
+    videos, out = tmp_path / "videos", tmp_path / "out"
+    mono_video(videos / "fine.mp4", data.astronaut(), frames=8, size=(320, 180))
+    secret = mono_video(videos / "secret.mp4", data.coffee(), frames=8, size=(320, 180))
+    secret.chmod(0)
+    args = ["run", str(videos), "--out", str(out), "--workers", "1", "--log-level", "warning"]
+    if os.geteuid() != 0:
+        code, output = run_cli(*args)
+    else:
+        try:
+            done = subprocess.run([sys.executable, "-m", "wsvdcurate.cli", *args],
+                                  preexec_fn=_without_dac_override, capture_output=True,
+                                  text=True, timeout=300, check=False)
+        except subprocess.SubprocessError as exc:  # a container that forbids dropping caps
+            pytest.skip(f"cannot drop root's file-access privilege here: {exc}")
+        code, output = done.returncode, done.stdout + done.stderr
+    found = manifests(out)
+    assert code == 1, output
+    m = found["secret.mp4"]
+    assert m["status"] == "failed"
+    assert m["error"]["code"] == "unreadable"
+    assert "permission denied" in m["error"]["message"].lower()
+    assert found["fine.mp4"]["status"] == "rejected"  # mono: processed, not stereo

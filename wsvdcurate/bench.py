@@ -20,6 +20,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
@@ -35,6 +36,7 @@ from .manifest import read_manifest
 from .outputs import write_exr, write_image
 from .pipeline import analyse_video, working_sizes
 from .recipe import load_recipe
+from .runner import threads_per_worker
 from .sample import Pair, render_views, side_by_side
 from .stages.stereo_checks import compute_disparity
 from .video import (
@@ -62,7 +64,7 @@ class Scale:
     accuracy_frames: int
 
 
-FULL = Scale("full", main_s=20.0, rss_s=4.0, worker_clips=4, worker_s=3.0, accuracy_frames=8)
+FULL = Scale("full", main_s=20.0, rss_s=4.0, worker_clips=4, worker_s=5.0, accuracy_frames=8)
 QUICK = Scale("quick", main_s=6.0, rss_s=2.0, worker_clips=4, worker_s=1.5, accuracy_frames=4)
 
 
@@ -233,18 +235,72 @@ class Child:
         return self.cpu_s / self.seconds if self.seconds else 0.0
 
 
+def _status_kib(pid: int, field: str) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return 0
+
+
+def _descendants(pid: int) -> list[int]:
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        try:
+            with open(f"/proc/{parent}/task/{parent}/children") as f:
+                children = [int(c) for c in f.read().split()]
+        except OSError:
+            children = []
+        found += children
+        todo += children
+    return found
+
+
+class TreeMemory(threading.Thread):
+    """Peak memory of a process and its workers, from /proc.
+
+    wait4's ru_maxrss is no use here: Linux carries the high-water mark over exec, so a child
+    forked from this (large) process reports at least this process's size. VmHWM is per address
+    space; the tree's peak is the largest sum of VmRSS seen, polled every 50 ms.
+    """
+
+    def __init__(self, pid: int) -> None:
+        super().__init__(daemon=True)
+        self.pid, self.peak_kib, self._done = pid, 0, threading.Event()
+
+    def run(self) -> None:
+        while not self._done.wait(0.05):
+            tree = [self.pid, *_descendants(self.pid)]
+            total = sum(_status_kib(p, "VmRSS") for p in tree)
+            self.peak_kib = max(self.peak_kib, total, _status_kib(self.pid, "VmHWM"))
+
+    def stop(self) -> float:
+        """The peak, MiB; call before the process is reaped."""
+        self.peak_kib = max(self.peak_kib, _status_kib(self.pid, "VmHWM"))
+        self._done.set()
+        self.join()
+        return self.peak_kib / 1024
+
+
 def run_child(command: Sequence[str]) -> Child:
-    """Run a command; its own peak RSS comes from wait4 (per child, unlike RUSAGE_CHILDREN)."""
+    """Run a command: wall and CPU seconds (wait4), and the peak memory of its process tree."""
     start = time.perf_counter()
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    memory = TreeMemory(proc.pid)
+    memory.start()
     assert proc.stdout is not None
     output = proc.stdout.read()  # to EOF; not communicate(), which would reap the child
     proc.stdout.close()
+    os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT)  # exited, not yet reaped
+    peak = memory.stop()
     _, status, usage = os.wait4(proc.pid, 0)
     seconds = time.perf_counter() - start
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return Child(seconds, usage.ru_maxrss / 1024, proc.returncode, output,
-                 usage.ru_utime + usage.ru_stime)
+    return Child(seconds, peak, proc.returncode, output, usage.ru_utime + usage.ru_stime)
 
 
 def curate(paths: Sequence[Path], out: Path, workers: int, threads: int | None = None) -> Child:
@@ -403,14 +459,16 @@ def bench_shots(clip: Path, frames: int) -> None:
 
 
 def rss_clips(out: Path, scale: Scale) -> tuple[Path, Path]:
-    """640x360 half SBS: N s moving, and the same N s followed by 3N s of a slow, static pan."""
-    moving = (ShotSpec(), round(scale.rss_s * FPS))
-    slow = (ShotSpec(speed_px=0.05), round(3 * scale.rss_s * FPS))
+    """640x360 half SBS, two shots (a pan, then a slow near-static pan); the second clip is the
+    first with each shot four times as long. Same shots, same models: only the length differs."""
+    half = round(scale.rss_s * FPS / 2)
+    moving, slow = ShotSpec(), ShotSpec(window=0.75, speed_px=0.05, gain=0.7)
     folder = out / "clips"
-    short, _ = write_clip(folder / f"rss_{scale.rss_s:g}s.mp4",
-                          clip_frames([moving], (640, 360), (640, 360)))
-    long, _ = write_clip(folder / f"rss_{4 * scale.rss_s:g}s.mp4",
-                         clip_frames([moving, slow], (640, 360), (640, 360)))
+    short, _ = write_clip(folder / f"rss2_{scale.rss_s:g}s.mp4",
+                          clip_frames([(moving, half), (slow, half)], (640, 360), (640, 360)))
+    long, _ = write_clip(folder / f"rss2_{4 * scale.rss_s:g}s.mp4",
+                         clip_frames([(moving, 4 * half), (slow, 4 * half)], (640, 360),
+                                     (640, 360)))
     return short, long
 
 
@@ -427,8 +485,9 @@ def bench_memory(out: Path, scale: Scale) -> None:
           ["clip (640x360 half SBS)", "frames", "seconds", "peak RSS MiB", "result"], rows)
     growth = ratio(peaks[1], peaks[0])
     print(f"peak RSS 4x clip / 1x clip = {growth:.3f} (target ~1: independent of length): "
-          f"{verdict(growth, 1.1, higher_is_better=False)} (<= 1.10). The 4x clip is the 1x clip "
-          "followed by a slow pan (static frames: decoded and flow-checked, not written).")
+          f"{verdict(growth, 1.1, higher_is_better=False)} (<= 1.10). Both clips: a pan, then a "
+          "slow pan (static frames: decoded and flow-checked, not written); each shot of the "
+          "4x clip is 4x as long.")
 
 
 # ---------------------------------------------------------------- section 6: workers
@@ -451,15 +510,26 @@ def worker_clips(out: Path, scale: Scale) -> list[Path]:
 def bench_workers(out: Path, scale: Scale) -> None:
     clips = worker_clips(out, scale)
     folder = clips[0].parent
-    runs = {n: curate([folder], out / "runs" / f"workers_{n}", n) for n in (1, 2)}
-    speedup = ratio(runs[1].seconds, runs[2].seconds)
+    cores = os.cpu_count() or 1
+    one = curate([folder], out / "runs" / "workers_1", 1)  # threads: all the cores
+    one_thread = curate([folder], out / "runs" / "workers_1t1", 1, threads=1)
+    two = curate([folder], out / "runs" / "workers_2", 2)  # threads: cores / 2 each
+    speedup = ratio(one.seconds, two.seconds)
     table(f"workers on a folder of {len(clips)} clips x {scale.worker_s:g} s (640x360 half SBS)",
-          ["workers", "seconds", "speedup vs 1", "target", "status", "result"], [
-              (1, runs[1].seconds, 1.0, "", "", kept_summary(out / "runs" / "workers_1")),
-              (2, runs[2].seconds, speedup, ">= 1.8x", verdict(speedup, 1.8),
+          ["run", "seconds", "cores busy", "speedup", "target", "status", "result"], [
+              (f"--workers 1 (threads {threads_per_worker(1)})", one.seconds, one.cores_busy,
+               1.0, "", "", kept_summary(out / "runs" / "workers_1")),
+              ("--workers 1 --threads 1", one_thread.seconds, one_thread.cores_busy,
+               ratio(one.seconds, one_thread.seconds), "", "",
+               kept_summary(out / "runs" / "workers_1t1")),
+              (f"--workers 2 (threads {threads_per_worker(2)} each)", two.seconds,
+               two.cores_busy, speedup, ">= 1.8x", verdict(speedup, 1.8),
                kept_summary(out / "runs" / "workers_2")),
           ])
-    print(f"on {os.cpu_count()} cores; 1 worker gives OpenCV all cores, 2 workers one core each")
+    print(f"on {cores} cores. Speedup is against `--workers 1`, which gives one worker all the "
+          f"cores' threads. At one thread per worker, 2 workers are "
+          f"{ratio(one_thread.seconds, two.seconds):.2f}x one. Cores busy = CPU seconds / wall "
+          "seconds; each run includes process start, imports and one text-model load per worker.")
 
 
 # ---------------------------------------------------------------- section 7: accuracy

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -12,6 +13,23 @@ import numpy as np
 DISPARITY_CHANNELS = ("disparity", "vertical", "valid")
 DISPARITY_CONVENTION = "d = x_left - x_right = -u of flow(left, right); px at working resolution"
 _JPEG_QUALITY = 95
+_OIIO = {"threads": 0, "applied": False}  # 0: OpenImageIO's default (one per core)
+
+
+def set_threads(threads: int) -> None:
+    """Threads OpenImageIO and OpenEXR may use in this process (for conversion, compression)."""
+    _OIIO["threads"], _OIIO["applied"] = max(0, threads), False
+
+
+def _oiio() -> Any:
+    """OpenImageIO, with this process's thread settings applied."""
+    import OpenImageIO as oiio  # heavy; only workers that write frames need it
+
+    if not _OIIO["applied"]:
+        oiio.attribute("threads", _OIIO["threads"])
+        oiio.attribute("exr_threads", _OIIO["threads"])
+        _OIIO["applied"] = True
+    return oiio
 
 
 def _temporary(path: Path) -> Path:
@@ -24,7 +42,7 @@ def write_exr(
     compression: str = "zip",
 ) -> None:
     """A float EXR with the named channels (each (H, W)) and string/number attributes."""
-    import OpenImageIO as oiio  # heavy; only workers that write frames need it
+    oiio = _oiio()
 
     names = tuple(channels)
     pixels = np.ascontiguousarray(np.stack([channels[n] for n in names], axis=-1), np.float32)

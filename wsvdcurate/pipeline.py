@@ -59,7 +59,9 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
     samples: list[np.ndarray] = []
     last: tuple[int, Any] | None = None
     count = 0
-    for index, frame in iter_frames(path, fps=probe.fps):
+    # Every shot of the video waits for this pass, so it decodes with FFmpeg's own thread count
+    # (one per core) rather than this worker's share: decoder threads sleep when not needed.
+    for index, frame in iter_frames(path, fps=probe.fps, threads=0):
         rgb = to_rgb(frame, small)
         for label, splitter in splitters.items():
             splitter.feed(index, split_views(rgb, label)[0])
@@ -113,13 +115,14 @@ _WORKER = {"threads": 1}
 
 
 def set_worker_threads(threads: int) -> None:
-    """The threads this worker may use: OpenCV, the FFmpeg decoder and each model (onnxruntime
-    flow, text detector), so that N workers share the cores instead of fighting over them."""
+    """The threads this worker may use: OpenCV, the FFmpeg decoder, OpenImageIO and each model
+    (onnxruntime flow, text detector), so that N workers share the cores instead of fighting."""
     import cv2
 
     _WORKER["threads"] = max(1, threads)
     cv2.setNumThreads(_WORKER["threads"])
     set_decode_threads(_WORKER["threads"])
+    outputs.set_threads(_WORKER["threads"])
 
 
 def flow_backend(cfg: FlowConfig, threads: int | None = None) -> FlowBackend:

@@ -323,8 +323,11 @@ class Run:
         except OSError as exc:
             sha = hashlib.sha256(str(path.resolve()).encode()).hexdigest()
             info = VideoInfo(path=str(path), id="unreadable-" + sha[:16], sha256="", size_bytes=0)
-            why = exc.strerror or str(exc)
-            message = f"cannot read {path}: {why}; check that it exists and its mode"
+            if isinstance(exc, PermissionError):
+                message = (f"cannot read {path}: permission denied; make it readable by this "
+                           "user (e.g. chmod a+r) or leave it out")
+            else:
+                message = f"cannot read {path}: {exc.strerror or exc}; check that it exists"
             return VideoJob(info, path, error=VideoError("unreadable", message))
         info = VideoInfo(path=str(path), id=sha[:16], sha256=sha, size_bytes=size)
         return VideoJob(info, path)

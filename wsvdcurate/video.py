@@ -123,18 +123,20 @@ def _decode_error(path: Path, index: int, exc: Exception) -> VideoError:
 
 
 def iter_frames(
-    path: Path, start_frame: int = 0, fps: float | None = None
+    path: Path, start_frame: int = 0, fps: float | None = None, threads: int | None = None
 ) -> Iterator[tuple[int, av.VideoFrame]]:
     """Yield (source frame number, decoded frame) from start_frame on.
 
     Seeks to the key frame before start_frame when the stream allows it, then decodes forward;
     frame numbers come from timestamps so that they agree with a decode from the start.
+    `threads`: decoder threads, 0 for FFmpeg's choice; None for this process's setting.
     """
+    threads = _DECODE["threads"] if threads is None else threads
     with _open(path) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        if _DECODE["threads"]:
-            stream.codec_context.thread_count = _DECODE["threads"]
+        if threads:
+            stream.codec_context.thread_count = threads
         rate = fps or float(stream.average_rate or stream.guessed_rate)
         origin = stream.start_time or 0
         if start_frame > 0 and stream.time_base:
