@@ -23,6 +23,32 @@ def _stable(manifest: dict) -> dict:
     return {k: v for k, v in manifest.items() if k not in VOLATILE}
 
 
+def _snapshot(out: Path) -> dict[Path, tuple[int, int]]:
+    """(inode, mtime) of every cached shot result and every frame file of those shots."""
+    found = {}
+    for result in (out / "cache").glob("*/shot_*.json"):
+        video = result.parent.name
+        frames = (out / "frames" / video / result.stem).glob("*")
+        for path in (result, *frames):
+            stat = path.stat()
+            found[path.relative_to(out)] = (stat.st_ino, stat.st_mtime_ns)
+    return found
+
+
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(c) for c in f.read().split()]
+
+
+def _gone(pids: list[int], within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        if not any(Path(f"/proc/{p}").exists() for p in pids):
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "wsvdcurate.cli", *args]
 
@@ -44,10 +70,18 @@ def test_killed_run_resumes_to_identical_manifests(videos, tmp_path):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not list((killed / "cache").glob("*/shot_*.json")):
         time.sleep(0.05)
+    workers = _children(process.pid)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
+    finished = _snapshot(killed)  # shots whose results were in before the kill
+    assert finished
+    # The workers die with the run: none goes on writing into OUT beside the resumed run.
+    assert workers and _gone(workers, within_s=10), workers
     code, output = run_cli("run", str(videos), "--out", str(killed), "--workers", "2")
     assert code == 0, output
+    # Nothing finished is redone: each cached shot result and its frames are the same files.
+    after = _snapshot(killed)
+    assert {p: after.get(p) for p in finished} == finished
     want, got = manifests(reference), manifests(killed)
     assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
     assert not [p for p in killed.rglob("*") if ".tmp" in p.name]

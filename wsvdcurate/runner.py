@@ -16,6 +16,8 @@ import logging
 import multiprocessing
 import os
 import shutil
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
@@ -184,6 +186,23 @@ def threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
+def _init_worker(threads: int, run_pid: int) -> None:
+    _die_with(run_pid)
+    set_worker_threads(threads)
+
+
+def _die_with(run_pid: int) -> None:
+    """A worker must not outlive its run: killed with it, it would go on writing into OUT
+    unlocked, beside the run that resumes there."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != run_pid:  # the run died before this worker got here
+        os._exit(1)
+
+
 def make_executor(workers: int, threads: int | None = None) -> Executor:
     threads = threads or threads_per_worker(workers)
     set_worker_threads(threads)
@@ -191,8 +210,9 @@ def make_executor(workers: int, threads: int | None = None) -> Executor:
         return InlineExecutor()
     # spawn, not fork: FFmpeg, OpenCV and onnxruntime keep thread pools that a forked child
     # inherits half-locked (seen here as a worker hanging in swscale).
-    return ProcessPoolExecutor(max_workers=workers, initializer=set_worker_threads,
-                               initargs=(threads,), mp_context=multiprocessing.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                               initargs=(threads, os.getpid()),
+                               mp_context=multiprocessing.get_context("spawn"))
 
 
 # ---------------------------------------------------------------- units (run in workers)
