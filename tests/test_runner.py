@@ -121,3 +121,32 @@ def test_inspect_counts_reasons(videos, tmp_path):
     assert summary["by_status"] == {"ok": 1}
     assert summary["reasons"] == {"dark": 1, "text": 1, "disparity_range": 1}
     assert summary["per_video"][0]["accepted"] == 2
+
+
+def test_progress_lines_count_videos_shots_and_source_frames(videos, tmp_path):
+    out = tmp_path / "out"
+    code, output = run_cli("run", str(videos / "cuts.mp4"), "--out", str(out), "--workers", "1")
+    assert code == 0, output
+    (m,) = manifests(out).values()
+    total = m["video"]["frame_count"]
+    kept = sum(len(s["frames"]) for s in m["shots"])
+    shots = len(m["shots"])
+    assert (f"progress: videos 1/1, shots {shots}/{shots}, frames {total}/{total}"
+            in output), output
+    assert f"kept {kept}, ETA 0:00:00" in output
+
+
+def test_progress_eta_from_source_frames(capsys):
+    from wsvdcurate.progress import Progress
+
+    with Progress(live=False, log_every_s=0) as progress:
+        progress.update("videos_total", 2)
+        progress.update("frames_total", 300)
+        progress.update("frames_total", 100)
+        assert progress.eta_s() is None
+        progress.update("shots_total", 4)
+        progress.update("shot_done", 1, frames=100, kept=90)
+        eta = progress.eta_s()
+        assert eta is not None and eta == pytest.approx(progress.elapsed * 3, rel=0.05)
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "videos 0/2, shots 1/4, frames 100/400" in line and "kept 90" in line

@@ -253,6 +253,7 @@ class VideoJob:
     analysis: VideoAnalysis | None = None
     shots: dict[int, Shot] = field(default_factory=dict)
     flow: dict[str, Any] | None = None  # provenance, as reported by a worker that ran the flow
+    frames_reported: int = 0  # source frames counted as done in the progress
     error: VideoError | None = None
     started: float = field(default_factory=time.monotonic)
 
@@ -390,6 +391,8 @@ class Run:
         if job.error is not None:
             self._finish(job)
             return
+        assert job.probe is not None
+        self._report("frames_total", job.probe.frame_count)
         cached = Cache(self.out, job.id).analysis(self.keys.analysis)
         if cached is not None:
             job.analysis = cached
@@ -437,7 +440,9 @@ class Run:
     def _add_shot(self, job: VideoJob, result: ShotResult) -> None:
         job.shots[result.shot.index] = result.shot
         job.flow = job.flow or result.flow
-        self._report("shot_done", 1, frames=len(result.shot.frames))
+        span = result.shot.end_frame - result.shot.start_frame
+        job.frames_reported += span
+        self._report("shot_done", 1, kept=len(result.shot.frames), frames=span)
 
     # -- manifests
     def _finish(self, job: VideoJob) -> None:
@@ -445,7 +450,8 @@ class Run:
         write_manifest(manifest, self._manifest_path(job.id))
         self._prune_frames(job)
         self.summary.manifests[job.id] = manifest
-        self._report("video_done", 1)
+        rest = job.probe.frame_count - job.frames_reported if job.probe is not None else 0
+        self._report("video_done", 1, frames=max(0, rest))
         log.info("%s: %s%s", job.path, manifest.status,
                  f" ({manifest.error.code}: {manifest.error.message})" if manifest.error else "")
 
