@@ -84,3 +84,35 @@ def test_probe_fields_are_recorded(format_run):
     assert video["fps"] == pytest.approx(25.0)
     assert video["codec"] == "h264"
     assert len(video["sha256"]) == 64 and video["id"] == video["sha256"][:16]
+
+
+def _analyses(path: Path, **stereo_format) -> tuple:
+    """analyse_video with the decode-everything pass and with seeking first."""
+    from wsvdcurate.pipeline import analyse_video
+    from wsvdcurate.recipe import Recipe
+    from wsvdcurate.video import probe
+
+    info = probe(path)
+    whole = Recipe.model_validate({"stereo_format": {"seek_min_frames": 10**9}})
+    seek = Recipe.model_validate({"stereo_format": {"seek_min_frames": 1}})
+    return info, analyse_video(path, info, whole), analyse_video(path, info, seek)
+
+
+def test_long_mono_video_is_rejected_without_decoding_it_whole(tmp_path):
+    clip = mono_video(tmp_path / "mono.mp4", skdata.astronaut(), frames=240, size=(320, 180))
+    info, whole, seek = _analyses(clip)
+    assert whole.format.label == seek.format.label == "mono"
+    assert seek.format == whole.format  # the same sampled frames, so the same scores
+    assert whole.frames_decoded == info.frame_count
+    # 8 samples, each decoded from the key frame before it (every 12th frame here)
+    assert seek.frames_decoded <= 8 * 12 < info.frame_count / 2
+
+
+def test_long_stereo_video_analysis_is_the_same_when_seeking_first(tmp_path):
+    from fixtures import cuts_video
+
+    clip, cuts = cuts_video(tmp_path / "cuts.mp4")
+    _, whole, seek = _analyses(clip)
+    assert seek.format == whole.format and seek.format.label == "sbs"
+    assert seek.shots == whole.shots and [s for s, _ in seek.shots][1:] == cuts
+    assert seek.bars == whole.bars and seek.shot_scores == whole.shot_scores

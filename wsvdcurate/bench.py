@@ -35,7 +35,7 @@ from .flow import create_backend
 from .manifest import read_manifest
 from .outputs import write_exr, write_image
 from .pipeline import analyse_video, working_sizes
-from .recipe import load_recipe
+from .recipe import Recipe, load_recipe
 from .runner import threads_per_worker
 from .sample import Pair, render_views, side_by_side
 from .stages.stereo_checks import compute_disparity
@@ -208,10 +208,10 @@ def decode_only(path: Path) -> tuple[int, float]:
     return count, time.perf_counter() - start
 
 
-def analysis_pass(path: Path) -> tuple[int, float, int]:
+def analysis_pass(path: Path, recipe: Recipe | None = None) -> tuple[int, float, int]:
     """Frames decoded, seconds and shots found by the whole-video pass (format + shots)."""
     start = time.perf_counter()
-    analysis = analyse_video(path, probe(path), load_recipe())
+    analysis = analyse_video(path, probe(path), recipe or load_recipe())
     return analysis.frames_decoded, time.perf_counter() - start, len(analysis.shots)
 
 
@@ -455,6 +455,41 @@ def bench_shots(clip: Path, frames: int) -> None:
           "shots on the left view at 320 px.")
 
 
+def mono_clip(out: Path, frames: int) -> Path:
+    """A mono 1280x720 pan (the Middlebury left view alone), long enough to be sought first."""
+    pair = Pair.middlebury()
+    views = (cv2.resize(v.left, (1280, 720), interpolation=cv2.INTER_LINEAR)
+             for v in render_views(pair, (640, 360), frames, 0.85, 6.0, 0.0))
+    path, _ = write_clip(out / "clips" / f"mono_720p_{frames}f.mp4", views)
+    return path
+
+
+def bench_mono(out: Path) -> None:
+    recipe = load_recipe()
+    clip = mono_clip(out, recipe.stereo_format.seek_min_frames + 600)
+    frames, decode_s = decode_only(clip)
+    whole = recipe.model_copy(update={"stereo_format": recipe.stereo_format.model_copy(
+        update={"seek_min_frames": 10**9})})
+    whole_decoded, whole_s, _ = analysis_pass(clip, whole)
+    seek_decoded, seek_s, _ = analysis_pass(clip, recipe)
+    run = curate([clip], out / "runs" / "mono", 1)
+    (manifest,) = [read_manifest(p) for p in (out / "runs" / "mono" / "manifests").glob("*.json")]
+    verdict_text = f"{manifest.status} ({', '.join(r.code for r in manifest.reasons)})"
+    table(f"a mono video, {frames} frames 1280x720 (not stereo: rejected)",
+          ["pass", "seconds", "frames decoded", "x decode-only time", "result"], [
+              ("decode only (PyAV, threads AUTO)", decode_s, frames, 1.0, ""),
+              ("analysis, decoding it whole", whole_s, whole_decoded, ratio(whole_s, decode_s),
+               ""),
+              ("analysis, seeking to the samples first (default)", seek_s, seek_decoded,
+               ratio(seek_s, decode_s), ""),
+              ("`wsvdcurate run --workers 1`", run.seconds, "", ratio(run.seconds, decode_s),
+               verdict_text),
+          ])
+    print(f"videos of {recipe.stereo_format.seek_min_frames} frames or more are sampled by "
+          "seeking; one that is not stereo is never decoded whole. The run's time includes "
+          "process start and imports.")
+
+
 # ---------------------------------------------------------------- section 5: memory
 
 
@@ -640,6 +675,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                                        else "(reused from an earlier run)"))
     frames, _ = bench_throughput(clip, out)
     bench_shots(clip, frames)
+    bench_mono(out)
     bench_memory(out, scale)
     bench_workers(out, scale)
     bench_accuracy(out, scale)

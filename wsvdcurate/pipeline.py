@@ -7,6 +7,7 @@ the video once, at a small size; a shot unit seeks to its own range.
 from __future__ import annotations
 
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ from .video import (
     iter_frames,
     sample_indices,
     scaled_size,
+    seek_frame,
     set_decode_threads,
     split_views,
     to_rgb,
@@ -48,29 +50,26 @@ class VideoAnalysis:
 
 
 def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
-    """Format, shots and letterbox from a single decode pass."""
-    fmt_cfg, shots_cfg = recipe.stereo_format, recipe.shots
-    sample_at = set(sample_indices(probe.frame_count, fmt_cfg.sample_frames))
+    """Format, shots and letterbox from a single decode pass.
+
+    A long video (`seek_min_frames`) has its format samples fetched by seeking first: one that
+    is not stereo is then rejected without being decoded whole, and a stereo one is split into
+    shots for its own layout only. Either way the samples are the same frames, so the result is.
+    """
+    fmt_cfg = recipe.stereo_format
+    sample_at = sample_indices(probe.frame_count, fmt_cfg.sample_frames)
     sample_size = scaled_size(probe.width, probe.height, fmt_cfg.analysis_width)
-    # The layout is not known until the samples are in, so split both ways as we go and keep
-    # the splitter of the layout that wins: one pass, memory independent of the length.
-    small = scaled_size(probe.width, probe.height, 2 * shots_cfg.analysis_width)
-    splitters = {label: ShotSplitter(shots_cfg, probe.fps) for label in STEREO_LABELS}
-    samples: list[np.ndarray] = []
-    last: tuple[int, Any] | None = None
-    count = 0
-    # Every shot of the video waits for this pass, so it decodes with FFmpeg's own thread count
-    # (one per core) rather than this worker's share: decoder threads sleep when not needed.
-    for index, frame in iter_frames(path, fps=probe.fps, threads=0):
-        rgb = to_rgb(frame, small)
-        for label, splitter in splitters.items():
-            splitter.feed(index, split_views(rgb, label)[0])
-        if index in sample_at:
-            samples.append(to_rgb(frame, sample_size))
-        last, count = (index, frame), count + 1
-    if last is not None and len(samples) < len(sample_at):  # the stream was shorter than probed
-        samples.append(to_rgb(last[1], sample_size))
-    fmt = detect_format(samples, probe.width, probe.height, fmt_cfg)
+    if probe.frame_count >= fmt_cfg.seek_min_frames:
+        samples, decoded = _seek_samples(path, probe, sample_at, sample_size)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg)
+        if fmt.label not in STEREO_LABELS:
+            return VideoAnalysis(format=fmt, frames_decoded=decoded)
+        splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size)
+        count += decoded
+    else:
+        splitters, samples, count = _decode_pass(path, probe, recipe, STEREO_LABELS, sample_at,
+                                                 sample_size)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg)
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
         splitter = splitters[fmt.label]
@@ -79,6 +78,53 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
         lefts = [split_views(s, fmt.label)[0] for s in samples]
         analysis.bars = detect_bars(lefts, recipe.letterbox)
     return analysis
+
+
+def _decode_pass(
+    path: Path, probe: Probe, recipe: Recipe, labels: Sequence[str], sample_at: Sequence[int],
+    sample_size: tuple[int, int],
+) -> tuple[dict[str, ShotSplitter], list[np.ndarray], int]:
+    """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded.
+
+    While the layout is unknown the left view is split both ways as we go and the caller keeps
+    the splitter of the layout that wins: one pass, memory independent of the length.
+    """
+    shots_cfg = recipe.shots
+    small = scaled_size(probe.width, probe.height, 2 * shots_cfg.analysis_width)
+    splitters = {label: ShotSplitter(shots_cfg, probe.fps) for label in labels}
+    wanted = set(sample_at)
+    samples: list[np.ndarray] = []
+    last: Any = None
+    count = 0
+    # Every shot of the video waits for this pass, so it decodes with FFmpeg's own thread count
+    # (one per core) rather than this worker's share: decoder threads sleep when not needed.
+    for index, frame in iter_frames(path, fps=probe.fps, threads=0):
+        rgb = to_rgb(frame, small)
+        for label, splitter in splitters.items():
+            splitter.feed(index, split_views(rgb, label)[0])
+        if index in wanted:
+            samples.append(to_rgb(frame, sample_size))
+        last, count = frame, count + 1
+    if last is not None and len(samples) < len(wanted):  # the stream was shorter than probed
+        samples.append(to_rgb(last, sample_size))
+    return splitters, samples, count
+
+
+def _seek_samples(
+    path: Path, probe: Probe, sample_at: Sequence[int], size: tuple[int, int]
+) -> tuple[list[np.ndarray], int]:
+    """The frames at sample_at, by seeking (as the decode pass would sample them), and the
+    number of frames decoded to get them."""
+    samples: list[np.ndarray] = []
+    decoded, ended = 0, False
+    for target in sample_at:
+        frame, index, cost = seek_frame(path, target, probe.fps)
+        decoded += cost
+        if frame is None or (index < target and ended):
+            continue
+        ended = index < target  # the stream is shorter than probed: its last frame, once
+        samples.append(to_rgb(frame, size))
+    return samples, decoded
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,10 @@ class _Stage(BaseModel):
 class StereoFormatConfig(_Stage):
     analysis_width: int = Field(960, ge=160, description="whole-frame width for matching, px")
     sample_frames: int = Field(8, ge=1, description="frames sampled across the video")
+    seek_min_frames: int = Field(
+        3000, ge=0, description="from this length on, the samples are fetched by seeking "
+        "first, and a video that is not stereo is rejected without decoding it whole",
+    )
     ratio_test: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio for feature matches")
     vertical_tolerance_px: float = Field(
         1.5, gt=0, description="|dy| of a match from the median dy, at analysis size"

@@ -131,6 +131,27 @@ def iter_frames(
     frame numbers come from timestamps so that they agree with a decode from the start.
     `threads`: decoder threads, 0 for FFmpeg's choice; None for this process's setting.
     """
+    for index, frame in _decode_from(path, start_frame, fps, threads):
+        if index >= start_frame:
+            yield index, frame
+
+
+def seek_frame(path: Path, frame_number: int, fps: float | None = None
+               ) -> tuple[av.VideoFrame | None, int, int]:
+    """The frame at frame_number (or the last one, if the stream ends before it), its number,
+    and how many frames were decoded to get there (from the key frame before it)."""
+    found, index, decoded = None, -1, 0
+    for index, frame in _decode_from(path, frame_number, fps, None):
+        found, decoded = frame, decoded + 1
+        if index >= frame_number:
+            break
+    return found, index, decoded
+
+
+def _decode_from(
+    path: Path, start_frame: int, fps: float | None, threads: int | None
+) -> Iterator[tuple[int, av.VideoFrame]]:
+    """Every frame decoded on the way to start_frame and after it, with its frame number."""
     threads = _DECODE["threads"] if threads is None else threads
     with _open(path) as container:
         stream = container.streams.video[0]
@@ -153,8 +174,7 @@ def iter_frames(
                     index = max(index + 1, round(seconds * rate))
                 else:
                     index += 1
-                if index >= start_frame:
-                    yield index, frame
+                yield index, frame
         except av.error.FFmpegError as exc:
             raise _decode_error(path, index + 1, exc) from exc
 
