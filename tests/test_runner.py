@@ -23,16 +23,19 @@ def _stable(manifest: dict) -> dict:
     return {k: v for k, v in manifest.items() if k not in VOLATILE}
 
 
+FINISHED_SHOTS = "*/shot_[0-9][0-9][0-9][0-9].json"
+
+
 def _snapshot(out: Path) -> dict[Path, tuple[int, int]]:
-    """(inode, mtime) of every cached shot result and every frame file of those shots."""
-    found = {}
-    for result in (out / "cache").glob("*/shot_*.json"):
-        video = result.parent.name
-        frames = (out / "frames" / video / result.stem).glob("*")
-        for path in (result, *frames):
-            stat = path.stat()
-            found[path.relative_to(out)] = (stat.st_ino, stat.st_mtime_ns)
-    return found
+    """(inode, mtime) of every finished unit's files: each finished shot's cached result and
+    frame folder, and the frames each finished chunk of a shot in progress wrote."""
+    paths: list[Path] = []
+    for result in (out / "cache").glob(FINISHED_SHOTS):
+        paths += [result, *(out / "frames" / result.parent.name / result.stem).glob("*")]
+    for chunk in (out / "cache").glob("*/shot_*.frames_*.json"):
+        for frame in json.loads(chunk.read_text())["value"]["frames"]:
+            paths += [out / frame["image"], out / frame["disparity"]]
+    return {p.relative_to(out): (p.stat().st_ino, p.stat().st_mtime_ns) for p in paths}
 
 
 def _children(pid: int) -> list[int]:
@@ -65,10 +68,12 @@ def test_killed_run_resumes_to_identical_manifests(videos, tmp_path):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
     code, output = run_cli("run", str(videos), "--out", str(reference), "--workers", "1")
     assert code == 0, output
-    process = subprocess.Popen(_cli("run", str(videos), "--out", str(killed), "--workers", "2"),
+    # Killed and resumed in chunks of 4 frames; the reference is unchunked: the same result.
+    chunked = ("--workers", "2", "--chunk-frames", "4")
+    process = subprocess.Popen(_cli("run", str(videos), "--out", str(killed), *chunked),
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not list((killed / "cache").glob("*/shot_*.json")):
+    while time.monotonic() < deadline and not list((killed / "cache").glob(FINISHED_SHOTS)):
         time.sleep(0.05)
     workers = _children(process.pid)
     os.kill(process.pid, signal.SIGKILL)
@@ -77,7 +82,7 @@ def test_killed_run_resumes_to_identical_manifests(videos, tmp_path):
     assert finished
     # The workers die with the run: none goes on writing into OUT beside the resumed run.
     assert workers and _gone(workers, within_s=10), workers
-    code, output = run_cli("run", str(videos), "--out", str(killed), "--workers", "2")
+    code, output = run_cli("run", str(videos), "--out", str(killed), *chunked)
     assert code == 0, output
     # Nothing finished is redone: each cached shot result and its frames are the same files.
     after = _snapshot(killed)
@@ -150,3 +155,23 @@ def test_progress_eta_from_source_frames(capsys):
         assert eta is not None and eta == pytest.approx(progress.elapsed * 3, rel=0.05)
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert "videos 0/2, shots 1/4, frames 100/400" in line and "kept 90" in line
+
+
+def test_chunked_frames_equal_one_unit_per_shot(videos, tmp_path):
+    """Chunks of 3 frames with a stride of 2 (chunks and stride out of step) give the shot that
+    one unit would: the same kept frames, metrics and static count."""
+    recipe = tmp_path / "stride.toml"
+    recipe.write_text("[frames]\nstride = 2\n[text]\nenabled = false\n")
+    runs = {}
+    for chunk in ("3", "1000"):
+        out = tmp_path / chunk
+        code, output = run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers",
+                               "1", "--recipe", str(recipe), "--chunk-frames", chunk)
+        assert code == 0, output
+        (runs[chunk],) = (_stable(m) for m in manifests(out).values())
+    assert runs["3"] == runs["1000"]
+    (shot,) = runs["3"]["shots"]
+    assert shot["status"] == "accepted"
+    kept = [f["frame"] for f in shot["frames"]]
+    assert set(kept) <= set(range(0, 19, 2)) and len(kept) >= 8  # every 2nd; 19 has no next
+    assert shot["metrics"]["frames_kept"] + shot["metrics"]["frames_static"] == 10

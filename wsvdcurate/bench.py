@@ -34,7 +34,7 @@ import numpy as np
 from .flow import create_backend
 from .manifest import read_manifest
 from .outputs import write_exr, write_image
-from .pipeline import analyse_video, working_sizes
+from .pipeline import CHUNK_FRAMES, analyse_video, working_sizes
 from .recipe import Recipe, load_recipe
 from .runner import threads_per_worker
 from .sample import Pair, render_views, side_by_side
@@ -303,13 +303,15 @@ def run_child(command: Sequence[str]) -> Child:
     return Child(seconds, peak, proc.returncode, output, usage.ru_utime + usage.ru_stime)
 
 
-def curate(paths: Sequence[Path], out: Path, workers: int, threads: int | None = None) -> Child:
+def curate(paths: Sequence[Path], out: Path, workers: int, threads: int | None = None,
+           extra: Sequence[str] = ()) -> Child:
     """`wsvdcurate run` with the default recipe, in a fresh process (fresh thread settings)."""
     shutil.rmtree(out, ignore_errors=True)
     command = [_bin("wsvdcurate"), "run", *map(str, paths), "--out", str(out),
                "--workers", str(workers), "--force", "--log-level", "warning"]
     if threads is not None:
         command += ["--threads", str(threads)]
+    command += list(extra)
     child = run_child(command)
     if child.returncode != 0:
         print(f"warning: {' '.join(command)} exited {child.returncode}:\n{child.output[-2000:]}")
@@ -567,6 +569,30 @@ def bench_workers(out: Path, scale: Scale) -> None:
           "seconds; each run includes process start, imports and one text-model load per worker.")
 
 
+def bench_long_shot(out: Path, scale: Scale) -> None:
+    """One long shot: its frames are work units (chunks), shared out between the workers."""
+    chunk = CHUNK_FRAMES if scale is FULL else 48  # the default, or less for --quick
+    frames = 2 * chunk
+    clip, _ = write_clip(out / "clips" / f"long_shot_{frames}f.mp4",
+                         clip_frames([(ShotSpec(), frames)], (640, 360), (640, 360)))
+    chunks = ["--chunk-frames", str(chunk)]
+    runs = {
+        "long_1": ("--workers 1", curate([clip], out / "runs" / "long_1", 1, extra=chunks)),
+        "long_2_whole": (f"--workers 2 --chunk-frames {frames} (the shot is one unit)",
+                         curate([clip], out / "runs" / "long_2_whole", 2,
+                                extra=["--chunk-frames", str(frames)])),
+        "long_2": (f"--workers 2 --chunk-frames {chunk}",
+                   curate([clip], out / "runs" / "long_2", 2, extra=chunks)),
+    }
+    base = runs["long_1"][1].seconds
+    table(f"one shot of {frames} frames (640x360 half SBS)",
+          ["run", "seconds", "cores busy", "speedup", "result"],
+          [(name, run.seconds, run.cores_busy, ratio(base, run.seconds),
+            kept_summary(out / "runs" / key)) for key, (name, run) in runs.items()])
+    print(f"an accepted shot's frames are processed in chunks of {CHUNK_FRAMES} frames by "
+          "default (--chunk-frames), each a work unit of its own")
+
+
 # ---------------------------------------------------------------- section 7: accuracy
 
 
@@ -678,6 +704,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     bench_mono(out)
     bench_memory(out, scale)
     bench_workers(out, scale)
+    bench_long_shot(out, scale)
     bench_accuracy(out, scale)
     print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 
 from .manifest import read_manifest, write_schema
+from .pipeline import CHUNK_FRAMES
 from .recipe import RecipeError, load_recipe, recipe_to_toml
 from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, discover
 
@@ -36,11 +37,14 @@ def main() -> None:
 @click.option("--workers", type=int, default=None, help="worker processes [default: cores]")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="threads per worker (OpenCV, decoder, models) [default: cores / workers]")
+@click.option("--chunk-frames", type=click.IntRange(min=2), default=CHUNK_FRAMES,
+              show_default=True, help="frames per work unit of an accepted shot (a long shot is "
+              "shared out between the workers; the results do not depend on it)")
 @click.option("--force", is_flag=True, help="redo videos already done with this recipe")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["debug", "info", "warning", "error"]))
 def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
-        threads: int | None, force: bool, log_level: str) -> None:
+        threads: int | None, chunk_frames: int, force: bool, log_level: str) -> None:
     """Process videos (files or folders, searched recursively) into OUT."""
     from .progress import Progress
 
@@ -57,7 +61,7 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     with Progress(log_level) as progress:
         try:
             summary = Run(out, recipe, workers or os.cpu_count() or 1, force,
-                          progress.update, threads).execute(inputs)
+                          progress.update, threads, chunk_frames).execute(inputs)
         except RunLockedError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(EXIT_USAGE)

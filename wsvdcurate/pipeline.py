@@ -265,40 +265,98 @@ def _rejected(shot: Shot, reasons: list[Reason]) -> Shot:
 
 
 def process_shot(task: ShotTask, recipe: Recipe) -> Shot:
-    """Check a shot; if it passes, write its kept frames. Returns the shot's manifest entry."""
-    shot_dir = task.out_root / "frames" / task.video_id / f"shot_{task.index:04d}"
-    shutil.rmtree(shot_dir, ignore_errors=True)  # leftovers of an earlier recipe or a kill
-    shot, bars = check_shot(task, recipe)
+    """Check a shot; if it passes, write its kept frames. Returns the shot's manifest entry.
+
+    The runner does the same in work units (`start_shot`, then `frame_chunks`/`process_chunk`
+    in parallel, then `finish_shot`); this is the whole of it in one call.
+    """
+    shot, bars = start_shot(task, recipe)
     if shot.status == "rejected":
         return shot
-    return _write_frames(task, recipe, shot, bars, shot_dir)
+    chunks = [process_chunk(c, recipe) for c in frame_chunks(task, bars)]
+    return finish_shot(shot, chunks, recipe)
 
 
-def _write_frames(task: ShotTask, recipe: Recipe, shot: Shot, bars: Bars, shot_dir: Path) -> Shot:
-    cfg = recipe.frames
+def shot_dir(task: ShotTask) -> Path:
+    return task.out_root / "frames" / task.video_id / f"shot_{task.index:04d}"
+
+
+def start_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
+    """The shot-level checks, on a clean frame folder (leftovers of an earlier recipe or a kill
+    are removed first)."""
+    shutil.rmtree(shot_dir(task), ignore_errors=True)
+    return check_shot(task, recipe)
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """The frames [start, stop) of an accepted shot: a work unit of its own."""
+
+    shot: ShotTask
+    bars: Bars
+    start: int
+    stop: int
+
+
+@dataclass
+class ChunkResult:
+    start: int
+    frames: list[Frame]
+    checked: int  # frames whose motion was measured
+    best_max_flow: float
+
+
+CHUNK_FRAMES = 240
+
+
+def frame_chunks(task: ShotTask, bars: Bars, size: int = CHUNK_FRAMES) -> list[ChunkTask]:
+    """The shot's frames in chunks of `size`, so that a long shot is shared out between the
+    workers and a kill loses at most the chunks in flight. The result does not depend on it."""
+    return [ChunkTask(task, bars, a, min(a + size, task.end_frame))
+            for a in range(task.start_frame, task.end_frame, size)]
+
+
+def process_chunk(chunk: ChunkTask, recipe: Recipe) -> ChunkResult:
+    """Temporal flow, static-frame removal and, for each moving frame, disparity, EXR and image.
+
+    A frame's motion is its flow to the next frame, so the chunk decodes one frame past its end
+    (the shot's last frame is never kept: it has no next frame).
+    """
+    task, cfg = chunk.shot, recipe.frames
     size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
     backend = flow_backend(recipe.flow)
     motion_of = _TemporalFlow(recipe)
+    result = ChunkResult(chunk.start, [], 0, 0.0)
     previous: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
-    best, checked = 0.0, 0
-    for index, rgb in decode_frames(task.path, size, task.start_frame, task.probe.fps):
-        if index >= task.end_frame:
+    for index, rgb in decode_frames(task.path, size, chunk.start, task.probe.fps):
+        if index >= task.end_frame or index > chunk.stop:
             break
-        left, right = _views(task, rgb, bars)
+        left, right = _views(task, rgb, chunk.bars)
         small = motion_of.prepare(left)
         if previous is not None:
             frame_number, prev_left, prev_right, prev_small = previous
             motion, max_flow = motion_of(prev_small, small)
-            best, checked = max(best, max_flow), checked + 1
+            result.best_max_flow = max(result.best_max_flow, max_flow)
+            result.checked += 1
             if not is_static(max_flow, cfg):
-                shot.frames.append(_write_frame(
-                    task, recipe, backend, shot_dir, frame_number, prev_left, prev_right,
+                result.frames.append(_write_frame(
+                    task, recipe, backend, shot_dir(task), frame_number, prev_left, prev_right,
                     motion, max_flow,
                 ))
-        take = (index - task.start_frame) % cfg.stride == 0
+        take = index < chunk.stop and (index - task.start_frame) % cfg.stride == 0
         previous = (index, left, right, small) if take else None
+    return result
+
+
+def finish_shot(shot: Shot, chunks: Sequence[ChunkResult], recipe: Recipe) -> Shot:
+    """The accepted shot with the kept frames of all its chunks, or rejected `static`."""
+    chunks = sorted(chunks, key=lambda c: c.start)
+    shot = shot.model_copy(deep=True)
+    shot.frames = [frame for c in chunks for frame in c.frames]
+    checked = sum(c.checked for c in chunks)
     if not shot.frames:
-        return _rejected(shot, [static_shot_reason(checked, best, cfg)])
+        best = max((c.best_max_flow for c in chunks), default=0.0)
+        return _rejected(shot, [static_shot_reason(checked, best, recipe.frames)])
     shot.metrics["frames_kept"] = len(shot.frames)
     shot.metrics["frames_static"] = checked - len(shot.frames)
     return shot

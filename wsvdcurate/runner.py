@@ -30,6 +30,7 @@ from . import __version__
 from .manifest import (
     ErrorInfo,
     Format,
+    Frame,
     Manifest,
     Reason,
     Shot,
@@ -39,13 +40,19 @@ from .manifest import (
     write_manifest,
 )
 from .pipeline import (
+    CHUNK_FRAMES,
+    ChunkResult,
+    ChunkTask,
     ShotTask,
     VideoAnalysis,
     analyse_video,
     crop_of,
+    finish_shot,
     flow_provenance,
-    process_shot,
+    frame_chunks,
+    process_chunk,
     set_worker_threads,
+    start_shot,
 )
 from .recipe import Recipe
 from .stages.letterbox import Bars
@@ -153,6 +160,7 @@ class Cache:
         })
 
     def shot(self, index: int, key: str) -> ShotResult | None:
+        """A finished shot."""
         data = self._read(f"shot_{index:04d}.json", key)
         if data is None:
             return None
@@ -164,6 +172,44 @@ class Cache:
     def store_shot(self, key: str, result: ShotResult) -> None:
         self._write(f"shot_{result.shot.index:04d}.json", key,
                     {"shot": result.shot.model_dump(mode="json"), "flow": result.flow})
+        for part in self.root.glob(f"shot_{result.shot.index:04d}.*.json"):
+            part.unlink(missing_ok=True)  # its check and chunks: folded into the shot
+
+    def check(self, index: int, key: str) -> CheckResult | None:
+        """A shot's checks, done; its frames not yet (all) written."""
+        data = self._read(f"shot_{index:04d}.check.json", key)
+        try:
+            return CheckResult(Shot.model_validate(data["shot"]), Bars(*data["bars"]),
+                               data["flow"]) if data is not None else None
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    def store_check(self, key: str, result: CheckResult) -> None:
+        b = result.bars
+        self._write(f"shot_{result.shot.index:04d}.check.json", key, {
+            "shot": result.shot.model_dump(mode="json"), "flow": result.flow,
+            "bars": [b.left, b.top, b.right, b.bottom],
+        })
+
+    def chunk(self, chunk: ChunkTask, key: str) -> ChunkResult | None:
+        data = self._read(_chunk_name(chunk), key)
+        try:
+            return ChunkResult(
+                data["start"], [Frame.model_validate(f) for f in data["frames"]],
+                data["checked"], data["best_max_flow"],
+            ) if data is not None else None
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    def store_chunk(self, key: str, chunk: ChunkTask, result: ChunkResult) -> None:
+        self._write(_chunk_name(chunk), key, {
+            "start": result.start, "frames": [f.model_dump(mode="json") for f in result.frames],
+            "checked": result.checked, "best_max_flow": result.best_max_flow,
+        })
+
+
+def _chunk_name(chunk: ChunkTask) -> str:
+    return f"shot_{chunk.shot.index:04d}.frames_{chunk.start:07d}_{chunk.stop:07d}.json"
 
 
 # ---------------------------------------------------------------- executors
@@ -227,19 +273,36 @@ def video_unit(path: Path, info: Probe, recipe: Recipe) -> VideoAnalysis | Video
 
 @dataclass(frozen=True)
 class ShotResult:
-    """A shot's manifest entry, and the provenance of the flow backend if this worker has run it
-    (None when it has not: every shot it saw was rejected before the stereo checks)."""
+    """A finished shot's manifest entry, and the provenance of the flow backend if the worker
+    that checked it had run it (None when not: every shot it saw was rejected before the
+    stereo checks)."""
 
     shot: Shot
     flow: dict[str, Any] | None
 
 
-def shot_unit(task: ShotTask, recipe: Recipe) -> ShotResult | VideoError:
+@dataclass(frozen=True)
+class CheckResult:
+    """A shot after its checks: rejected (final), or accepted with its frames still to write."""
+
+    shot: Shot
+    bars: Bars
+    flow: dict[str, Any] | None
+
+
+def check_unit(task: ShotTask, recipe: Recipe) -> CheckResult | VideoError:
     try:
-        shot = process_shot(task, recipe)
+        shot, bars = start_shot(task, recipe)
     except VideoError as exc:
         return exc
-    return ShotResult(shot, flow_provenance(recipe.flow))
+    return CheckResult(shot, bars, flow_provenance(recipe.flow))
+
+
+def chunk_unit(chunk: ChunkTask, recipe: Recipe) -> ChunkResult | VideoError:
+    try:
+        return process_chunk(chunk, recipe)
+    except VideoError as exc:
+        return exc
 
 
 # ---------------------------------------------------------------- the run
@@ -252,6 +315,9 @@ class VideoJob:
     probe: Probe | None = None
     analysis: VideoAnalysis | None = None
     shots: dict[int, Shot] = field(default_factory=dict)
+    checks: dict[int, CheckResult] = field(default_factory=dict)  # accepted, frames pending
+    chunks: dict[int, dict[int, ChunkResult]] = field(default_factory=dict)
+    chunks_expected: dict[int, int] = field(default_factory=dict)
     flow: dict[str, Any] | None = None  # provenance, as reported by a worker that ran the flow
     frames_reported: int = 0  # source frames counted as done in the progress
     error: VideoError | None = None
@@ -303,9 +369,10 @@ def _remove_temporaries(out: Path) -> None:
 
 class Run:
     def __init__(self, out: Path, recipe: Recipe, workers: int, force: bool,
-                 progress: Any | None = None, threads: int | None = None) -> None:
+                 progress: Any | None = None, threads: int | None = None,
+                 chunk_frames: int = CHUNK_FRAMES) -> None:
         self.out, self.recipe, self.workers, self.force = out, recipe, workers, force
-        self.threads = threads
+        self.threads, self.chunk_frames = threads, chunk_frames
         self.keys = Keys.of(recipe)
         self.progress = progress
         self.summary = RunSummary()
@@ -366,9 +433,9 @@ class Run:
             return False
         return old.recipe_hash == self.keys.video and old.video.duplicates == job.info.duplicates
 
-    # -- scheduling
+    # -- scheduling: a unit is ("video",), ("check", ShotTask) or ("chunk", ChunkTask)
     def _schedule(self, executor: Executor, jobs: list[VideoJob]) -> None:
-        pending: dict[Future, tuple[VideoJob, int | None]] = {}
+        pending: dict[Future, tuple[VideoJob, tuple]] = {}
         for job in jobs:
             if job.error is None and self._is_done(job):
                 log.info("%s: done before with this recipe, skipped (--force redoes it)", job.path)
@@ -379,8 +446,8 @@ class Run:
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
-                job, index = pending.pop(future)
-                self._collect(executor, job, index, future, pending)
+                job, unit = pending.pop(future)
+                self._collect(executor, job, unit, future, pending)
 
     def _start(self, executor: Executor, job: VideoJob, pending: dict) -> None:
         if job.error is None:
@@ -397,52 +464,96 @@ class Run:
         if cached is not None:
             job.analysis = cached
             self._start_shots(executor, job, pending)
-            return
-        pending[executor.submit(video_unit, job.path, job.probe, self.recipe)] = (job, None)
+        else:
+            pending[executor.submit(video_unit, job.path, job.probe, self.recipe)] = (
+                job, ("video",))
+        self._finish_if_done(job, pending)
 
-    def _collect(self, executor: Executor, job: VideoJob, index: int | None,
-                 future: Future, pending: dict) -> None:
+    def _collect(self, executor: Executor, job: VideoJob, unit: tuple, future: Future,
+                 pending: dict) -> None:
         try:
             result = future.result()
         except Exception as exc:  # a bug or a crash in a worker: fail this video, not the run
             log.exception("%s: unexpected error", job.path)
             result = VideoError("internal_error", f"{type(exc).__name__}: {exc} (please report)")
+        cache = Cache(self.out, job.id)
         if isinstance(result, VideoError):
             job.error = job.error or result
-        elif index is None:
+        elif unit[0] == "video":
             job.analysis = result
-            Cache(self.out, job.id).store_analysis(self.keys.analysis, result)
+            cache.store_analysis(self.keys.analysis, result)
             self._start_shots(executor, job, pending)
-            return
+        elif unit[0] == "check":
+            cache.store_check(self.keys.shots, result)
+            self._checked(executor, job, unit[1], result, pending)
         else:
-            self._add_shot(job, result)
-            Cache(self.out, job.id).store_shot(self.keys.shots, result)
+            cache.store_chunk(self.keys.shots, unit[1], result)
+            self._chunk_done(job, unit[1], result)
+        self._finish_if_done(job, pending)
+
+    def _finish_if_done(self, job: VideoJob, pending: dict) -> None:
         if not any(j is job for j, _ in pending.values()):
             self._finish(job)
 
     def _start_shots(self, executor: Executor, job: VideoJob, pending: dict) -> None:
         analysis, cache = job.analysis, Cache(self.out, job.id)
         assert analysis is not None and job.probe is not None
-        if analysis.format.label in STEREO_LABELS:
-            self._report("shots_total", len(analysis.shots))
-        for index, (start, end) in enumerate(analysis.shots if analysis.format.label
-                                             in STEREO_LABELS else []):
-            cached = cache.shot(index, self.keys.shots)
-            if cached is not None:
-                self._add_shot(job, cached)
+        if analysis.format.label not in STEREO_LABELS:
+            return
+        self._report("shots_total", len(analysis.shots))
+        for index, (start, end) in enumerate(analysis.shots):
+            finished = cache.shot(index, self.keys.shots)
+            if finished is not None:
+                self._shot_done(job, finished, frames=end - start)
                 continue
             task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
                             index, start, end)
-            pending[executor.submit(shot_unit, task, self.recipe)] = (job, index)
-        if not any(j is job for j, _ in pending.values()):
-            self._finish(job)
+            checked = cache.check(index, self.keys.shots)
+            if checked is not None:
+                self._checked(executor, job, task, checked, pending)
+            else:
+                pending[executor.submit(check_unit, task, self.recipe)] = (job, ("check", task))
 
-    def _add_shot(self, job: VideoJob, result: ShotResult) -> None:
+    def _checked(self, executor: Executor, job: VideoJob, task: ShotTask, result: CheckResult,
+                 pending: dict) -> None:
+        """A rejected shot is done; an accepted one goes on in chunks of frames."""
+        if result.shot.status == "rejected":
+            self._fold(job, ShotResult(result.shot, result.flow),
+                       frames=task.end_frame - task.start_frame)
+            return
+        job.checks[task.index] = result
+        chunks = frame_chunks(task, result.bars, self.chunk_frames)
+        job.chunks[task.index], job.chunks_expected[task.index] = {}, len(chunks)
+        cache = Cache(self.out, job.id)
+        for chunk in chunks:
+            done = cache.chunk(chunk, self.keys.shots)
+            if done is not None:
+                self._chunk_done(job, chunk, done)
+            else:
+                pending[executor.submit(chunk_unit, chunk, self.recipe)] = (job, ("chunk", chunk))
+
+    def _chunk_done(self, job: VideoJob, chunk: ChunkTask, result: ChunkResult) -> None:
+        index = chunk.shot.index
+        job.chunks[index][chunk.start] = result
+        span = chunk.stop - chunk.start
+        job.frames_reported += span
+        self._report("frames_done", 0, frames=span, kept=len(result.frames))
+        if len(job.chunks[index]) == job.chunks_expected[index]:
+            check = job.checks.pop(index)
+            shot = finish_shot(check.shot, list(job.chunks.pop(index).values()), self.recipe)
+            self._fold(job, ShotResult(shot, check.flow), frames=0)
+
+    def _fold(self, job: VideoJob, result: ShotResult, frames: int) -> None:
+        """A shot is finished: cache it (its check and chunks fold into it) and count it."""
+        Cache(self.out, job.id).store_shot(self.keys.shots, result)
+        self._shot_done(job, result, frames)
+
+    def _shot_done(self, job: VideoJob, result: ShotResult, frames: int) -> None:
         job.shots[result.shot.index] = result.shot
         job.flow = job.flow or result.flow
-        span = result.shot.end_frame - result.shot.start_frame
-        job.frames_reported += span
-        self._report("shot_done", 1, kept=len(result.shot.frames), frames=span)
+        job.frames_reported += frames
+        kept = len(result.shot.frames) if frames else 0  # else counted chunk by chunk
+        self._report("shot_done", 1, kept=kept, frames=frames)
 
     # -- manifests
     def _finish(self, job: VideoJob) -> None:
