@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,33 @@ def _gone(pids: list[int], within_s: float) -> bool:
     return False
 
 
+def _workers(pid: int) -> list[int]:
+    """The pool's worker processes of a run (not multiprocessing's resource tracker)."""
+    found = []
+    for child in _children(pid):
+        try:
+            cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmdline and b"resource_tracker" not in cmdline:
+            found.append(child)
+    return found
+
+
+def _kill_a_worker(process: subprocess.Popen, after: Callable[[], bool],
+                   spare: frozenset[int] = frozenset()) -> set[int]:
+    """Once `after()`, SIGKILL one worker not in `spare` (as the OOM killer would); returns
+    the workers there were."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        workers = set(_workers(process.pid)) - spare
+        if workers and after():
+            os.kill(min(workers), signal.SIGKILL)
+            return workers | spare
+        time.sleep(0.01)
+    raise AssertionError("no worker to kill")
+
+
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "wsvdcurate.cli", *args]
 
@@ -64,10 +92,17 @@ def videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder
 
 
-def test_killed_run_resumes_to_identical_manifests(videos, tmp_path):
-    reference, killed = tmp_path / "reference", tmp_path / "killed"
-    code, output = run_cli("run", str(videos), "--out", str(reference), "--workers", "1")
+@pytest.fixture(scope="module")
+def reference(videos: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted run in this process."""
+    out = tmp_path_factory.mktemp("reference")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1")
     assert code == 0, output
+    return out
+
+
+def test_killed_run_resumes_to_identical_manifests(videos, reference, tmp_path):
+    killed = tmp_path / "killed"
     # Killed and resumed in chunks of 4 frames; the reference is unchunked: the same result.
     chunked = ("--workers", "2", "--chunk-frames", "4")
     process = subprocess.Popen(_cli("run", str(videos), "--out", str(killed), *chunked),
@@ -92,6 +127,38 @@ def test_killed_run_resumes_to_identical_manifests(videos, tmp_path):
     assert not [p for p in killed.rglob("*") if ".tmp" in p.name]
     frames = sorted(p.relative_to(killed) for p in (killed / "frames").rglob("*.exr"))
     assert frames == sorted(p.relative_to(reference) for p in (reference / "frames").rglob("*.exr"))
+
+
+def test_a_worker_killed_mid_run_costs_nothing(videos, reference, tmp_path):
+    """The pool is replaced and the units the dead worker took down are run again."""
+    out = tmp_path / "out"
+    process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2",
+                                    "--chunk-frames", "4"),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    _kill_a_worker(process, after=lambda: bool(list((out / "cache").glob(FINISHED_SHOTS))))
+    output, _ = process.communicate(timeout=300)
+    assert process.returncode == 0, output
+    assert "a worker died" in output
+    want, got = manifests(reference), manifests(out)
+    assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
+
+
+def test_a_unit_that_kills_its_worker_fails_its_video_only(videos, tmp_path):
+    """Killed again when run alone, a unit is the culprit: its video fails, the rest go on."""
+    out = tmp_path / "out"
+    process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2"),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first_pool = _kill_a_worker(process, after=lambda: len(_workers(process.pid)) == 2)
+    _kill_a_worker(process, after=lambda: True, spare=frozenset(first_pool))  # the new pool's
+    output, _ = process.communicate(timeout=300)
+    assert process.returncode == 1, output
+    found = manifests(out)
+    failed = {name: m for name, m in found.items() if m["status"] == "failed"}
+    assert len(failed) == 1, output
+    (m,) = failed.values()
+    assert m["error"]["code"] == "worker_crashed"
+    assert "died" in m["error"]["message"] and "--workers 1" in m["error"]["message"]
+    assert all(m["status"] == "ok" for name, m in found.items() if name not in failed)
 
 
 def test_finished_video_is_skipped_unless_forced(videos, tmp_path):

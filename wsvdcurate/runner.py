@@ -19,8 +19,16 @@ import shutil
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    BrokenExecutor,
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    wait,
+)
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -222,7 +230,7 @@ class InlineExecutor(Executor):
         future: Future = Future()
         try:
             future.set_result(fn(*args, **kwargs))
-        except BaseException as exc:  # delivered through the future, like a pool would
+        except Exception as exc:  # delivered through the future, like a pool would
             future.set_exception(exc)
         return future
 
@@ -305,6 +313,132 @@ def chunk_unit(chunk: ChunkTask, recipe: Recipe) -> ChunkResult | VideoError:
         return exc
 
 
+# ---------------------------------------------------------------- the pool, crash-proof
+
+
+@dataclass
+class Unit:
+    job: VideoJob
+    kind: tuple
+    fn: Callable[..., Any]
+    args: tuple
+    alone: bool = False  # run alone, after a pool broke with it inside
+
+
+class Units:
+    """Work units through a process pool that survives its workers dying.
+
+    A worker killed by the system (out of memory) or by a crash in a library breaks the whole
+    pool: every unit in it fails, and nothing can be submitted any more. Then the pool is
+    replaced and the units that were in it are run again one at a time, so that the one that
+    kills its worker is found: its video fails (`worker_crashed`), the others go on.
+    At most two units per worker are in the pool at once; the rest wait here.
+    """
+
+    def __init__(self, workers: int, threads: int | None) -> None:
+        self.workers, self.threads = workers, threads
+        self.executor = make_executor(workers, threads)
+        self.ready: deque[Unit] = deque()
+        self.suspects: deque[Unit] = deque()  # were in a pool that broke: run alone
+        self.running: dict[Future, Unit] = {}
+        self._dropped: list[VideoJob] = []
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.ready or self.suspects or self.running)
+
+    def has(self, job: VideoJob) -> bool:
+        return any(u.job is job for u in (*self.ready, *self.suspects, *self.running.values()))
+
+    def add(self, unit: Unit) -> None:
+        self.ready.append(unit)
+
+    def dropped(self) -> list[VideoJob]:
+        """Jobs whose units were dropped (their video had failed) since the last call."""
+        jobs, self._dropped = self._dropped, []
+        return jobs
+
+    def results(self) -> list[tuple[Unit, Any]]:
+        """Submit what may go, wait for at least one unit; (unit, result or VideoError)."""
+        self._pump()
+        if not self.running:
+            return []
+        done, _ = wait(self.running, return_when=FIRST_COMPLETED)
+        if any(isinstance(f.exception(), BrokenExecutor) for f in done):
+            wait(self.running)  # the rest of the broken pool's units fail at once
+            done = set(self.running)
+        out, broken = [], []
+        for future in done:
+            unit = self.running.pop(future)
+            exc = future.exception()
+            if isinstance(exc, BrokenExecutor):
+                broken.append(unit)
+            elif exc is not None:  # a bug in a worker: fail this video, not the run
+                log.error("%s: unexpected error", unit.job.path, exc_info=exc)
+                out.append((unit, VideoError(
+                    "internal_error", f"{type(exc).__name__}: {exc} (please report)")))
+            else:
+                out.append((unit, future.result()))
+        if broken:
+            out += self._recover(broken)
+        return out
+
+    def _recover(self, broken: list[Unit]) -> list[tuple[Unit, Any]]:
+        self._replace_pool()
+        if len(broken) == 1 and broken[0].alone:
+            unit = broken[0]
+            log.error("%s: a worker died running its %s unit", unit.job.path, unit.kind[0])
+            return [(unit, VideoError(
+                "worker_crashed",
+                f"the worker processing this video ({_describe(unit)}) died: killed by the "
+                "system (out of memory?) or a crash in a library. The other videos went on; "
+                "run this one alone with --workers 1 to see the error",
+            ))]
+        log.warning("a worker died; running the %d units it took down one at a time",
+                    len(broken))
+        self.suspects.extend(broken)
+        return []
+
+    def _pump(self) -> None:
+        for queue in (self.suspects, self.ready):
+            for unit in [u for u in queue if u.job.error is not None]:
+                queue.remove(unit)  # its video has failed: no need to go on with it
+                self._dropped.append(unit.job)
+        if self.suspects:
+            if not self.running:
+                unit = self.suspects.popleft()
+                unit.alone = True
+                self._submit(unit)
+            return
+        while self.ready and len(self.running) < 2 * max(1, self.workers):
+            self._submit(self.ready.popleft())
+
+    def _submit(self, unit: Unit) -> None:
+        try:
+            future = self.executor.submit(unit.fn, *unit.args)
+        except BrokenExecutor:  # a worker died while the pool was idle
+            self._replace_pool()
+            future = self.executor.submit(unit.fn, *unit.args)
+        self.running[future] = unit
+
+    def _replace_pool(self) -> None:
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = make_executor(self.workers, self.threads)
+
+    def close(self) -> None:
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _describe(unit: Unit) -> str:
+    what = unit.kind[0]
+    if what == "video":
+        return "the whole-video pass"
+    target = unit.kind[1]
+    if what == "check":
+        return f"the checks of shot {target.index}"
+    return f"frames {target.start}-{target.stop - 1} of shot {target.shot.index}"
+
+
 # ---------------------------------------------------------------- the run
 
 
@@ -321,6 +455,7 @@ class VideoJob:
     flow: dict[str, Any] | None = None  # provenance, as reported by a worker that ran the flow
     frames_reported: int = 0  # source frames counted as done in the progress
     error: VideoError | None = None
+    finished: bool = False
     started: float = field(default_factory=time.monotonic)
 
     @property
@@ -382,8 +517,11 @@ class Run:
             _remove_temporaries(self.out)
             jobs = self._ingest(inputs)
             self._report("videos_total", len(jobs))
-            with make_executor(self.workers, self.threads) as executor:
-                self._schedule(executor, jobs)
+            self._units = Units(self.workers, self.threads)
+            try:
+                self._schedule(jobs)
+            finally:
+                self._units.close()
             self._write_index()
         return self.summary
 
@@ -434,22 +572,27 @@ class Run:
         return old.recipe_hash == self.keys.video and old.video.duplicates == job.info.duplicates
 
     # -- scheduling: a unit is ("video",), ("check", ShotTask) or ("chunk", ChunkTask)
-    def _schedule(self, executor: Executor, jobs: list[VideoJob]) -> None:
-        pending: dict[Future, tuple[VideoJob, tuple]] = {}
+    def _schedule(self, jobs: list[VideoJob]) -> None:
         for job in jobs:
             if job.error is None and self._is_done(job):
                 log.info("%s: done before with this recipe, skipped (--force redoes it)", job.path)
                 self.summary.manifests[job.id] = read_manifest(self._manifest_path(job.id))
                 self._report("video_done", 1)
                 continue
-            self._start(executor, job, pending)
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                job, unit = pending.pop(future)
-                self._collect(executor, job, unit, future, pending)
+            self._start(job)
+        units = self._units
+        while units.busy:
+            batch = units.results()
+            for unit, result in batch:
+                self._collect(unit, result)
+            # Only once the whole batch is in: a result in hand is work not yet counted.
+            for job in {id(j): j for j in [u.job for u, _ in batch] + units.dropped()}.values():
+                self._finish_if_done(job)
 
-    def _start(self, executor: Executor, job: VideoJob, pending: dict) -> None:
+    def _submit(self, job: VideoJob, kind: tuple, fn: Callable[..., Any], *args: Any) -> None:
+        self._units.add(Unit(job, kind, fn, args))
+
+    def _start(self, job: VideoJob) -> None:
         if job.error is None:
             try:
                 job.probe = probe(job.path)
@@ -463,39 +606,32 @@ class Run:
         cached = Cache(self.out, job.id).analysis(self.keys.analysis)
         if cached is not None:
             job.analysis = cached
-            self._start_shots(executor, job, pending)
+            self._start_shots(job)
         else:
-            pending[executor.submit(video_unit, job.path, job.probe, self.recipe)] = (
-                job, ("video",))
-        self._finish_if_done(job, pending)
+            self._submit(job, ("video",), video_unit, job.path, job.probe, self.recipe)
+        self._finish_if_done(job)
 
-    def _collect(self, executor: Executor, job: VideoJob, unit: tuple, future: Future,
-                 pending: dict) -> None:
-        try:
-            result = future.result()
-        except Exception as exc:  # a bug or a crash in a worker: fail this video, not the run
-            log.exception("%s: unexpected error", job.path)
-            result = VideoError("internal_error", f"{type(exc).__name__}: {exc} (please report)")
+    def _collect(self, unit: Unit, result: Any) -> None:
+        job, kind = unit.job, unit.kind
         cache = Cache(self.out, job.id)
         if isinstance(result, VideoError):
             job.error = job.error or result
-        elif unit[0] == "video":
+        elif kind[0] == "video":
             job.analysis = result
             cache.store_analysis(self.keys.analysis, result)
-            self._start_shots(executor, job, pending)
-        elif unit[0] == "check":
+            self._start_shots(job)
+        elif kind[0] == "check":
             cache.store_check(self.keys.shots, result)
-            self._checked(executor, job, unit[1], result, pending)
+            self._checked(job, kind[1], result)
         else:
-            cache.store_chunk(self.keys.shots, unit[1], result)
-            self._chunk_done(job, unit[1], result)
-        self._finish_if_done(job, pending)
+            cache.store_chunk(self.keys.shots, kind[1], result)
+            self._chunk_done(job, kind[1], result)
 
-    def _finish_if_done(self, job: VideoJob, pending: dict) -> None:
-        if not any(j is job for j, _ in pending.values()):
+    def _finish_if_done(self, job: VideoJob) -> None:
+        if not job.finished and not self._units.has(job):
             self._finish(job)
 
-    def _start_shots(self, executor: Executor, job: VideoJob, pending: dict) -> None:
+    def _start_shots(self, job: VideoJob) -> None:
         analysis, cache = job.analysis, Cache(self.out, job.id)
         assert analysis is not None and job.probe is not None
         if analysis.format.label not in STEREO_LABELS:
@@ -510,12 +646,11 @@ class Run:
                             index, start, end)
             checked = cache.check(index, self.keys.shots)
             if checked is not None:
-                self._checked(executor, job, task, checked, pending)
+                self._checked(job, task, checked)
             else:
-                pending[executor.submit(check_unit, task, self.recipe)] = (job, ("check", task))
+                self._submit(job, ("check", task), check_unit, task, self.recipe)
 
-    def _checked(self, executor: Executor, job: VideoJob, task: ShotTask, result: CheckResult,
-                 pending: dict) -> None:
+    def _checked(self, job: VideoJob, task: ShotTask, result: CheckResult) -> None:
         """A rejected shot is done; an accepted one goes on in chunks of frames."""
         if result.shot.status == "rejected":
             self._fold(job, ShotResult(result.shot, result.flow),
@@ -530,7 +665,7 @@ class Run:
             if done is not None:
                 self._chunk_done(job, chunk, done)
             else:
-                pending[executor.submit(chunk_unit, chunk, self.recipe)] = (job, ("chunk", chunk))
+                self._submit(job, ("chunk", chunk), chunk_unit, chunk, self.recipe)
 
     def _chunk_done(self, job: VideoJob, chunk: ChunkTask, result: ChunkResult) -> None:
         index = chunk.shot.index
@@ -557,6 +692,7 @@ class Run:
 
     # -- manifests
     def _finish(self, job: VideoJob) -> None:
+        job.finished = True
         manifest = self._manifest(job)
         write_manifest(manifest, self._manifest_path(job.id))
         self._prune_frames(job)
