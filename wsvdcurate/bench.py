@@ -645,13 +645,14 @@ def accuracy_pair(out: Path, offset: float, frames: int) -> list[tuple[str, tupl
     views = list(render_views(Pair.middlebury(), (640, 360), frames, offset_px=offset))
     path = out / "clips" / f"accuracy_offset_{offset:+g}.mp4"
     encode(path, (side_by_side(v.left, v.right, half=False) for v in views), fps=FPS)
-    backend = create_backend("dis", preset="medium")
+    backends = {"DIS medium + LR check (ours)": create_backend("dis", preset="medium"),
+                "DIS fast + LR check (cheaper)": create_backend("dis", preset="fast")}
     results: list[tuple[str, tuple]] = []
     for (_, rgb), view in zip(decode_frames(path, (1280, 360)), views, strict=True):
         left, right = split_views(rgb, "sbs")
-        disp = compute_disparity(left, right, backend, 1.0)
-        results.append(("DIS medium + LR check (ours)",
-                        score(disp.disparity, disp.valid, view.disparity)))
+        for name, backend in backends.items():
+            disp = compute_disparity(left, right, backend, 1.0)
+            results.append((name, score(disp.disparity, disp.valid, view.disparity)))
         results.append(("OpenCV SGBM 3-way + LR check",
                         score(*sgbm_disparity(left, right), view.disparity)))
     return results
