@@ -193,6 +193,19 @@ def test_inspect_counts_reasons(videos, tmp_path):
     assert summary["by_status"] == {"ok": 1}
     assert summary["reasons"] == {"dark": 1, "text": 1, "disparity_range": 1}
     assert summary["per_video"][0]["accepted"] == 2
+    # One video in detail: each shot's verdict, with the measured value and the threshold.
+    code, text = run_cli("inspect", str(out), "--video", "cuts.mp4")
+    assert code == 0, text
+    lines = text.splitlines()
+    assert lines[1] == "status: ok" and lines[2].startswith("format: sbs")
+    assert sum("accepted" in line and "frames kept" in line for line in lines) == 2
+    (dark,) = [line for line in lines if " dark (brightness): " in line]
+    assert "< 20" in dark
+    video_id = summary["per_video"][0]["id"]
+    code, raw = run_cli("inspect", str(out), "--video", video_id[:6], "--json")
+    assert code == 0 and json.loads(raw)["video"]["id"] == video_id
+    code, text = run_cli("inspect", str(out), "--video", "nothing.mp4")
+    assert code == 2 and "no video match" in text
 
 
 def test_progress_lines_count_videos_shots_and_source_frames(videos, tmp_path):

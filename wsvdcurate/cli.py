@@ -74,12 +74,21 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
 
 @main.command()
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--video", "video", default=None, metavar="ID|NAME",
+              help="one video in detail: every shot's verdict, with values and thresholds")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
-def inspect(out: Path, as_json: bool) -> None:
+def inspect(out: Path, video: str | None, as_json: bool) -> None:
     """Summarise a dataset: videos by status and format, reason counts, one line per video."""
-    from .inspect import render_text, summarise
+    from .inspect import find_video, render_text, render_video, summarise
 
     manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    if video is not None:
+        try:
+            m = find_video(manifests, video)
+        except LookupError as exc:
+            raise click.UsageError(str(exc)) from exc
+        click.echo(m.model_dump_json(indent=2) if as_json else render_video(m))
+        return
     summary = summarise(manifests)
     if as_json:
         click.echo(json.dumps(summary, indent=2))

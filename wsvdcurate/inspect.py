@@ -59,3 +59,35 @@ def render_text(summary: dict[str, Any]) -> str:
             + (f"; {', '.join(v['reasons'])}" if v["reasons"] else ""))
         lines.append(f"{v['id']}  {v['status']:<8} {v['format'] or '-':<10} {v['path']}  {detail}")
     return "\n".join(lines)
+
+
+def find_video(manifests: list[Manifest], key: str) -> Manifest:
+    """The manifest whose id starts with key, or whose input path or file name is key."""
+    found = [m for m in manifests if m.video.id.startswith(key) or m.video.path == key
+             or m.video.path.rsplit("/", 1)[-1] == key]
+    if len(found) != 1:
+        known = ", ".join(f"{m.video.id} ({m.video.path})" for m in manifests[:10])
+        what = "no video" if not found else f"{len(found)} videos"
+        raise LookupError(f"{what} match {key!r}; give an id prefix or a file name: {known}")
+    return found[0]
+
+
+def render_video(m: Manifest) -> str:
+    """One video: its verdict, format, and every shot with its reasons, values and thresholds."""
+    fmt = m.format
+    lines = [f"{m.video.path}  (id {m.video.id})", f"status: {m.status}"]
+    if m.error:
+        lines.append(f"error: {m.error.code}: {m.error.message}")
+    if fmt:
+        scores = ", ".join(f"{k} {v:.3f}" for k, v in fmt.scores.items())
+        lines.append(f"format: {fmt.label} (confidence {fmt.confidence:.2f}; scores {scores})")
+    lines += [f"reason: {r.code}: {r.message}" for r in m.reasons]
+    for s in m.shots:
+        head = (f"shot {s.index:>3}  frames {s.start_frame}-{s.end_frame - 1}  "
+                f"{s.status:<8}")
+        if s.status == "accepted":
+            lines.append(f"{head} {len(s.frames)} frames kept, "
+                         f"{int(s.metrics.get('frames_static', 0))} static")
+        for r in s.reasons:
+            lines.append(f"{head} {r.code} ({r.stage}): {r.message}")
+    return "\n".join(lines)
