@@ -1,7 +1,9 @@
-"""The two kinds of work unit: a whole-video analysis pass, and one shot.
+"""The work units: a whole-video analysis pass, a shot's checks, and chunks of a shot's frames.
 
 Each is a plain function of picklable inputs, so any executor can run it. The video unit decodes
-the video once, at a small size; a shot unit seeks to its own range.
+the video once, at a small size (`analyse_video`); a shot's checks run on its middle frame
+(`start_shot`); an accepted shot's frames are written in chunks (`frame_chunks`,
+`process_chunk`) that seek to their own range, and `finish_shot` puts them together.
 """
 
 from __future__ import annotations
@@ -262,19 +264,6 @@ def _rejected(shot: Shot, reasons: list[Reason]) -> Shot:
     shot.status = "rejected"
     shot.reasons = reasons
     return shot
-
-
-def process_shot(task: ShotTask, recipe: Recipe) -> Shot:
-    """Check a shot; if it passes, write its kept frames. Returns the shot's manifest entry.
-
-    The runner does the same in work units (`start_shot`, then `frame_chunks`/`process_chunk`
-    in parallel, then `finish_shot`); this is the whole of it in one call.
-    """
-    shot, bars = start_shot(task, recipe)
-    if shot.status == "rejected":
-        return shot
-    chunks = [process_chunk(c, recipe) for c in frame_chunks(task, bars)]
-    return finish_shot(shot, chunks, recipe)
 
 
 def shot_dir(task: ShotTask) -> Path:
