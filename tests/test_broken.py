@@ -135,3 +135,25 @@ def test_unreadable_file_fails_and_the_run_goes_on(tmp_path):
     assert m["error"]["code"] == "unreadable"
     assert "permission denied" in m["error"]["message"].lower()
     assert found["fine.mp4"]["status"] == "rejected"  # mono: processed, not stereo
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])  # in this process, and back from a worker
+def test_output_that_cannot_be_written_fails_the_video_and_a_rerun_retries_it(tmp_path, workers):
+    """A file where the frames folder should be: `write_error` naming it; once it is gone, the
+    rerun tries the failed video again (a video that failed is never skipped as done)."""
+    videos, out = tmp_path / "videos", tmp_path / "out"
+    middlebury_sbs(videos / "pan.mp4", frames=8)
+    out.mkdir()
+    (out / "frames").write_text("in the way")
+    args = ["run", str(videos), "--out", str(out), "--workers", workers, "--log-level",
+            "warning", "--recipe", str(_no_text(tmp_path))]
+    code, output = run_cli(*args)
+    assert code == 1, output
+    (m,) = manifests(out).values()
+    assert m["status"] == "failed" and m["error"]["code"] == "write_error"
+    assert str(out / "frames") in m["error"]["message"] and "rerun" in m["error"]["message"]
+    (out / "frames").unlink()
+    code, output = run_cli(*args)
+    assert code == 0, output
+    (m,) = manifests(out).values()
+    assert m["status"] == "ok" and m["shots"][0]["frames"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -58,7 +59,7 @@ def write_exr(
     if out is None or not out.open(str(tmp), spec) or not out.write_image(pixels):
         message = oiio.geterror() if out is None else out.geterror()
         tmp.unlink(missing_ok=True)
-        raise OSError(f"cannot write {path}: {message}")
+        raise OSError(errno.EIO, f"OpenImageIO: {message}", str(path))
     out.close()
     os.replace(tmp, path)
 
@@ -84,5 +85,5 @@ def write_image(path: Path, rgb: np.ndarray) -> None:
     tmp = _temporary(path)
     params = [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY] if path.suffix == ".jpg" else []
     if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params):
-        raise OSError(f"cannot write {path}")
+        raise OSError(errno.EIO, "OpenCV could not write the image", str(path))
     os.replace(tmp, path)

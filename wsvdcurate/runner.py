@@ -277,6 +277,8 @@ def video_unit(path: Path, info: Probe, recipe: Recipe) -> VideoAnalysis | Video
         return analyse_video(path, info, recipe)
     except VideoError as exc:
         return exc
+    except OSError as exc:  # the file went away or became unreadable mid-run
+        return VideoError("unreadable", f"cannot read {path} any more: {exc}; check it and rerun")
 
 
 @dataclass(frozen=True)
@@ -303,6 +305,8 @@ def check_unit(task: ShotTask, recipe: Recipe) -> CheckResult | VideoError:
         shot, bars = start_shot(task, recipe)
     except VideoError as exc:
         return exc
+    except OSError as exc:
+        return _write_error(task, exc)
     return CheckResult(shot, bars, flow_provenance(recipe.flow))
 
 
@@ -311,6 +315,18 @@ def chunk_unit(chunk: ChunkTask, recipe: Recipe) -> ChunkResult | VideoError:
         return process_chunk(chunk, recipe)
     except VideoError as exc:
         return exc
+    except OSError as exc:
+        return _write_error(chunk.shot, exc)
+
+
+def _write_error(task: ShotTask, exc: OSError) -> VideoError:
+    """Decoding errors are VideoErrors already: an OSError here is the output side."""
+    where = exc.filename or task.out_root
+    return VideoError(
+        "write_error",
+        f"cannot write {where}: {exc.strerror or exc}; free space or fix the output folder, "
+        "then rerun (failed videos are retried)",
+    )
 
 
 # ---------------------------------------------------------------- the pool, crash-proof
@@ -569,7 +585,9 @@ class Run:
             old = read_manifest(path)
         except ValueError:
             return False
-        return old.recipe_hash == self.keys.video and old.video.duplicates == job.info.duplicates
+        # A failed video is tried again: the cause (space, permissions, a crash) may be gone.
+        return (old.status != "failed" and old.recipe_hash == self.keys.video
+                and old.video.duplicates == job.info.duplicates)
 
     # -- scheduling: a unit is ("video",), ("check", ShotTask) or ("chunk", ChunkTask)
     def _schedule(self, jobs: list[VideoJob]) -> None:

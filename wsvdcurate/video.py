@@ -34,6 +34,11 @@ class VideoError(Exception):
         self.code = code
         self.message = message
 
+    def __reduce__(self) -> tuple[type[VideoError], tuple[str, str]]:
+        # Units return it from worker processes: it must unpickle with both arguments (an
+        # unpicklable result breaks the whole pool).
+        return type(self), (self.code, self.message)
+
 
 @dataclass(frozen=True)
 class Probe:
