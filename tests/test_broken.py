@@ -157,3 +157,20 @@ def test_output_that_cannot_be_written_fails_the_video_and_a_rerun_retries_it(tm
     assert code == 0, output
     (m,) = manifests(out).values()
     assert m["status"] == "ok" and m["shots"][0]["frames"]
+
+
+@pytest.mark.parametrize(("backend", "words"), [
+    ("onnx:/nowhere/raft.onnx", "ONNX flow model not found"),
+    ("raft", "unknown flow backend 'raft'"),
+])
+def test_unusable_flow_backend_stops_the_run_before_any_video(tmp_path, backend, words):
+    """A recipe error, not a failure per video: exit 2, the reason, nothing written."""
+    middlebury_sbs(tmp_path / "videos" / "pan.mp4", frames=4)
+    recipe = tmp_path / "flow.toml"
+    recipe.write_text(f'[flow]\nbackend = "{backend}"\n')
+    out = tmp_path / "out"
+    code, output = run_cli("run", str(tmp_path / "videos"), "--out", str(out), "--recipe",
+                           str(recipe))
+    assert code == 2, output
+    assert "[flow] cannot be used" in output and words in output
+    assert not out.exists()

@@ -33,7 +33,8 @@ def test_onnx_backend_runs_the_pipeline_and_is_recorded(tmp_path):
                            "--recipe", str(recipe), "--log-level", "warning")
     assert code == 0, output
     m = manifests(out)["pan.mp4"]
-    # The provenance comes back from the worker that ran the model; this process never loads it.
+    # The provenance comes back from the worker that ran the model; this process only built it
+    # once, to check it before the run, and keeps none.
     assert not any("onnx:" in key for key in pipeline._BACKENDS)
     assert m["flow"]["backend"] == "onnx"
     assert m["flow"]["options"]["inputs"]  # read from the model's signature, in the worker

@@ -65,6 +65,8 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
         except RunLockedError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(EXIT_USAGE)
+        except RecipeError as exc:
+            raise click.UsageError(str(exc)) from exc
     counts = Counter(m.status for m in summary.manifests.values())
     click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
         f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")

@@ -185,6 +185,18 @@ def flow_backend(cfg: FlowConfig, threads: int | None = None) -> FlowBackend:
     return _BACKENDS[key]
 
 
+def check_flow(cfg: FlowConfig) -> None:
+    """Build the backend once and drop it, so that a bad spec or model fails before any video
+    does (raises ValueError: UnknownBackendError, FlowModelError, or bad options)."""
+    options = dict(cfg.options)
+    if cfg.backend == "dis":
+        options.setdefault("preset", cfg.preset)
+    try:
+        create_backend(cfg.backend, threads=1, **options)
+    except TypeError as exc:  # an option the backend does not take
+        raise ValueError(f"flow backend {cfg.backend!r}: {exc}") from exc
+
+
 def flow_provenance(cfg: FlowConfig) -> dict[str, Any] | None:
     """The provenance of the backend for cfg if this worker has run it, else None."""
     backend = _BACKENDS.get(cfg.model_dump_json())

@@ -54,6 +54,7 @@ from .pipeline import (
     ShotTask,
     VideoAnalysis,
     analyse_video,
+    check_flow,
     crop_of,
     finish_shot,
     flow_provenance,
@@ -62,7 +63,7 @@ from .pipeline import (
     set_worker_threads,
     start_shot,
 )
-from .recipe import Recipe
+from .recipe import Recipe, RecipeError
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
 from .video import VIDEO_EXTENSIONS, Probe, VideoError, probe, sha256_file
@@ -529,6 +530,12 @@ class Run:
         self.summary = RunSummary()
 
     def execute(self, inputs: list[Path]) -> RunSummary:
+        for name, cfg in (("flow", self.recipe.flow),
+                          ("frames.temporal_flow", self.recipe.frames.temporal_flow)):
+            try:
+                check_flow(cfg)
+            except ValueError as exc:
+                raise RecipeError(f"[{name}] cannot be used: {exc}") from exc
         with run_lock(self.out):
             _remove_temporaries(self.out)
             jobs = self._ingest(inputs)
