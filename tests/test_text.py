@@ -86,8 +86,8 @@ def test_black_frame_has_no_text(detector: TextDetector) -> None:
 
 
 def test_squat_blob_false_positive_is_dropped(detector: TextDetector) -> None:
-    # Without the aspect filter the network calls the coffee cup one big "text" region.
-    unfiltered = TextDetector(threads=THREADS, min_aspect=0.0)
+    # Without the filters the network calls the coffee cup one big "text" region.
+    unfiltered = TextDetector(threads=THREADS, min_aspect=0.0, max_line_height=float("inf"))
     cup = photo("coffee")
     assert unfiltered.coverage(cup) > TITLE_COVERAGE
     assert detector.coverage(cup) == 0.0
@@ -111,3 +111,18 @@ def test_detector_pickles_without_its_session(detector: TextDetector) -> None:
 def test_rejects_non_rgb_input(detector: TextDetector) -> None:
     with pytest.raises(ValueError, match="RGB"):
         detector.boxes(np.zeros((8, 8), np.uint8))
+
+
+def test_dense_foliage_in_real_360_footage_is_not_text(detector: TextDetector, shared: Path):
+    """The DB network once took the jungle of congo.mp4 (a real top-bottom 360-degree clip,
+    no text in it) for one 507x209 px text line: 46 % of the frame, a false `text` reject."""
+    av = pytest.importorskip("av")
+    with av.open(str(shared / "gvr_android_sdk" / "congo.mp4")) as container:
+        for index, frame in enumerate(container.decode(video=0)):
+            if index == 149:  # the middle frame of its one shot
+                # the top view, un-squeezed to display aspect at the working width
+                top = frame.to_ndarray(format="rgb24", width=640, height=720)[:360]
+                break
+    assert text_coverage(np.ascontiguousarray(top), detector) < TITLE_COVERAGE
+    unfiltered = TextDetector(threads=THREADS, max_line_height=float("inf"))
+    assert text_coverage(np.ascontiguousarray(top), unfiltered) > 0.3  # what it did before

@@ -29,6 +29,7 @@ from .stages.stereo_checks import compute_disparity, stereo_metrics, stereo_reas
 from .stages.stereo_format import STEREO_LABELS, detect_format
 from .video import (
     Probe,
+    VideoError,
     decode_frames,
     iter_frames,
     sample_indices,
@@ -215,7 +216,8 @@ def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int) -> np.
     for index, rgb in decode_frames(task.path, size, frame_number, task.probe.fps):
         if index >= frame_number:
             return rgb
-    raise ValueError(f"frame {frame_number} of {task.path} could not be decoded")
+    raise VideoError("decode_error", f"frame {frame_number} of {task.path} cannot be reached by "
+                     "decoding: the stream ends early or is damaged; re-encode it")
 
 
 def _views(task: ShotTask, rgb: np.ndarray, bars: Bars) -> tuple[np.ndarray, np.ndarray]:

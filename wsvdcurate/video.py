@@ -156,32 +156,43 @@ def seek_frame(path: Path, frame_number: int, fps: float | None = None
 def _decode_from(
     path: Path, start_frame: int, fps: float | None, threads: int | None
 ) -> Iterator[tuple[int, av.VideoFrame]]:
-    """Every frame decoded on the way to start_frame and after it, with its frame number."""
+    """Every frame decoded on the way to start_frame and after it, with its frame number.
+
+    A seek that lands past the target, or on no decodable frame at all (a stream without an
+    index, such as MPEG-TS, with few key frames), falls back to decoding from the start.
+    """
     threads = _DECODE["threads"] if threads is None else threads
-    with _open(path) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        if threads:
-            stream.codec_context.thread_count = threads
-        rate = fps or float(stream.average_rate or stream.guessed_rate)
-        origin = stream.start_time or 0
-        if start_frame > 0 and stream.time_base:
-            target = origin + int(start_frame / rate / stream.time_base)
+    for seek in (True, False) if start_frame > 0 else (False,):
+        decoded = False
+        with _open(path) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            if threads:
+                stream.codec_context.thread_count = threads
+            rate = fps or float(stream.average_rate or stream.guessed_rate)
+            origin = stream.start_time or 0
+            if seek and stream.time_base:
+                target = origin + int(start_frame / rate / stream.time_base)
+                try:
+                    container.seek(target, backward=True, any_frame=False, stream=stream)
+                except av.error.FFmpegError:
+                    continue
+            index = -1
             try:
-                container.seek(target, backward=True, any_frame=False, stream=stream)
-            except av.error.FFmpegError:
-                container.seek(origin, stream=stream)
-        index = -1
-        try:
-            for frame in container.decode(stream):
-                if frame.pts is not None and stream.time_base:
-                    seconds = float((frame.pts - origin) * stream.time_base)
-                    index = max(index + 1, round(seconds * rate))
-                else:
-                    index += 1
-                yield index, frame
-        except av.error.FFmpegError as exc:
-            raise _decode_error(path, index + 1, exc) from exc
+                for frame in container.decode(stream):
+                    if frame.pts is not None and stream.time_base:
+                        seconds = float((frame.pts - origin) * stream.time_base)
+                        index = max(index + 1, round(seconds * rate))
+                    else:
+                        index += 1
+                    if seek and not decoded and index > start_frame:
+                        break  # landed past the target: decode from the start instead
+                    decoded = True
+                    yield index, frame
+            except av.error.FFmpegError as exc:
+                raise _decode_error(path, index + 1, exc) from exc
+        if decoded:
+            return
 
 
 def to_rgb(frame: av.VideoFrame, size: tuple[int, int]) -> np.ndarray:

@@ -27,6 +27,11 @@ _INTER_OP_THREADS = 1
 # column is as elongated the other way), so squat boxes are dropped. The cost: lines of one or
 # two characters (<= 1.6:1) are dropped too, and three-character lines sit at 1.96-2.24:1.
 MIN_TEXT_LINE_ASPECT = 2.0
+# It also marks dense natural texture as one huge "line": over the jungle of the real 360-degree
+# clip gvr_android_sdk/congo.mp4 a single 507x209 px box (aspect 2.4) covered 46 % of a 640x360
+# view. Title lines measure 0.07-0.10 of the frame's width in height (tests/title_cards.py),
+# subtitles and signs less; a line taller than a quarter of the width is no line of text.
+MAX_TEXT_LINE_HEIGHT = 0.25  # fraction of the image width
 
 
 def _rapidocr_params(threads: int, max_side: int) -> dict[str, Any]:
@@ -55,7 +60,8 @@ class TextDetector:
     """
 
     def __init__(
-        self, *, threads: int = 1, max_side: int = 960, min_aspect: float = MIN_TEXT_LINE_ASPECT
+        self, *, threads: int = 1, max_side: int = 960, min_aspect: float = MIN_TEXT_LINE_ASPECT,
+        max_line_height: float = MAX_TEXT_LINE_HEIGHT,
     ) -> None:
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
@@ -64,6 +70,7 @@ class TextDetector:
         self.threads = threads
         self.max_side = max_side
         self.min_aspect = min_aspect
+        self.max_line_height = max_line_height
         self._engine: RapidOCR | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -81,8 +88,9 @@ class TextDetector:
     def boxes(self, image_rgb: np.ndarray) -> list[np.ndarray]:
         """Text-line quadrilaterals, each (4, 2) float32 in `image_rgb` pixel coordinates.
 
-        Boxes squatter than `min_aspect` (long side / short side) are dropped as blob false
-        positives; pass min_aspect=0 to get everything the network found.
+        Boxes squatter than `min_aspect` (long side / short side), or taller than
+        `max_line_height` of the image width, are dropped as blob false positives; pass
+        min_aspect=0 and max_line_height=inf to get everything the network found.
         """
         _check_rgb(image_rgb)
         # rapidocr passes ndarrays straight to the model, which was trained on BGR (cv2) input.
@@ -93,7 +101,9 @@ class TextDetector:
         if found is None:
             return []
         quads = [np.asarray(box, dtype=np.float32).reshape(4, 2) for box in found]
-        return [quad for quad in quads if _aspect(quad) >= self.min_aspect]
+        tallest = self.max_line_height * image_rgb.shape[1]
+        return [quad for quad in quads
+                if _aspect(quad) >= self.min_aspect and _line_height(quad) <= tallest]
 
     def coverage(self, image_rgb: np.ndarray) -> float:
         """Fraction of the image area covered by the union of detected text boxes."""
@@ -116,6 +126,11 @@ def _aspect(quad: np.ndarray) -> float:
     _, (w, h), _ = cv2.minAreaRect(quad)
     short, long = sorted((w, h))
     return float("inf") if short <= 0 else long / short
+
+
+def _line_height(quad: np.ndarray) -> float:
+    """The short side of the quad's minimum-area rectangle: a text line's height."""
+    return float(min(cv2.minAreaRect(quad)[1]))
 
 
 def _union_fraction(quads: list[np.ndarray], height: int, width: int) -> float:
