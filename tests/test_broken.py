@@ -174,3 +174,24 @@ def test_unusable_flow_backend_stops_the_run_before_any_video(tmp_path, backend,
     assert code == 2, output
     assert "[flow] cannot be used" in output and words in output
     assert not out.exists()
+
+
+def test_broken_inputs_fail_the_same_in_worker_processes(tmp_path):
+    """The default is a pool of workers: errors come back from them with their codes."""
+    videos = tmp_path / "videos"
+    damaged = bytearray(middlebury_sbs(tmp_path / "for_damage.mp4", frames=30).read_bytes())
+    third = len(damaged) // 3
+    damaged[third : 2 * third] = os.urandom(third)
+    videos.mkdir()
+    (videos / "damaged_middle.mp4").write_bytes(bytes(damaged))
+    (videos / "random.mkv").write_bytes(os.urandom(50_000))
+    middlebury_sbs(videos / "good.mp4", frames=8)
+    out = tmp_path / "out"
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2",
+                           "--log-level", "warning", "--recipe", str(_no_text(tmp_path)))
+    assert code == 1, output
+    found = manifests(out)
+    assert found["damaged_middle.mp4"]["error"]["code"] == "decode_error"
+    assert found["random.mkv"]["error"]["code"] == "not_a_video"
+    assert found["good.mp4"]["status"] == "ok"
+    assert "a worker died" not in output
