@@ -66,7 +66,7 @@ def write_exr(
 
 def read_exr(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
     """Channels by name and the attributes of an EXR written by write_exr."""
-    import OpenImageIO as oiio
+    oiio = _oiio()
 
     image = oiio.ImageInput.open(str(path))
     if image is None:

@@ -178,22 +178,24 @@ def flow_backend(cfg: FlowConfig, threads: int | None = None) -> FlowBackend:
     """One backend per worker and configuration (models load once)."""
     key = cfg.model_dump_json()
     if key not in _BACKENDS:
-        options = dict(cfg.options)
-        if cfg.backend == "dis":
-            options.setdefault("preset", cfg.preset)
         _BACKENDS[key] = create_backend(cfg.backend, threads=threads or _WORKER["threads"],
-                                        **options)
+                                        **_backend_options(cfg))
     return _BACKENDS[key]
+
+
+def _backend_options(cfg: FlowConfig) -> dict[str, Any]:
+    """The backend's options from the recipe; DIS also takes the recipe's preset."""
+    options = dict(cfg.options)
+    if cfg.backend == "dis":
+        options.setdefault("preset", cfg.preset)
+    return options
 
 
 def check_flow(cfg: FlowConfig) -> None:
     """Build the backend once and drop it, so that a bad spec or model fails before any video
     does (raises ValueError: UnknownBackendError, FlowModelError, or bad options)."""
-    options = dict(cfg.options)
-    if cfg.backend == "dis":
-        options.setdefault("preset", cfg.preset)
     try:
-        create_backend(cfg.backend, threads=1, **options)
+        create_backend(cfg.backend, threads=1, **_backend_options(cfg))
     except TypeError as exc:  # an option the backend does not take
         raise ValueError(f"flow backend {cfg.backend!r}: {exc}") from exc
 

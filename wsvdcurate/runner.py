@@ -30,9 +30,9 @@ from concurrent.futures import (
     wait,
 )
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from . import __version__
 from .manifest import (
@@ -69,6 +69,7 @@ from .stages.stereo_format import STEREO_LABELS
 from .video import VIDEO_EXTENSIONS, Probe, VideoError, probe, sha256_file
 
 log = logging.getLogger("wsvdcurate")
+T = TypeVar("T")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
@@ -139,44 +140,41 @@ class Cache:
     def __init__(self, out: Path, video_id: str) -> None:
         self.root = out / "cache" / video_id
 
-    def _read(self, name: str, key: str) -> dict[str, Any] | None:
-        path = self.root / name
+    def _read(self, name: str, key: str, parse: Callable[[dict[str, Any]], T]) -> T | None:
+        """The value stored under key, parsed; None if absent, stale, or in another format
+        (written by another version: the unit is redone)."""
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = json.loads((self.root / name).read_text(encoding="utf-8"))
         except (OSError, ValueError):
             return None
-        return data["value"] if data.get("key") == key else None
+        if data.get("key") != key:
+            return None
+        try:
+            return parse(data["value"])
+        except (KeyError, TypeError, ValueError):
+            return None
 
     def _write(self, name: str, key: str, value: Any) -> None:
         atomic_write_text(self.root / name, json.dumps({"key": key, "value": value}) + "\n")
 
     def analysis(self, key: str) -> VideoAnalysis | None:
-        data = self._read("analysis.json", key)
-        if data is None:
-            return None
-        return VideoAnalysis(
+        return self._read("analysis.json", key, lambda data: VideoAnalysis(
             format=Format.model_validate(data["format"]),
             shots=[tuple(s) for s in data["shots"]], shot_scores=data["shot_scores"],
             bars=Bars(*data["bars"]), frames_decoded=data["frames_decoded"],
-        )
+        ))
 
     def store_analysis(self, key: str, a: VideoAnalysis) -> None:
-        b = a.bars
         self._write("analysis.json", key, {
             "format": a.format.model_dump(mode="json"), "shots": a.shots,
-            "shot_scores": a.shot_scores, "bars": [b.left, b.top, b.right, b.bottom],
+            "shot_scores": a.shot_scores, "bars": astuple(a.bars),
             "frames_decoded": a.frames_decoded,
         })
 
     def shot(self, index: int, key: str) -> ShotResult | None:
         """A finished shot."""
-        data = self._read(f"shot_{index:04d}.json", key)
-        if data is None:
-            return None
-        try:
-            return ShotResult(Shot.model_validate(data["shot"]), data["flow"])
-        except (KeyError, TypeError, ValueError):  # written by another version: redo the shot
-            return None
+        return self._read(f"shot_{index:04d}.json", key, lambda data: ShotResult(
+            Shot.model_validate(data["shot"]), data["flow"]))
 
     def store_shot(self, key: str, result: ShotResult) -> None:
         self._write(f"shot_{result.shot.index:04d}.json", key,
@@ -186,29 +184,20 @@ class Cache:
 
     def check(self, index: int, key: str) -> CheckResult | None:
         """A shot's checks, done; its frames not yet (all) written."""
-        data = self._read(f"shot_{index:04d}.check.json", key)
-        try:
-            return CheckResult(Shot.model_validate(data["shot"]), Bars(*data["bars"]),
-                               data["flow"]) if data is not None else None
-        except (KeyError, TypeError, ValueError):
-            return None
+        return self._read(f"shot_{index:04d}.check.json", key, lambda data: CheckResult(
+            Shot.model_validate(data["shot"]), Bars(*data["bars"]), data["flow"]))
 
     def store_check(self, key: str, result: CheckResult) -> None:
-        b = result.bars
         self._write(f"shot_{result.shot.index:04d}.check.json", key, {
             "shot": result.shot.model_dump(mode="json"), "flow": result.flow,
-            "bars": [b.left, b.top, b.right, b.bottom],
+            "bars": astuple(result.bars),
         })
 
     def chunk(self, chunk: ChunkTask, key: str) -> ChunkResult | None:
-        data = self._read(_chunk_name(chunk), key)
-        try:
-            return ChunkResult(
-                data["start"], [Frame.model_validate(f) for f in data["frames"]],
-                data["checked"], data["best_max_flow"],
-            ) if data is not None else None
-        except (KeyError, TypeError, ValueError):
-            return None
+        return self._read(_chunk_name(chunk), key, lambda data: ChunkResult(
+            data["start"], [Frame.model_validate(f) for f in data["frames"]],
+            data["checked"], data["best_max_flow"],
+        ))
 
     def store_chunk(self, key: str, chunk: ChunkTask, result: ChunkResult) -> None:
         self._write(_chunk_name(chunk), key, {

@@ -102,8 +102,8 @@ class TextDetector:
             return []
         quads = [np.asarray(box, dtype=np.float32).reshape(4, 2) for box in found]
         tallest = self.max_line_height * image_rgb.shape[1]
-        return [quad for quad in quads
-                if _aspect(quad) >= self.min_aspect and _line_height(quad) <= tallest]
+        return [quad for quad, (height, length) in zip(quads, map(_sides, quads), strict=True)
+                if _aspect(height, length) >= self.min_aspect and height <= tallest]
 
     def coverage(self, image_rgb: np.ndarray) -> float:
         """Fraction of the image area covered by the union of detected text boxes."""
@@ -121,16 +121,16 @@ def is_title(image_rgb: np.ndarray, detector: TextDetector, threshold: float) ->
     return text_coverage(image_rgb, detector) > threshold
 
 
-def _aspect(quad: np.ndarray) -> float:
-    """Long side over short side of the quad's minimum-area rectangle (rotation invariant)."""
+def _sides(quad: np.ndarray) -> tuple[float, float]:
+    """(short, long) sides of the quad's minimum-area rectangle: a text line's height and
+    length, whatever its rotation."""
     _, (w, h), _ = cv2.minAreaRect(quad)
-    short, long = sorted((w, h))
+    short, long = sorted((float(w), float(h)))
+    return short, long
+
+
+def _aspect(short: float, long: float) -> float:
     return float("inf") if short <= 0 else long / short
-
-
-def _line_height(quad: np.ndarray) -> float:
-    """The short side of the quad's minimum-area rectangle: a text line's height."""
-    return float(min(cv2.minAreaRect(quad)[1]))
 
 
 def _union_fraction(quads: list[np.ndarray], height: int, width: int) -> float:
