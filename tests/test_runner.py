@@ -224,17 +224,18 @@ def test_progress_lines_count_videos_shots_and_source_frames(videos, tmp_path):
 def test_progress_eta_from_source_frames(capsys):
     from wsvdcurate.progress import Progress
 
-    with Progress(live=False, log_every_s=0) as progress:
+    now = [100.0]
+    with Progress(live=False, log_every_s=0, clock=lambda: now[0]) as progress:
         progress.update("videos_total", 2)
         progress.update("frames_total", 300)
         progress.update("frames_total", 100)
         assert progress.eta_s() is None
         progress.update("shots_total", 4)
+        now[0] += 10.0  # 100 of 400 source frames in 10 s: 300 left at 10 frames/s
         progress.update("shot_done", 1, frames=100, kept=90)
-        eta = progress.eta_s()
-        assert eta is not None and eta == pytest.approx(progress.elapsed * 3, rel=0.05)
+        assert progress.eta_s() == pytest.approx(30.0)
     line = capsys.readouterr().err.strip().splitlines()[-1]
-    assert "videos 0/2, shots 1/4, frames 100/400" in line and "kept 90" in line
+    assert "videos 0/2, shots 1/4, frames 100/400 (10.0/s), kept 90, ETA 0:00:30" in line
 
 
 def test_chunked_frames_equal_one_unit_per_shot(videos, tmp_path):

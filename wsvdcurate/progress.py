@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 log = logging.getLogger("wsvdcurate")
@@ -20,13 +21,15 @@ class Progress:
     """Counts videos, shots and frames from the runner's events; shows frames/s and an ETA."""
 
     def __init__(self, level: str = "info", live: bool | None = None,
-                 log_every_s: float = 30.0) -> None:
+                 log_every_s: float = 30.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
         self.live = sys.stderr.isatty() if live is None else live
         self.level = level
         self.log_every_s = log_every_s
         self.totals = {"videos": 0, "shots": 0, "frames": 0}
         self.done = {"videos": 0, "shots": 0, "frames": 0, "kept": 0}
-        self.start = time.monotonic()
+        self.start = clock()
         self._logged = self.start
         self._bar: Any = None
 
@@ -61,7 +64,7 @@ class Progress:
     # -- figures
     @property
     def elapsed(self) -> float:
-        return max(1e-6, time.monotonic() - self.start)
+        return max(1e-6, self.clock() - self.start)
 
     def eta_s(self) -> float | None:
         """Seconds left, from the source frames done so far; None before any are done."""
@@ -90,7 +93,7 @@ class Progress:
         if self._bar is not None:
             self._render()
             return
-        now = time.monotonic()
+        now = self.clock()
         if key == "videos" or now - self._logged >= self.log_every_s:
             self._logged = now
             log.info("progress: %s", self.line())
