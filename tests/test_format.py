@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import skimage.data as skdata
 from conftest import manifests, run_cli
@@ -116,3 +117,64 @@ def test_long_stereo_video_analysis_is_the_same_when_seeking_first(tmp_path):
     assert seek.format == whole.format and seek.format.label == "sbs"
     assert seek.shots == whole.shots and [s for s, _ in seek.shots][1:] == cuts
     assert seek.bars == whole.bars and seek.shot_scores == whole.shot_scores
+
+
+def test_container_metadata_decides_the_layout_and_each_view_s_aspect(shared):
+    """Real 360° clips whose MP4 declares top-bottom and an equirectangular projection: the
+    declaration decides, and each eye is un-squeezed to 2:1 (congo stores 1920x540 per eye, so
+    1.78, not the 2 a half top-bottom would get; testRoom1 stores 1080x540, already 2:1)."""
+    from wsvdcurate.pipeline import analyse_video
+    from wsvdcurate.recipe import Recipe
+    from wsvdcurate.video import probe
+
+    fmt_only = {"shots": {"min_scene_len": 1000}}
+    for name, squeeze_y in (("congo.mp4", 1.7778), ("testRoom1_1080Stereo.mp4", 1.0)):
+        path = shared / "gvr_android_sdk" / name
+        fmt = analyse_video(path, probe(path), Recipe.model_validate(fmt_only)).format
+        assert (fmt.label, fmt.source, fmt.confidence) == ("top_bottom", "container", 1.0)
+        assert fmt.container is not None and fmt.container.projection == "equirectangular"
+        assert fmt.layout.squeeze_y == pytest.approx(squeeze_y, abs=1e-3), name
+        assert fmt.layout.squeeze_x == 1.0 and not fmt.layout.right_first
+    # Not trusted (the recipe says so): the frames decide, and the aspect heuristic guesses.
+    untrusted = Recipe.model_validate({**fmt_only, "stereo_format": {"use_container": False}})
+    path = shared / "gvr_android_sdk" / "congo.mp4"
+    fmt = analyse_video(path, probe(path), untrusted).format
+    assert (fmt.label, fmt.source) == ("top_bottom", "content")
+    assert fmt.layout.squeeze_y == 2.0 and fmt.container is not None
+
+
+def test_declared_right_first_packing_gives_true_disparity(tmp_path):
+    """The Middlebury pair stored right view first, in Matroska tagged right_left (StereoMode),
+    and the same clip untagged. Tagged, the views are swapped back: disparity has the ground
+    truth's sign and value. Untagged, nothing can tell the eyes apart, and disparity comes out
+    negated; this is what the tag is for."""
+    from fixtures import VIEW
+
+    from wsvdcurate.outputs import read_exr
+    from wsvdcurate.sample import Pair, encode, render_views, side_by_side
+
+    views = list(render_views(Pair.middlebury(), VIEW, 16))
+    stored = [side_by_side(v.right, v.left, half=False) for v in views]
+    encode(tmp_path / "videos" / "tagged.mkv", stored, stereo_mode="right_left")
+    encode(tmp_path / "videos" / "untagged.mkv", stored)
+    (tmp_path / "r.toml").write_text("[text]\nenabled = false\n[frames]\nstride = 5\n")
+    out = tmp_path / "out"
+    code, output = run_cli("run", str(tmp_path / "videos"), "--out", str(out), "--workers", "1",
+                           "--recipe", str(tmp_path / "r.toml"))
+    assert code == 0, output
+    found = manifests(out)
+    tagged, untagged = found["tagged.mkv"], found["untagged.mkv"]
+    assert tagged["format"]["source"] == "container"
+    assert tagged["format"]["container"] == {"packing": "sbs", "right_first": True,
+                                             "projection": None}
+    assert tagged["format"]["layout"]["right_first"] is True
+    assert untagged["format"]["source"] == "content" and untagged["format"]["container"] is None
+    (shot,) = tagged["shots"]
+    assert shot["status"] == "accepted" and shot["metrics"]["disparity_min"] > 0, shot
+    assert untagged["shots"][0]["metrics"]["disparity_max"] < 0
+    for frame in shot["frames"]:
+        channels, _ = read_exr(out / frame["disparity"])
+        truth = views[frame["frame"]].disparity
+        scored = np.isfinite(truth) & (channels["valid"] > 0)
+        error = float(np.abs(channels["disparity"] - truth)[scored].mean())
+        assert error <= 2.0, (frame["frame"], error)

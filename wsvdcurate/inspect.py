@@ -62,9 +62,14 @@ def render_text(summary: dict[str, Any]) -> str:
 
 
 def find_video(manifests: list[Manifest], key: str) -> Manifest:
-    """The manifest whose id starts with key, or whose input path or file name is key."""
-    found = [m for m in manifests if m.video.id.startswith(key) or m.video.path == key
-             or m.video.path.rsplit("/", 1)[-1] == key]
+    """The manifest whose id starts with key, or whose input path, file name or file name
+    without its extension is key."""
+
+    def names(m: Manifest) -> set[str]:
+        name = m.video.path.rsplit("/", 1)[-1]
+        return {m.video.path, name, name.rsplit(".", 1)[0]}
+
+    found = [m for m in manifests if m.video.id.startswith(key) or key in names(m)]
     if len(found) != 1:
         known = ", ".join(f"{m.video.id} ({m.video.path})" for m in manifests[:10])
         what = "no video" if not found else f"{len(found)} videos"
@@ -81,6 +86,14 @@ def render_video(m: Manifest) -> str:
     if fmt:
         scores = ", ".join(f"{k} {v:.3f}" for k, v in fmt.scores.items())
         lines.append(f"format: {fmt.label} (confidence {fmt.confidence:.2f}; scores {scores})")
+        if fmt.container:
+            c = fmt.container
+            declared = ", ".join(filter(None, [
+                f"packing {c.packing}" if c.packing else "",
+                "right view first" if c.right_first else "",
+                f"projection {c.projection}" if c.projection else ""]))
+            decided = "it decided the label" if fmt.source == "container" else "not used"
+            lines.append(f"container declares: {declared} ({decided})")
     lines += [f"reason: {r.code}: {r.message}" for r in m.reasons]
     for s in m.shots:
         head = (f"shot {s.index:>3}  frames {s.start_frame}-{s.end_frame - 1}  "

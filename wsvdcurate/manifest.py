@@ -75,6 +75,22 @@ class Layout(_Model):
     squeeze_y: float = Field(1.0, description="display height / stored height of one view")
     view_width: int | None = Field(None, description="stored width of one view, source px")
     view_height: int | None = Field(None, description="stored height of one view, source px")
+    right_first: bool = Field(
+        False, description="the right view is stored first (left or top), as the container says"
+    )
+
+
+class ContainerStereo(_Model):
+    """What the file itself declares: FFmpeg's stereo-3D and spherical-mapping side data (MP4
+    st3d/sv3d boxes, Matroska StereoMode, the H.264/HEVC frame-packing SEI)."""
+
+    packing: str | None = Field(
+        None, description="sbs, top_bottom, 2d, frame_sequence, ... as declared; null: none"
+    )
+    right_first: bool = Field(False, description="declared with the right view first")
+    projection: str | None = Field(
+        None, description="equirectangular, half_equirectangular, fisheye, ...; null: none"
+    )
 
 
 class Format(_Model):
@@ -83,6 +99,12 @@ class Format(_Model):
     scores: dict[str, float] = Field(description="per-label scores, each in [0, 1]")
     layout: Layout = Field(default_factory=Layout)
     frames_sampled: int = 0
+    source: Literal["content", "container"] = Field(
+        "content", description="what decided the label: the frames, or the container's metadata"
+    )
+    container: ContainerStereo | None = Field(
+        None, description="the container's stereo metadata; null when it declares none"
+    )
 
 
 class Crop(_Model):

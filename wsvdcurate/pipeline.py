@@ -26,10 +26,11 @@ from .stages.frames import is_static, robust_max_flow, static_shot_reason
 from .stages.letterbox import Bars, bars_differ, detect_bars
 from .stages.shots import ShotSplitter
 from .stages.stereo_checks import compute_disparity, stereo_metrics, stereo_reasons
-from .stages.stereo_format import STEREO_LABELS, detect_format
+from .stages.stereo_format import STEREO_LABELS, declared_label, detect_format
 from .video import (
     Probe,
     VideoError,
+    container_stereo,
     decode_frames,
     iter_frames,
     sample_indices,
@@ -60,25 +61,28 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
     shots for its own layout only. Either way the samples are the same frames, so the result is.
     """
     fmt_cfg = recipe.stereo_format
+    container = container_stereo(path)
+    declared = declared_label(container, fmt_cfg)
     sample_at = sample_indices(probe.frame_count, fmt_cfg.sample_frames)
     sample_size = scaled_size(probe.width, probe.height, fmt_cfg.analysis_width)
     if probe.frame_count >= fmt_cfg.seek_min_frames:
         samples, decoded = _seek_samples(path, probe, sample_at, sample_size)
-        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
         if fmt.label not in STEREO_LABELS:
             return VideoAnalysis(format=fmt, frames_decoded=decoded)
         splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size)
         count += decoded
     else:
-        splitters, samples, count = _decode_pass(path, probe, recipe, STEREO_LABELS, sample_at,
+        labels = [declared] if declared else STEREO_LABELS  # a declared layout is the one
+        splitters, samples, count = _decode_pass(path, probe, recipe, labels, sample_at,
                                                  sample_size)
-        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
         splitter = splitters[fmt.label]
         analysis.shots = splitter.finish()
         analysis.shot_scores = splitter.scores()
-        lefts = [split_views(s, fmt.label)[0] for s in samples]
+        lefts = [split_views(s, fmt.label, fmt.layout.right_first)[0] for s in samples]
         analysis.bars = detect_bars(lefts, recipe.letterbox)
     return analysis
 
@@ -223,7 +227,7 @@ def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int) -> np.
 
 
 def _views(task: ShotTask, rgb: np.ndarray, bars: Bars) -> tuple[np.ndarray, np.ndarray]:
-    left, right = split_views(rgb, task.format.label)
+    left, right = split_views(rgb, task.format.label, task.format.layout.right_first)
     return bars.apply(left), bars.apply(right)
 
 
@@ -241,7 +245,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
     middle = (task.start_frame + task.end_frame - 1) // 2
     rgb = _read_frame(task, size, middle)
     bars = task.bars
-    own = detect_bars([split_views(rgb, task.format.label)[0]], recipe.letterbox)
+    own = detect_bars([_views(task, rgb, Bars())[0]], recipe.letterbox)
     if bars_differ(own, bars) and not own.is_full:
         bars = own
     left, right = _views(task, rgb, bars)

@@ -20,6 +20,11 @@ class _Stage(BaseModel):
 
 
 class StereoFormatConfig(_Stage):
+    use_container: bool = Field(
+        True, description="trust what the file declares (st3d/sv3d, StereoMode, frame-packing "
+        "SEI): a side-by-side or top-bottom packing decides the label and eye order, a "
+        "spherical projection each view's aspect; the frames are still scored",
+    )
     analysis_width: int = Field(960, ge=160, description="whole-frame width for matching, px")
     sample_frames: int = Field(8, ge=1, description="frames sampled across the video")
     seek_min_frames: int = Field(

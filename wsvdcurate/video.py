@@ -5,12 +5,16 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import av
 import numpy as np
+from av.sidedata.sidedata import Type as SideDataType
+
+from .manifest import ContainerStereo
 
 VIDEO_EXTENSIONS = frozenset(
     [".mp4", ".m4v", ".mov", ".mkv", ".webm", ".avi", ".ts", ".mts", ".m2ts", ".flv", ".wmv",
@@ -109,6 +113,55 @@ def probe(path: Path) -> Probe:
             stream.codec_context.width, stream.codec_context.height, fps, frames, duration,
             stream.codec_context.name,
         )
+
+
+# FFmpeg's enum AVStereo3DType and AVSphericalProjection (libavutil/stereo3d.h, spherical.h);
+# both structs start with that enum (an int), AVStereo3D then has its flags.
+_STEREO3D_PACKINGS = ("2d", "sbs", "top_bottom", "frame_sequence", "checkerboard",
+                      "sbs_quincunx", "lines", "columns", "unspecified")
+_STEREO3D_FLAG_INVERT = 1  # "Right/Bottom represents the left view"
+_PROJECTIONS = ("equirectangular", "cubemap", "equirectangular_tile", "half_equirectangular",
+                "rectilinear", "fisheye", "parametric_immersive")
+
+
+def container_stereo(path: Path) -> ContainerStereo | None:
+    """The stereo packing and spherical projection the file declares, or None if it declares
+    neither. FFmpeg attaches them to every decoded frame, so the first frame tells."""
+    try:
+        with _open(path) as container:
+            for frame in container.decode(container.streams.video[0]):
+                return frame_container_stereo(frame)
+    except (av.error.FFmpegError, IndexError):
+        pass  # no frame to read it from: the decode pass reports what is wrong with the file
+    return None
+
+
+def frame_container_stereo(frame: av.VideoFrame) -> ContainerStereo | None:
+    side = frame.side_data
+    stereo = _side_ints(side, SideDataType.STEREO3D, 2)
+    projection = _side_ints(side, SideDataType.SPHERICAL, 1)
+    if stereo is None and projection is None:
+        return None
+    packing, flags = stereo if stereo is not None else (None, 0)
+    return ContainerStereo(
+        packing=_name(_STEREO3D_PACKINGS, packing),
+        right_first=bool(flags & _STEREO3D_FLAG_INVERT),
+        projection=_name(_PROJECTIONS, projection[0]) if projection is not None else None,
+    )
+
+
+def _side_ints(side: av.sidedata.sidedata.SideDataContainer, kind: SideDataType,
+               count: int) -> tuple[int, ...] | None:
+    if kind not in side:
+        return None
+    raw = bytes(side[kind])
+    return struct.unpack_from(f"={count}i", raw) if len(raw) >= 4 * count else None
+
+
+def _name(names: tuple[str, ...], value: int | None) -> str | None:
+    if value is None:
+        return None
+    return names[value] if 0 <= value < len(names) else f"unknown_{value}"
 
 
 def _duration(container: av.container.InputContainer, stream: av.video.stream.VideoStream) -> float:
@@ -214,14 +267,19 @@ def scaled_size(width: int, height: int, target_width: int) -> tuple[int, int]:
     return max(2, 2 * round(width * scale / 2)), max(2, 2 * round(height * scale / 2))
 
 
-def split_views(frame: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right views of a stereo frame (top is left for top-bottom)."""
+def split_views(
+    frame: np.ndarray, label: str, right_first: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right views of a stereo frame: left (or top) is the left view unless
+    `right_first`."""
     h, w = frame.shape[:2]
     if label == "sbs":
-        return frame[:, : w // 2], frame[:, w // 2 : 2 * (w // 2)]
-    if label == "top_bottom":
-        return frame[: h // 2], frame[h // 2 : 2 * (h // 2)]
-    raise ValueError(f"no views to split in a {label!r} frame")
+        first, second = frame[:, : w // 2], frame[:, w // 2 : 2 * (w // 2)]
+    elif label == "top_bottom":
+        first, second = frame[: h // 2], frame[h // 2 : 2 * (h // 2)]
+    else:
+        raise ValueError(f"no views to split in a {label!r} frame")
+    return (second, first) if right_first else (first, second)
 
 
 def sample_indices(frame_count: int, count: int) -> list[int]:

@@ -8,6 +8,12 @@ matches; Lowe's ratio test discards the ambiguous matches that repetitive mono t
 tiles, text) produces, and the smoothness test discards the chance matches that survive it.
 An anaglyph is a stereo pair hidden in the colour channels: the red channel's edges sit at a
 horizontal offset from the cyan channels' edges, where in natural images they coincide.
+
+A file that declares its packing (MP4 st3d, Matroska StereoMode, a frame-packing SEI) is taken
+at its word for side-by-side and top-bottom, eye order included; its frames are still scored,
+so a mis-tagged file shows in the scores, and its shots still face the stereo checks. A declared
+spherical projection fixes each view's display aspect (2:1 for equirectangular, 1:1 for VR180's
+half-equirectangular) where the aspect heuristic would guess.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..manifest import Format, Layout
+from ..manifest import ContainerStereo, Format, Layout
 from ..recipe import StereoFormatConfig
 from ..video import split_views
 
@@ -28,6 +34,8 @@ _MIN_MATCHES = 8
 _NEIGHBOURS = 5
 _ANAGLYPH_WIDTH = 480  # anaglyph_max_shift_px is stated at this width
 _ANAGLYPH_WINDOW = 15
+# Display aspect (w/h) of one view in a declared projection.
+_PROJECTION_ASPECT = {"equirectangular": 2.0, "half_equirectangular": 1.0}
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -90,8 +98,28 @@ def anaglyph_score(image: np.ndarray, cfg: StereoFormatConfig) -> float:
     return float(offset.sum() / decided) if decided else 0.0
 
 
-def layout_for(label: str, width: int, height: int, cfg: StereoFormatConfig) -> Layout:
-    """Half or full: a side-by-side view much narrower than wide screens is squeezed 2x."""
+def layout_for(
+    label: str, width: int, height: int, cfg: StereoFormatConfig,
+    container: ContainerStereo | None = None,
+) -> Layout:
+    """Half or full: a side-by-side view much narrower than wide screens is squeezed 2x, unless
+    the container's projection says what each view's aspect is."""
+    aspect = _PROJECTION_ASPECT.get(container.projection or "") if container else None
+    if label in STEREO_LABELS and aspect is not None:
+        view_w, view_h = (width // 2, height) if label == "sbs" else (width, height // 2)
+        stored = view_w / view_h
+        squeeze_x, squeeze_y = max(1.0, aspect / stored), max(1.0, stored / aspect)
+        right_first = container.right_first if container.packing == label else False
+        return Layout(half=max(squeeze_x, squeeze_y) > 1.01, squeeze_x=round(squeeze_x, 4),
+                      squeeze_y=round(squeeze_y, 4), view_width=view_w, view_height=view_h,
+                      right_first=right_first)
+    layout = _aspect_layout(label, width, height, cfg)
+    if container is not None and container.packing == label and container.right_first:
+        layout.right_first = True
+    return layout
+
+
+def _aspect_layout(label: str, width: int, height: int, cfg: StereoFormatConfig) -> Layout:
     if label == "sbs":
         view_w, view_h = width // 2, height
         half = view_w / view_h < cfg.half_max_view_aspect
@@ -105,10 +133,19 @@ def layout_for(label: str, width: int, height: int, cfg: StereoFormatConfig) -> 
     return Layout(view_width=width, view_height=height)
 
 
+def declared_label(container: ContainerStereo | None, cfg: StereoFormatConfig) -> str | None:
+    """The stereo label the container declares, if the recipe trusts it."""
+    if cfg.use_container and container is not None and container.packing in STEREO_LABELS:
+        return container.packing
+    return None
+
+
 def detect_format(
-    samples: Sequence[np.ndarray], width: int, height: int, cfg: StereoFormatConfig
+    samples: Sequence[np.ndarray], width: int, height: int, cfg: StereoFormatConfig,
+    container: ContainerStereo | None = None,
 ) -> Format:
-    """Label a video from frames sampled across it (RGB, whole frame, at analysis size)."""
+    """Label a video from frames sampled across it (RGB, whole frame, at analysis size), or
+    from what its container declares."""
     per_label: dict[str, list[float]] = {"sbs": [], "top_bottom": [], "anaglyph": []}
     for frame in samples:
         for label in STEREO_LABELS:
@@ -130,10 +167,15 @@ def detect_format(
     if label == "mono":
         confidence = 1.0 - nearest
     scores["mono"] = 1.0 - nearest
+    declared = declared_label(container, cfg)
+    if declared is not None:
+        label, confidence = declared, 1.0
     return Format(
         label=label, confidence=round(confidence, 4),
         scores={k: round(v, 4) for k, v in scores.items()},
-        layout=layout_for(label, width, height, cfg), frames_sampled=len(samples),
+        layout=layout_for(label, width, height, cfg, container if cfg.use_container else None),
+        frames_sampled=len(samples),
+        source="container" if declared is not None else "content", container=container,
     )
 
 
