@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fixtures import SHARED
 from title_cards import NON_TITLES, TITLE_CARDS, black, photo, title_black_one_line
 
 from wsvdcurate.stages.text import TextDetector, _union_fraction, is_title, text_coverage
@@ -20,7 +21,7 @@ TITLE_COVERAGE = 0.10
 # Two threads: the test budget assumes a 2-core runner.
 THREADS = 2
 
-TESTVIDEO = Path("/work/shared/data/real/pyscenedetect_resources/testvideo.mp4")
+TESTVIDEO = SHARED / "pyscenedetect_resources" / "testvideo.mp4"
 # Dark stretches of testvideo.mp4 that show only its small white copyright line (the line is
 # burnt into the whole clip; frames 0-4 are pure black and carry no text at all).
 COPYRIGHT_FRAMES = (10, 29, 180, 200, 219, 351, 380, 400)

@@ -18,10 +18,9 @@ _PRESETS = {
 class DisFlow:
     """DIS on grey images, with every tunable setting recorded in the provenance.
 
-    For stereo the defaults of the medium preset are kept but the coarsest pyramid level is
-    chosen from the image size so that disparities of ~10 % of the width are in reach, and the
-    variational refinement is run a little longer: stereo pairs have larger, sharper motion at
-    depth edges than consecutive video frames.
+    The preset's settings are kept unless an option overrides them; OpenCV picks the coarsest
+    pyramid level from the image size. Middlebury disparities up to 8 % of the width are found
+    (tests/test_disparity.py).
     """
 
     BACKEND_NAME = "dis"
