@@ -256,3 +256,40 @@ def test_chunked_frames_equal_one_unit_per_shot(videos, tmp_path):
     kept = [f["frame"] for f in shot["frames"]]
     assert set(kept) <= set(range(0, 19, 2)) and len(kept) >= 8  # every 2nd; 19 has no next
     assert shot["metrics"]["frames_kept"] + shot["metrics"]["frames_static"] == 10
+
+
+def test_a_dataset_grows_run_by_run_and_drops_replaced_content(tmp_path):
+    """Two runs into one OUT with different inputs: the index and inspect hold both. A file
+    whose content then changes (re-downloaded, re-encoded) is redone, and the results of its old
+    content (manifest, frames, cache) are removed, not counted beside the new ones."""
+    import skimage.data as skdata
+    from fixtures import mono_video
+
+    first, second, out = tmp_path / "first", tmp_path / "second", tmp_path / "out"
+    recipe = tmp_path / "r.toml"
+    recipe.write_text("[text]\nenabled = false\n[frames]\nstride = 5\n")
+    middlebury_sbs(first / "clip.mp4", frames=12)
+    mono_video(second / "mono.mp4", skdata.coffee(), frames=12, size=(320, 180))
+    for folder in (first, second):
+        code, output = run_cli("run", str(folder), "--out", str(out), "--workers", "1",
+                               "--recipe", str(recipe))
+        assert code == 0, output
+    index = {Path(r["path"]).name: r for r in json.loads((out / "index.json").read_text())}
+    assert set(index) == {"clip.mp4", "mono.mp4"}
+    old_id = index["clip.mp4"]["id"]
+    assert list((out / "frames" / old_id).rglob("*.exr"))
+    summary = json.loads(run_cli("inspect", str(out), "--json")[1])
+    assert summary["videos"] == 2
+
+    middlebury_sbs(first / "clip.mp4", frames=12, offset_px=-20.0)  # new content, same path
+    code, output = run_cli("run", str(first), "--out", str(out), "--workers", "1",
+                           "--recipe", str(recipe))
+    assert code == 0, output
+    index = {Path(r["path"]).name: r for r in json.loads((out / "index.json").read_text())}
+    new_id = index["clip.mp4"]["id"]
+    assert new_id != old_id and set(index) == {"clip.mp4", "mono.mp4"}
+    assert sorted(p.stem for p in (out / "manifests").glob("*.json")) == sorted(
+        [new_id, index["mono.mp4"]["id"]])
+    assert not (out / "frames" / old_id).exists() and not (out / "cache" / old_id).exists()
+    assert list((out / "frames" / new_id).rglob("*.exr"))
+    assert json.loads(run_cli("inspect", str(out), "--json")[1])["videos"] == 2

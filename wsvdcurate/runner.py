@@ -73,6 +73,9 @@ T = TypeVar("T")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
+UNREADABLE_PREFIX = "unreadable-"  # the id of a file that could not be read, from its path
+
+
 class RunLockedError(RuntimeError):
     pass
 
@@ -560,7 +563,8 @@ class Run:
             sha, size = sha256_file(path), path.stat().st_size
         except OSError as exc:
             sha = hashlib.sha256(str(path.resolve()).encode()).hexdigest()
-            info = VideoInfo(path=str(path), id="unreadable-" + sha[:16], sha256="", size_bytes=0)
+            info = VideoInfo(path=str(path), id=UNREADABLE_PREFIX + sha[:16], sha256="",
+                             size_bytes=0)
             if isinstance(exc, PermissionError):
                 message = (f"cannot read {path}: permission denied; make it readable by this "
                            "user (e.g. chmod a+r) or leave it out")
@@ -771,13 +775,56 @@ class Run:
                 shutil.rmtree(child, ignore_errors=True)
 
     def _write_index(self) -> None:
+        """index.json: this run's inputs, after the rows of earlier runs for inputs not given
+        this time (a dataset grows run by run). Results of a file whose content changed are
+        removed first."""
         rows = [dict(r, status=self.summary.manifests[r["id"]].status)
                 if r["id"] in self.summary.manifests else r for r in self.summary.index]
+        given = {_resolved(r["path"]) for r in rows}
+        earlier = [r for r in _read_index(self.out) if _resolved(r["path"]) not in given]
+        rows = earlier + rows
+        self._remove_replaced({r["id"] for r in rows}, {
+            _resolved(r["path"]) for r in self.summary.index
+            if not r["id"].startswith(UNREADABLE_PREFIX)})
         atomic_write_text(self.out / "index.json", json.dumps(rows, indent=2) + "\n")
+
+    def _remove_replaced(self, live: set[str], given: set[Path]) -> None:
+        """Manifest, frames and cache of an old content of a file given now (same path, new
+        id): they describe a video that is no longer there, and would be counted by inspect."""
+        for path in sorted((self.out / "manifests").glob("*.json")):
+            if path.stem in live:
+                continue
+            try:
+                old = read_manifest(path)
+            except ValueError:
+                continue
+            if _resolved(old.video.path) not in given:
+                continue
+            log.warning("%s has changed since it was run (id %s, now another): the results of "
+                        "its old content are removed", old.video.path, old.video.id)
+            for folder in ("frames", "cache"):
+                shutil.rmtree(self.out / folder / path.stem, ignore_errors=True)
+            path.unlink(missing_ok=True)  # last: a kill before it leaves this to the next run
 
     def _report(self, event: str, amount: int, **extra: Any) -> None:
         if self.progress is not None:
             self.progress(event, amount, **extra)
+
+
+def _resolved(path: str) -> Path:
+    return Path(path).resolve()
+
+
+def _read_index(out: Path) -> list[dict[str, Any]]:
+    """The rows of OUT/index.json; none if it is missing or unreadable (it is rebuilt)."""
+    try:
+        rows = json.loads((out / "index.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    if not isinstance(rows, list):
+        return []
+    return [r for r in rows if isinstance(r, dict) and isinstance(r.get("path"), str)
+            and isinstance(r.get("id"), str)]
 
 
 def _format_reason(code: str, fmt: Format, recipe: Recipe) -> Reason:
