@@ -1,6 +1,7 @@
-"""Work units, executors and resume.
+"""Work units, the cache, and the run that schedules them (through `pool.Units`).
 
-A video is one unit (probe, format, shots: one decode pass), then each of its shots is one.
+A video is one unit (probe, format, shots: one decode pass), then each of its shots is one, then
+each chunk of an accepted shot's frames.
 Results land in OUT/cache/<id>/ as they finish (atomically, keyed by the settings that produced
 them); a video's manifest is written last, from the cache, once all its shots are in. A killed run
 therefore loses at most the shots in flight, and a rerun with a changed threshold redoes only the
@@ -13,22 +14,10 @@ import fcntl
 import hashlib
 import json
 import logging
-import multiprocessing
 import os
 import shutil
-import signal
-import sys
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import (
-    FIRST_COMPLETED,
-    BrokenExecutor,
-    Executor,
-    Future,
-    ProcessPoolExecutor,
-    wait,
-)
 from contextlib import contextmanager
 from dataclasses import astuple, dataclass, field
 from pathlib import Path
@@ -60,9 +49,9 @@ from .pipeline import (
     flow_provenance,
     frame_chunks,
     process_chunk,
-    set_worker_threads,
     start_shot,
 )
+from .pool import Unit, Units
 from .recipe import Recipe, RecipeError
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
@@ -213,55 +202,6 @@ def _chunk_name(chunk: ChunkTask) -> str:
     return f"shot_{chunk.shot.index:04d}.frames_{chunk.start:07d}_{chunk.stop:07d}.json"
 
 
-# ---------------------------------------------------------------- executors
-
-
-class InlineExecutor(Executor):
-    """Runs each unit at submit time in this process: one worker, easy to debug and profile."""
-
-    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
-        future: Future = Future()
-        try:
-            future.set_result(fn(*args, **kwargs))
-        except Exception as exc:  # delivered through the future, like a pool would
-            future.set_exception(exc)
-        return future
-
-
-def threads_per_worker(workers: int) -> int:
-    """Each worker's share of the cores (at least one)."""
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
-
-
-def _init_worker(threads: int, run_pid: int) -> None:
-    _die_with(run_pid)
-    set_worker_threads(threads)
-
-
-def _die_with(run_pid: int) -> None:
-    """A worker must not outlive its run: killed with it, it would go on writing into OUT
-    unlocked, beside the run that resumes there."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != run_pid:  # the run died before this worker got here
-        os._exit(1)
-
-
-def make_executor(workers: int, threads: int | None = None) -> Executor:
-    threads = threads or threads_per_worker(workers)
-    set_worker_threads(threads)
-    if workers <= 1:
-        return InlineExecutor()
-    # spawn, not fork: FFmpeg, OpenCV and onnxruntime keep thread pools that a forked child
-    # inherits half-locked (seen here as a worker hanging in swscale).
-    return ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
-                               initargs=(threads, os.getpid()),
-                               mp_context=multiprocessing.get_context("spawn"))
-
-
 # ---------------------------------------------------------------- units (run in workers)
 
 
@@ -320,132 +260,6 @@ def _write_error(task: ShotTask, exc: OSError) -> VideoError:
         f"cannot write {where}: {exc.strerror or exc}; free space or fix the output folder, "
         "then rerun (failed videos are retried)",
     )
-
-
-# ---------------------------------------------------------------- the pool, crash-proof
-
-
-@dataclass
-class Unit:
-    job: VideoJob
-    kind: tuple
-    fn: Callable[..., Any]
-    args: tuple
-    alone: bool = False  # run alone, after a pool broke with it inside
-
-
-class Units:
-    """Work units through a process pool that survives its workers dying.
-
-    A worker killed by the system (out of memory) or by a crash in a library breaks the whole
-    pool: every unit in it fails, and nothing can be submitted any more. Then the pool is
-    replaced and the units that were in it are run again one at a time, so that the one that
-    kills its worker is found: its video fails (`worker_crashed`), the others go on.
-    At most two units per worker are in the pool at once; the rest wait here.
-    """
-
-    def __init__(self, workers: int, threads: int | None) -> None:
-        self.workers, self.threads = workers, threads
-        self.executor = make_executor(workers, threads)
-        self.ready: deque[Unit] = deque()
-        self.suspects: deque[Unit] = deque()  # were in a pool that broke: run alone
-        self.running: dict[Future, Unit] = {}
-        self._dropped: list[VideoJob] = []
-
-    @property
-    def busy(self) -> bool:
-        return bool(self.ready or self.suspects or self.running)
-
-    def has(self, job: VideoJob) -> bool:
-        return any(u.job is job for u in (*self.ready, *self.suspects, *self.running.values()))
-
-    def add(self, unit: Unit) -> None:
-        self.ready.append(unit)
-
-    def dropped(self) -> list[VideoJob]:
-        """Jobs whose units were dropped (their video had failed) since the last call."""
-        jobs, self._dropped = self._dropped, []
-        return jobs
-
-    def results(self) -> list[tuple[Unit, Any]]:
-        """Submit what may go, wait for at least one unit; (unit, result or VideoError)."""
-        self._pump()
-        if not self.running:
-            return []
-        done, _ = wait(self.running, return_when=FIRST_COMPLETED)
-        if any(isinstance(f.exception(), BrokenExecutor) for f in done):
-            wait(self.running)  # the rest of the broken pool's units fail at once
-            done = set(self.running)
-        out, broken = [], []
-        for future in done:
-            unit = self.running.pop(future)
-            exc = future.exception()
-            if isinstance(exc, BrokenExecutor):
-                broken.append(unit)
-            elif exc is not None:  # a bug in a worker: fail this video, not the run
-                log.error("%s: unexpected error", unit.job.path, exc_info=exc)
-                out.append((unit, VideoError(
-                    "internal_error", f"{type(exc).__name__}: {exc} (please report)")))
-            else:
-                out.append((unit, future.result()))
-        if broken:
-            out += self._recover(broken)
-        return out
-
-    def _recover(self, broken: list[Unit]) -> list[tuple[Unit, Any]]:
-        self._replace_pool()
-        if len(broken) == 1 and broken[0].alone:
-            unit = broken[0]
-            log.error("%s: a worker died running its %s unit", unit.job.path, unit.kind[0])
-            return [(unit, VideoError(
-                "worker_crashed",
-                f"the worker processing this video ({_describe(unit)}) died: killed by the "
-                "system (out of memory?) or a crash in a library. The other videos went on; "
-                "run this one alone with --workers 1 to see the error",
-            ))]
-        log.warning("a worker died; running the %d units it took down one at a time",
-                    len(broken))
-        self.suspects.extend(broken)
-        return []
-
-    def _pump(self) -> None:
-        for queue in (self.suspects, self.ready):
-            for unit in [u for u in queue if u.job.error is not None]:
-                queue.remove(unit)  # its video has failed: no need to go on with it
-                self._dropped.append(unit.job)
-        if self.suspects:
-            if not self.running:
-                unit = self.suspects.popleft()
-                unit.alone = True
-                self._submit(unit)
-            return
-        while self.ready and len(self.running) < 2 * max(1, self.workers):
-            self._submit(self.ready.popleft())
-
-    def _submit(self, unit: Unit) -> None:
-        try:
-            future = self.executor.submit(unit.fn, *unit.args)
-        except BrokenExecutor:  # a worker died while the pool was idle
-            self._replace_pool()
-            future = self.executor.submit(unit.fn, *unit.args)
-        self.running[future] = unit
-
-    def _replace_pool(self) -> None:
-        self.executor.shutdown(wait=False, cancel_futures=True)
-        self.executor = make_executor(self.workers, self.threads)
-
-    def close(self) -> None:
-        self.executor.shutdown(wait=True, cancel_futures=True)
-
-
-def _describe(unit: Unit) -> str:
-    what = unit.kind[0]
-    if what == "video":
-        return "the whole-video pass"
-    target = unit.kind[1]
-    if what == "check":
-        return f"the checks of shot {target.index}"
-    return f"frames {target.start}-{target.stop - 1} of shot {target.shot.index}"
 
 
 # ---------------------------------------------------------------- the run
@@ -608,7 +422,7 @@ class Run:
                 self._finish_if_done(job)
 
     def _submit(self, job: VideoJob, kind: tuple, fn: Callable[..., Any], *args: Any) -> None:
-        self._units.add(Unit(job, kind, fn, args))
+        self._units.add(Unit(job, kind, fn, args, what=_describe(kind)))
 
     def _start(self, job: VideoJob) -> None:
         if job.error is None:
@@ -809,6 +623,16 @@ class Run:
     def _report(self, event: str, amount: int, **extra: Any) -> None:
         if self.progress is not None:
             self.progress(event, amount, **extra)
+
+
+def _describe(kind: tuple) -> str:
+    what = kind[0]
+    if what == "video":
+        return "the whole-video pass"
+    target = kind[1]
+    if what == "check":
+        return f"the checks of shot {target.index}"
+    return f"frames {target.start}-{target.stop - 1} of shot {target.shot.index}"
 
 
 def _resolved(path: str) -> Path:
