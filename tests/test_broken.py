@@ -195,3 +195,20 @@ def test_broken_inputs_fail_the_same_in_worker_processes(tmp_path):
     assert found["random.mkv"]["error"]["code"] == "not_a_video"
     assert found["good.mp4"]["status"] == "ok"
     assert "a worker died" not in output
+
+
+def test_a_folder_yields_its_videos_not_its_photos_or_text(tmp_path, shared):
+    """What FFmpeg can open is not all video: its image2 demuxer reads a JPEG or MPO stereo
+    photo as a one-frame clip, and its tty demuxer renders a text file as ANSI art. Inside a
+    folder only moving video is taken, named like one or not."""
+    from wsvdcurate.runner import discover
+
+    for name in ("opencv_aloe_via_xytong/aloeL.jpg", "pillow/sugarshack.mpo",
+                 "faldoi_sintel/clean_alley_1/frame_0001.png",
+                 "pyscenedetect_resources/LICENSE-PySceneDetect-Resources.txt"):
+        (tmp_path / Path(name).name).write_bytes((shared / name).read_bytes())
+    (tmp_path / "notes").write_text("a long text file without an extension\n" * 200)
+    (tmp_path / "recording").write_bytes(
+        (shared / "pyscenedetect_resources" / "counter.mp4").read_bytes())  # no extension
+    middlebury_sbs(tmp_path / "clip.mp4", frames=4)
+    assert [p.name for p in discover([tmp_path])] == ["clip.mp4", "recording"]

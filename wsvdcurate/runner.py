@@ -55,7 +55,7 @@ from .pool import Unit, Units
 from .recipe import Recipe, RecipeError
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
-from .video import VIDEO_EXTENSIONS, Probe, VideoError, probe, sha256_file
+from .video import VIDEO_EXTENSIONS, Probe, VideoError, is_video_file, probe, sha256_file
 
 log = logging.getLogger("wsvdcurate")
 T = TypeVar("T")
@@ -86,14 +86,9 @@ def discover(paths: Iterable[Path]) -> list[Path]:
 
 
 def _looks_like_video(path: Path) -> bool:
-    """A video extension is enough to be tried (and fail loudly); otherwise it must probe."""
-    if path.suffix.lower() in VIDEO_EXTENSIONS:
-        return True
-    try:
-        probe(path)
-    except VideoError:
-        return False
-    return True
+    """A video extension is enough to be tried (and fail loudly); otherwise FFmpeg must read it
+    as a moving video (not a photo, not a text file)."""
+    return path.suffix.lower() in VIDEO_EXTENSIONS or is_video_file(path)
 
 
 # ---------------------------------------------------------------- keys and cache

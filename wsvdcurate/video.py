@@ -92,6 +92,24 @@ def _not_a_video_message(path: Path, exc: Exception) -> str:
     return f"{path} is not a video FFmpeg can read ({exc}); check the file or remove it"
 
 
+# Demuxers that read what is not a moving video: still images (JPEG, MPO, PNG, ...) and text,
+# which FFmpeg's tty demuxer renders as ANSI art at 25 frames/s.
+_STILL_DEMUXERS = frozenset(["image2", "tty", "bin", "xbin", "adf", "idf"])
+
+
+def is_video_file(path: Path) -> bool:
+    """Whether FFmpeg reads path as a moving video, not a still image or a text file."""
+    try:
+        with _open(path) as container:
+            demuxer = container.format.name
+        if demuxer in _STILL_DEMUXERS or demuxer.endswith("_pipe"):
+            return False
+        probe(path)
+    except VideoError:
+        return False
+    return True
+
+
 def probe(path: Path) -> Probe:
     """Resolution, rate, length and codec; raises VideoError when the file is no video."""
     with _open(path) as container:
