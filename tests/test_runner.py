@@ -206,6 +206,35 @@ def test_inspect_counts_reasons(videos, tmp_path):
     assert code == 0 and json.loads(raw)["video"]["id"] == video_id
     code, text = run_cli("inspect", str(out), "--video", "nothing.mp4")
     assert code == 2 and "no video match" in text
+    assert run_cli("inspect", str(out), "--video", "cuts")[1] == run_cli(
+        "inspect", str(out), "--video", "cuts.mp4")[1]
+    # One reason across the dataset: each rejected shot with its value and threshold.
+    code, raw = run_cli("inspect", str(out), "--reason", "dark", "--json")
+    (row,) = json.loads(raw)
+    assert code == 0 and row["video"] == video_id and row["threshold"] == 20
+    assert row["value"] < 20 and row["frames"][1] > row["frames"][0]
+    code, text = run_cli("inspect", str(out), "--reason", "static")
+    assert code == 0 and "no video or shot was rejected for static" in text
+
+
+def test_inspect_reason_lists_the_nearest_misses_first():
+    """A threshold's near misses come first, whichever side of it failing lies."""
+    from wsvdcurate.inspect import reason_rows
+    from wsvdcurate.manifest import Manifest, Reason, Shot, VideoInfo
+
+    def shot(index: int, value: float) -> Shot:
+        return Shot(index=index, start_frame=10 * index, end_frame=10 * index + 10,
+                    status="rejected", reasons=[Reason(
+                        code="lr_consistency", stage="stereo_checks", value=value,
+                        threshold=0.7, message="")])
+
+    m = Manifest(video=VideoInfo(path="v.mp4", id="abc", sha256="", size_bytes=1),
+                 status="ok", recipe_hash="", tool_version="test",
+                 shots=[shot(0, 0.2), shot(1, 0.69), shot(2, 0.5)])
+    rows = reason_rows([m], "lr_consistency")
+    assert [r["shot"] for r in rows] == [1, 2, 0]
+    assert rows[0]["margin"] == pytest.approx(0.01 / 0.7)
+    assert reason_rows([m], "dark") == []
 
 
 def test_progress_lines_count_videos_shots_and_source_frames(videos, tmp_path):

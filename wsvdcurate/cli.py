@@ -7,10 +7,11 @@ import os
 import sys
 from collections import Counter
 from pathlib import Path
+from typing import get_args
 
 import click
 
-from .manifest import read_manifest, write_schema
+from .manifest import ReasonCode, read_manifest, write_schema
 from .pipeline import CHUNK_FRAMES
 from .recipe import RecipeError, load_recipe, recipe_to_toml
 from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, discover
@@ -78,12 +79,26 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--video", "video", default=None, metavar="ID|NAME",
               help="one video in detail: every shot's verdict, with values and thresholds")
+@click.option("--reason", "reason", default=None, type=click.Choice(get_args(ReasonCode)),
+              help="every video and shot rejected for this reason, nearest to its threshold "
+              "first (what a change of that threshold would win back)")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
-def inspect(out: Path, video: str | None, as_json: bool) -> None:
+def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> None:
     """Summarise a dataset: videos by status and format, reason counts, one line per video."""
-    from .inspect import find_video, render_text, render_video, summarise
+    from .inspect import (
+        find_video,
+        reason_rows,
+        render_reason,
+        render_text,
+        render_video,
+        summarise,
+    )
 
     manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    if reason is not None:
+        rows = reason_rows(manifests, reason)
+        click.echo(json.dumps(rows, indent=2) if as_json else render_reason(rows, reason))
+        return
     if video is not None:
         try:
             m = find_video(manifests, video)

@@ -104,3 +104,42 @@ def render_video(m: Manifest) -> str:
         for r in s.reasons:
             lines.append(f"{head} {r.code} ({r.stage}): {r.message}")
     return "\n".join(lines)
+
+
+def reason_rows(manifests: list[Manifest], code: str) -> list[dict[str, Any]]:
+    """Every video and shot rejected for `code`, nearest to its threshold first: the shots a
+    change of that threshold would win back come at the top."""
+    rows = []
+    for m in manifests:
+        found = [(None, r) for r in m.reasons] + [(s, r) for s in m.shots for r in s.reasons]
+        for shot, r in found:
+            if r.code != code:
+                continue
+            margin = None
+            if r.value is not None and r.threshold:
+                margin = abs(r.value - r.threshold) / abs(r.threshold)
+            rows.append({
+                "video": m.video.id, "path": m.video.path,
+                "shot": shot.index if shot else None,
+                "frames": [shot.start_frame, shot.end_frame] if shot else None,
+                "value": r.value, "threshold": r.threshold, "margin": margin,
+                "message": r.message,
+            })
+    return sorted(rows, key=lambda r: (r["margin"] is None, r["margin"] or 0.0))
+
+
+def render_reason(rows: list[dict[str, Any]], code: str) -> str:
+    if not rows:
+        return f"no video or shot was rejected for {code}"
+    near = sum(r["margin"] is not None and r["margin"] <= 0.1 for r in rows)
+    lines = [f"{code}: {len(rows)} rejected, {near} within 10% of the threshold "
+             "(nearest first)", "",
+             f"{'value':>10} {'threshold':>10}  {'video':<16}  {'shot':>4}  {'frames':<11}  path"]
+    for r in rows:
+        frames = f"{r['frames'][0]}-{r['frames'][1] - 1}" if r["frames"] else "-"
+        shot = "-" if r["shot"] is None else str(r["shot"])
+        value = "-" if r["value"] is None else f"{r['value']:.4g}"
+        threshold = "-" if r["threshold"] is None else f"{r['threshold']:.4g}"
+        lines.append(f"{value:>10} {threshold:>10}  {r['video']:<16}  {shot:>4}  {frames:<11}  "
+                     f"{r['path']}")
+    return "\n".join(lines)
