@@ -98,6 +98,7 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
         assert (out / frame["image"]).is_file()
         channels, attributes = read_exr(out / frame["disparity"])
         assert set(channels) == set(DISPARITY_CHANNELS)  # EXR stores channels sorted by name
+        assert _pixel_type(out / frame["disparity"]) == "half"  # the recipe's default
         assert channels["disparity"].shape == (VIEW[1], VIEW[0])
         assert set(np.unique(channels["valid"])) <= {0.0, 1.0}
         assert channels["valid"].mean() > 0.7
@@ -107,6 +108,35 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
         assert "x_left - x_right" in attributes["wsvd:convention"]
         assert frame["max_flow"] >= m["recipe"]["frames"]["static_max_flow_px"]
     assert m["flow"]["backend"] == "dis"
+
+
+def _pixel_type(path: Path) -> str:
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(str(path))
+    try:
+        return str(image.spec().format)
+    finally:
+        image.close()
+
+
+def test_half_exr_disparity_is_within_rounding_of_float(tmp_path):
+    """What the half-float default costs: at most half a unit in the last place."""
+    from wsvdcurate.outputs import write_exr
+
+    views = next(render_views(Pair.middlebury(), VIEW, 1))
+    disp = compute_disparity(views.left, views.right, create_backend("dis"), 1.0)
+    for pixel_type in ("half", "float"):
+        write_exr(tmp_path / f"{pixel_type}.exr", {"disparity": disp.disparity}, {}, "zip",
+                  pixel_type)
+        assert _pixel_type(tmp_path / f"{pixel_type}.exr") == pixel_type
+    half = read_exr(tmp_path / "half.exr")[0]["disparity"]
+    full = read_exr(tmp_path / "float.exr")[0]["disparity"]
+    assert np.array_equal(full, disp.disparity)
+    assert np.array_equal(half, disp.disparity.astype(np.float16).astype(np.float32))
+    step = np.spacing(np.abs(disp.disparity).astype(np.float16)).astype(np.float32)
+    assert np.all(np.abs(half - full) <= step / 2)
+    assert (tmp_path / "half.exr").stat().st_size < 0.5 * (tmp_path / "float.exr").stat().st_size
 
 
 def test_static_shot_is_rejected_static(tmp_path):

@@ -382,8 +382,10 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
                 lambda: compute_disparity(left, right, disparity, 1.0), 10)),
             (f"temporal flow: DIS {recipe.frames.temporal_flow.preset} at {tiny[0]} px",
              _per_call_ms(lambda: temporal.flow(a, b), 20)),
-            (f"EXR write ({recipe.frames.exr_compression}, 3 float channels)", _per_call_ms(
-                lambda: write_exr(scratch / "f.exr", channels, {}, recipe.frames.exr_compression),
+            (f"EXR write ({recipe.frames.exr_compression}, 3 {recipe.frames.exr_pixel_type} "
+             "channels)", _per_call_ms(
+                lambda: write_exr(scratch / "f.exr", channels, {}, recipe.frames.exr_compression,
+                                  recipe.frames.exr_pixel_type),
                 10)),
             ("JPEG write (q95)", _per_call_ms(lambda: write_image(scratch / "f.jpg", left), 20)),
         ]

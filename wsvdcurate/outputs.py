@@ -40,15 +40,17 @@ def _temporary(path: Path) -> Path:
 
 def write_exr(
     path: Path, channels: Mapping[str, np.ndarray], attributes: Mapping[str, str | float | int],
-    compression: str = "zip",
+    compression: str = "zip", pixel_type: str = "float",
 ) -> None:
-    """A float EXR with the named channels (each (H, W)) and string/number attributes."""
+    """An EXR of `pixel_type` ("float" or "half") with the named channels (each (H, W)) and
+    string/number attributes."""
     oiio = _oiio()
 
     names = tuple(channels)
     pixels = np.ascontiguousarray(np.stack([channels[n] for n in names], axis=-1), np.float32)
     height, width = pixels.shape[:2]
-    spec = oiio.ImageSpec(width, height, len(names), oiio.FLOAT)
+    stored = {"float": oiio.FLOAT, "half": oiio.HALF}[pixel_type]
+    spec = oiio.ImageSpec(width, height, len(names), stored)  # OpenImageIO converts on write
     spec.channelnames = names
     spec.attribute("compression", compression)
     for key, value in attributes.items():

@@ -418,13 +418,13 @@ def _write_frame(
     outputs.write_exr(stem.with_suffix(".exr"), {
         "disparity": disp.disparity, "vertical": disp.vertical,
         "valid": disp.valid.astype(np.float32),
-    }, attributes, cfg.exr_compression)
+    }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
     outputs.write_image(stem.with_suffix(f".{cfg.image_format}"), left)
     flow_path = None
     if cfg.write_flow:
         flow_path = stem.with_name(stem.name + "_flow.exr")
         outputs.write_exr(flow_path, {"u": motion[..., 0], "v": motion[..., 1]}, attributes,
-                          cfg.exr_compression)
+                          cfg.exr_compression, cfg.exr_pixel_type)
     rel = task.out_root
     return Frame(
         frame=frame_number, time=round(time, 6),

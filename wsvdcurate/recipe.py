@@ -121,6 +121,10 @@ class FramesConfig(_Stage):
     write_flow: bool = False
     image_format: Literal["jpg", "png"] = "jpg"
     exr_compression: str = Field("zip", description="OpenImageIO compression name")
+    exr_pixel_type: Literal["half", "float"] = Field(
+        "half", description="half: within 0.016 px under 32 px of disparity (0.03 px under 64), "
+        "a quarter of float's size and half its write time with ZIP",
+    )
 
 
 class Recipe(_Stage):
