@@ -178,3 +178,26 @@ def test_declared_right_first_packing_gives_true_disparity(tmp_path):
         scored = np.isfinite(truth) & (channels["valid"] > 0)
         error = float(np.abs(channels["disparity"] - truth)[scored].mean())
         assert error <= 2.0, (frame["frame"], error)
+
+
+def test_declared_packing_without_left_right_halves_is_unsupported(tmp_path):
+    """A Matroska file that declares row-interleaved stereo: its frames have no halves to match,
+    so the frames alone would call it mono (not_stereo). The declaration says why it cannot be
+    used."""
+    from fixtures import pan
+
+    from wsvdcurate.sample import encode
+
+    frames = pan(skdata.astronaut(), 6, size=(320, 180))
+    encode(tmp_path / "v" / "rows.mkv", frames, stereo_mode="row_interleaved_lr")
+    encode(tmp_path / "v" / "plain.mkv", frames)
+    code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
+                           "--workers", "1")
+    assert code == 0, output
+    found = manifests(tmp_path / "o")
+    rows = found["rows.mkv"]
+    assert rows["format"]["container"]["packing"] == "lines"
+    assert rows["status"] == "rejected"
+    (reason,) = rows["reasons"]
+    assert reason["code"] == "unsupported_format" and "lines" in reason["message"]
+    assert [r["code"] for r in found["plain.mkv"]["reasons"]] == ["not_stereo"]

@@ -557,7 +557,8 @@ class Run:
         manifest.stages_run = ["ingest", "stereo_format"]
         if fmt.label == "mono":
             manifest.status = "rejected"
-            manifest.reasons = [_format_reason("not_stereo", fmt, self.recipe)]
+            code = "unsupported_format" if unsupported_packing(fmt) else "not_stereo"
+            manifest.reasons = [_format_reason(code, fmt, self.recipe)]
             return manifest
         if fmt.label == "anaglyph":
             manifest.status = "rejected"
@@ -646,6 +647,15 @@ def _read_index(out: Path) -> list[dict[str, Any]]:
             and isinstance(r.get("id"), str)]
 
 
+def unsupported_packing(fmt: Format) -> str | None:
+    """A stereo packing the file declares that has no views to split side by side or top and
+    bottom (frame-sequential, interleaved lines or columns, checkerboard), if any."""
+    packing = fmt.container.packing if fmt.container else None
+    if packing in (None, "2d", "unspecified", *STEREO_LABELS):
+        return None
+    return packing
+
+
 def _format_reason(code: str, fmt: Format, recipe: Recipe) -> Reason:
     cfg = recipe.stereo_format
     if code == "not_stereo":
@@ -654,6 +664,13 @@ def _format_reason(code: str, fmt: Format, recipe: Recipe) -> Reason:
                       threshold=cfg.min_stereo_score,
                       message=f"no left/right views: best stereo match score {best:.3f} < "
                       f"{cfg.min_stereo_score:g} (the halves do not match point to point)")
+    packing = unsupported_packing(fmt)
+    if packing is not None:
+        return Reason(code="unsupported_format", stage="stereo_format", value=None,
+                      threshold=None,
+                      message=f"the file declares {packing} stereo packing; only side-by-side "
+                      "and top-bottom are supported: convert it (e.g. FFmpeg's stereo3d filter "
+                      "to sbsl) and run that")
     score = fmt.scores.get("anaglyph", 0.0)
     return Reason(code="unsupported_format", stage="stereo_format", value=score,
                   threshold=cfg.min_anaglyph_score,
