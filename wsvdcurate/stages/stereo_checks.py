@@ -9,6 +9,7 @@ percentile range rather than max - min.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -30,15 +31,23 @@ class Disparity:
     in_view: np.ndarray  # bool (H, W), the match x - d falls inside the right view
 
 
+@lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs.flags.writeable = ys.flags.writeable = False
+    return xs, ys
+
+
 def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float) -> np.ndarray:
     """p is valid where |f_LR(p) + f_RL(p + f_LR(p))| < tolerance."""
-    h, w = flow_lr.shape[:2]
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs, ys = _pixel_grid(*flow_lr.shape[:2])
     back = cv2.remap(
         flow_rl, xs + flow_lr[..., 0], ys + flow_lr[..., 1], cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT, borderValue=(_OUT_OF_VIEW, _OUT_OF_VIEW),
     )
-    return np.hypot(*(flow_lr + back).transpose(2, 0, 1)) < tolerance_px
+    back += flow_lr  # in place: this runs on every kept frame
+    back *= back
+    return back[..., 0] + back[..., 1] < tolerance_px * tolerance_px
 
 
 def compute_disparity(
