@@ -109,20 +109,31 @@ def flow_identity(recipe: Recipe) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Keys:
+    """What each cached result depends on. The decode pass: format, shots, letterbox. A shot's
+    checks: those and the shot filters, stereo checks and flow (so a recipe that changes only
+    how frames are kept, such as preview.toml's stride, reuses them). Frames and whole shots:
+    all of the recipe."""
+
     analysis: str
+    checks: str
     shots: str
     video: str
 
     @classmethod
     def of(cls, recipe: Recipe) -> Keys:
         data = recipe.model_dump(mode="json")
+        flow = flow_identity(recipe)
         analysis = _digest([__version__, data["stereo_format"], data["shots"], data["letterbox"]])
-        shots = _digest([analysis, data, flow_identity(recipe)])
-        return cls(analysis=analysis, shots=shots, video=shots)
+        checks = _digest([analysis, data["brightness"], data["text"], data["stereo_checks"],
+                          data["flow"], flow])
+        shots = _digest([analysis, data, flow])
+        return cls(analysis=analysis, checks=checks, shots=shots, video=shots)
 
 
 class Cache:
-    """OUT/cache/<id>/: analysis.json and shot_NNNN.json, each tagged with its key."""
+    """OUT/cache/<id>/, each result tagged with its key: analysis.json (the decode pass),
+    shot_NNNN.check.json (a shot's checks), shot_NNNN.frames_SSSSSSS_EEEEEEE.json (a chunk of an
+    accepted shot's frames, until the shot is done) and shot_NNNN.json (the finished shot)."""
 
     def __init__(self, out: Path, video_id: str) -> None:
         self.root = out / "cache" / video_id
@@ -166,8 +177,9 @@ class Cache:
     def store_shot(self, key: str, result: ShotResult) -> None:
         self._write(f"shot_{result.shot.index:04d}.json", key,
                     {"shot": result.shot.model_dump(mode="json"), "flow": result.flow})
-        for part in self.root.glob(f"shot_{result.shot.index:04d}.*.json"):
-            part.unlink(missing_ok=True)  # its check and chunks: folded into the shot
+        for part in self.root.glob(f"shot_{result.shot.index:04d}.frames_*.json"):
+            part.unlink(missing_ok=True)  # its chunks: folded into the shot
+        # Its check stays: a recipe that changes only how frames are kept reuses it.
 
     def check(self, index: int, key: str) -> CheckResult | None:
         """A shot's checks, done; its frames not yet (all) written."""
@@ -448,7 +460,7 @@ class Run:
             cache.store_analysis(self.keys.analysis, result)
             self._start_shots(job)
         elif kind[0] == "check":
-            cache.store_check(self.keys.shots, result)
+            cache.store_check(self.keys.checks, result)
             self._checked(job, kind[1], result)
         else:
             cache.store_chunk(self.keys.shots, kind[1], result)
@@ -471,7 +483,7 @@ class Run:
                 continue
             task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
                             index, start, end)
-            checked = cache.check(index, self.keys.shots)
+            checked = cache.check(index, self.keys.checks)
             if checked is not None:
                 self._checked(job, task, checked)
             else:
@@ -575,14 +587,21 @@ class Run:
         return manifest
 
     def _prune_frames(self, job: VideoJob) -> None:
-        """Frame folders of shots that no longer exist (the shot split changed)."""
+        """Files under frames/<id>/ that the manifest does not name: folders of shots that no
+        longer exist (the shot split changed), frames an earlier recipe kept (another stride)."""
         root = self.out / "frames" / job.id
         if not root.is_dir():
             return
-        keep = {f"shot_{i:04d}" for i, s in job.shots.items() if s.frames}
+        named = {self.out / path for s in job.shots.values() for f in s.frames
+                 for path in (f.image, f.disparity, f.flow) if path}
+        folders = {path.parent for path in named}
         for child in root.iterdir():
-            if child.name not in keep:
+            if child not in folders:
                 shutil.rmtree(child, ignore_errors=True)
+                continue
+            for file in child.iterdir():
+                if file not in named:
+                    file.unlink(missing_ok=True)
 
     def _write_index(self) -> None:
         """index.json: this run's inputs, after the rows of earlier runs for inputs not given
