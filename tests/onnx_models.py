@@ -242,3 +242,26 @@ def build_single_channel_model(path: Path) -> Path:
     y = helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, 1, 64, 64])
     graph = helper.make_graph([helper.make_node("Identity", ["gray"], ["out"])], "bad", [x], [y])
     return _save(graph, path)
+
+
+def add_iters_input(source: Path, path: Path) -> Path:
+    """The model at `source` with a RAFT-style extra input first, `iters` (int64, shape [1]):
+    the flow is multiplied by iters / iters, so it has to be fed and changes nothing, as RAFT
+    exports take their refinement count."""
+    model = onnx.load(str(source))
+    graph = model.graph
+    flow = graph.output[0].name
+    for node in graph.node:
+        node.output[:] = ["flow_before_iters" if o == flow else o for o in node.output]
+    graph.node.extend([
+        helper.make_node("Cast", ["iters"], ["iters_f"], to=TensorProto.FLOAT),
+        helper.make_node("Div", ["iters_f", "iters_f"], ["unit"]),
+        helper.make_node("Mul", ["flow_before_iters", "unit"], [flow]),
+    ])
+    images = list(graph.input)
+    del graph.input[:]
+    graph.input.extend([helper.make_tensor_value_info("iters", TensorProto.INT64, [1]),
+                        *images])
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path

@@ -380,3 +380,19 @@ def test_bad_images(torch_flow):
         torch_flow.flow(a, b[:16])
     with pytest.raises(ValueError, match=r"uint8 RGB \(H, W, 3\)"):
         torch_flow.flow(a.astype(np.float32), b)
+
+
+def test_extra_inputs_feed_a_raft_style_iters_input(model_dir, sad_matcher, sad_flow, stereo):
+    """A third input that is not an image (RAFT's `iters`): named in extra_inputs it is fed a
+    constant and the flow is the model's; not named, the error says how to feed it."""
+    path = onnx_models.add_iters_input(sad_matcher, model_dir / "sad_iters.onnx")
+    feed_it = r"\[iters .*not images.*extra_inputs=\{.iters.: ...\}"
+    with pytest.raises(FlowModelError, match=feed_it):
+        OnnxFlow(path)
+    with pytest.raises(FlowModelError, match=r"\['steps'\].*does not have"):
+        OnnxFlow(path, extra_inputs={"steps": 12})
+    flow_model = OnnxFlow(path, extra_inputs={"iters": 12})
+    left, right = stereo[0], stereo[1]
+    assert np.array_equal(flow_model.flow(left, right), sad_flow.flow(left, right))
+    options = flow_model.provenance()["options"]
+    assert options["extra_inputs"] == {"iters": [12]} and options["inputs"] == ["pair"]

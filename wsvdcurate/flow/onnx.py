@@ -3,7 +3,9 @@
 The adapter reads the model signature instead of assuming one architecture, so exported
 RAFT / NeuFlow / PWC-style models (two image inputs or one stacked 6-channel input, NCHW
 or NHWC, fixed or dynamic size, full- or low-resolution flow output) all work with at most
-a few options. Flow convention: ``flow(a, b)`` gives (u, v) with a(x, y) ~ b(x + u, y + v).
+a few options. Inputs that are not images (RAFT's refinement count `iters`, say) are fed the
+constants given in ``extra_inputs``.
+Flow convention: ``flow(a, b)`` gives (u, v) with a(x, y) ~ b(x + u, y + v).
 """
 
 from __future__ import annotations
@@ -36,11 +38,16 @@ _DEFAULTS: dict[str, Any] = {
     "pad_multiple": 8,
     "flow_scale": 1.0,
     "batch_size": 4,
+    "extra_inputs": None,  # {input name: constant}, for inputs that are not images
 }
+_EXTRA_DTYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
+                 "tensor(double)": np.float64, "tensor(int64)": np.int64,
+                 "tensor(int32)": np.int32, "tensor(bool)": np.bool_}
 _SIGNATURE_HINT = (
     "expected two image inputs (N,3,H,W) / (N,H,W,3) or one stacked 6-channel input "
     "(N,6,H,W) / (N,H,W,6); pass input_layout='nchw'|'nhwc' if the channel axis is "
-    "symbolic, or output=<name|index> to choose the flow output"
+    "symbolic, output=<name|index> to choose the flow output, or extra_inputs={name: value} "
+    "for inputs that are not images (e.g. extra_inputs={iters = 12} for RAFT)"
 )
 
 
@@ -59,6 +66,7 @@ class _Signature:
     size: tuple[int | None, int | None]  # fixed (H, W) per axis, None where dynamic
     batch: int | None  # fixed batch size, None where dynamic
     output_name: str
+    extra: dict[str, np.ndarray]  # constants fed to the inputs that are not images
 
 
 class OnnxFlow:
@@ -97,6 +105,7 @@ class OnnxFlow:
         sig = self.signature
         effective = dict(self.options)
         effective.update(
+            extra_inputs={k: v.tolist() for k, v in sig.extra.items()} or None,
             input_layout=sig.layout,
             inputs=list(sig.input_names),
             stacked_input=sig.stacked,
@@ -179,7 +188,7 @@ class OnnxFlow:
         if sig.layout == "nchw":
             arrays = [arr.transpose(0, 3, 1, 2) for arr in arrays]
         named = zip(sig.input_names, arrays, strict=True)
-        return {name: np.ascontiguousarray(arr) for name, arr in named}
+        return {**{name: np.ascontiguousarray(arr) for name, arr in named}, **sig.extra}
 
     def _to_image_flow(
         self, flow: np.ndarray, work: tuple[int, int], image: tuple[int, int]
@@ -214,6 +223,10 @@ def _check_options(options: dict[str, Any]) -> dict[str, Any]:
         if isinstance(opts[key], bool) or not isinstance(opts[key], int) or opts[key] < 1:
             raise FlowModelError(f"{key} must be a positive integer, got {opts[key]!r}")
     opts["flow_scale"] = float(opts["flow_scale"])
+    extra = opts["extra_inputs"] or {}
+    if not isinstance(extra, dict) or not all(isinstance(k, str) for k in extra):
+        raise FlowModelError(f"extra_inputs must map input names to values, got {extra!r}")
+    opts["extra_inputs"] = dict(extra) or None
     return opts
 
 
@@ -275,7 +288,15 @@ def _open_session(path: Path, threads: int) -> ort.InferenceSession:
 
 
 def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Signature:
-    inputs = session.get_inputs()
+    extra = _extra_inputs(session.get_inputs(), opts["extra_inputs"] or {})
+    inputs = [i for i in session.get_inputs() if i.name not in extra]
+    not_images = [i for i in inputs if i.type not in _DTYPES or len(_dims(i.shape)) != 4]
+    if not_images and len(not_images) < len(inputs):
+        names = ", ".join(f"{i.name!r}: ..." for i in not_images)
+        raise FlowModelError(
+            f"input(s) {_describe(not_images)} are not images: feed each a constant with the "
+            f"option extra_inputs={{{names}}} (for RAFT, the iters it was exported with)"
+        )
     if len(inputs) not in (1, 2):
         raise FlowModelError(
             f"model has {len(inputs)} inputs {_describe(inputs)}; {_SIGNATURE_HINT}"
@@ -296,7 +317,32 @@ def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Sig
         size=(dims[0][h_ax], dims[0][w_ax]),
         batch=dims[0][0],
         output_name=_pick_output(session.get_outputs(), opts["output"]),
+        extra=extra,
     )
+
+
+def _extra_inputs(inputs: Sequence[ort.NodeArg], given: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The constants for the inputs named in extra_inputs, in each input's type and shape."""
+    by_name = {i.name: i for i in inputs}
+    unknown = sorted(set(given) - set(by_name))
+    if unknown:
+        raise FlowModelError(f"extra_inputs names {unknown}, which the model does not have; "
+                             f"its inputs: {_describe(inputs)}")
+    arrays = {}
+    for name, value in given.items():
+        arg = by_name[name]
+        if arg.type not in _EXTRA_DTYPES:
+            raise FlowModelError(f"input {name} has type {arg.type}; extra_inputs can feed "
+                                 f"{sorted(_EXTRA_DTYPES)}")
+        array = np.asarray(value, dtype=_EXTRA_DTYPES[arg.type])
+        dims = _dims(arg.shape)
+        if dims and None not in dims and array.shape != tuple(dims):
+            if array.size != int(np.prod(dims)):
+                raise FlowModelError(f"extra_inputs[{name!r}] has {array.size} values; input "
+                                     f"{name} takes shape {tuple(dims)}")
+            array = array.reshape(dims)
+        arrays[name] = array
+    return arrays
 
 
 def _dims(shape: Any) -> list[int | None]:
