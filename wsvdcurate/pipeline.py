@@ -337,10 +337,13 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe) -> ChunkResult:
     motion_of = _TemporalFlow(recipe)
     result = ChunkResult(chunk.start, [], 0, 0.0)
     previous: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
-    for index, rgb in decode_frames(task.path, size, chunk.start, task.probe.fps):
+    for index, frame in iter_frames(task.path, chunk.start, task.probe.fps):
         if index >= task.end_frame or index > chunk.stop:
             break
-        left, right = _views(task, rgb, chunk.bars)
+        take = index < chunk.stop and (index - task.start_frame) % cfg.stride == 0
+        if not take and previous is None:
+            continue  # neither kept nor the next frame of a kept one: decoded, not converted
+        left, right = _views(task, to_rgb(frame, size), chunk.bars)
         small = motion_of.prepare(left)
         if previous is not None:
             frame_number, prev_left, prev_right, prev_small = previous
@@ -352,7 +355,6 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe) -> ChunkResult:
                     task, recipe, backend, shot_dir(task), frame_number, prev_left, prev_right,
                     motion, max_flow,
                 ))
-        take = index < chunk.stop and (index - task.start_frame) % cfg.stride == 0
         previous = (index, left, right, small) if take else None
     return result
 
