@@ -322,3 +322,31 @@ def test_a_dataset_grows_run_by_run_and_drops_replaced_content(tmp_path):
     assert not (out / "frames" / old_id).exists() and not (out / "cache" / old_id).exists()
     assert list((out / "frames" / new_id).rglob("*.exr"))
     assert json.loads(run_cli("inspect", str(out), "--json")[1])["videos"] == 2
+
+
+@pytest.mark.parametrize(("signum", "group"), [(signal.SIGINT, True), (signal.SIGTERM, False)],
+                         ids=["ctrl-c on a terminal", "sigterm"])
+def test_interrupted_run_stops_at_once_and_resumes(videos, reference, tmp_path, signum, group):
+    """Ctrl-C (SIGINT to the whole process group, workers included) or SIGTERM: the run stops
+    without waiting for the units in flight, says how to resume, exits 128 + the signal, and
+    fails no video for it; the rerun finishes as an uninterrupted run would."""
+    out = tmp_path / "out"
+    process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2",
+                                    "--chunk-frames", "4"),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list((out / "cache").glob("*/*.check.json")):
+        time.sleep(0.05)
+    workers = _workers(process.pid)
+    assert workers, "no worker started"
+    (os.killpg if group else os.kill)(process.pid, signum)
+    output, _ = process.communicate(timeout=15)
+    assert process.returncode == 128 + signum, output
+    assert "interrupted" in output and "run the same command again to resume" in output
+    assert _gone(workers, within_s=5)
+    assert all(m["status"] != "failed" for m in manifests(out).values())
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2")
+    assert code == 0, output
+    want, got = manifests(reference), manifests(out)
+    assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 from collections import Counter
 from pathlib import Path
@@ -21,6 +22,7 @@ Exit status:
   {EXIT_OK}  every video was processed (accepted or rejected)
   {EXIT_FAILED}  at least one video failed (see its manifest's error, or `wsvdcurate inspect`)
   {EXIT_USAGE}  bad arguments, a bad recipe, or --out in use by another run
+  130, 143  interrupted (Ctrl-C, SIGTERM): what finished is kept; run it again to resume
 """
 
 
@@ -28,6 +30,18 @@ Exit status:
 @click.version_option(package_name="wsvdcurate")
 def main() -> None:
     """Curate a depth-supervision dataset from stereo 3D videos (the WSVD pipeline)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the run stops at once and keeps what finished."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise Terminated(signum)
 
 
 @main.command(epilog=RUN_EPILOG)
@@ -59,6 +73,7 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     inputs = discover(p for p in paths if p.exists())
     if not inputs:
         raise click.UsageError("no input videos found: pass video files or folders holding them")
+    signal.signal(signal.SIGTERM, _interrupt)
     with Progress(log_level) as progress:
         try:
             summary = Run(out, recipe, workers or os.cpu_count() or 1, force,
@@ -68,6 +83,11 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
             sys.exit(EXIT_USAGE)
         except RecipeError as exc:
             raise click.UsageError(str(exc)) from exc
+        except KeyboardInterrupt as exc:
+            signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
+            click.echo(f"interrupted: what finished is kept in {out}; run the same command "
+                       "again to resume", err=True)
+            sys.exit(128 + signum)
     counts = Counter(m.status for m in summary.manifests.values())
     click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
         f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")

@@ -62,6 +62,9 @@ def threads_per_worker(workers: int) -> int:
 
 
 def _init_worker(threads: int, run_pid: int) -> None:
+    # Ctrl-C on a terminal reaches the whole process group: the run decides what stops, and a
+    # worker interrupted mid-unit would report the interrupt as its video's error.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with(run_pid)
     set_worker_threads(threads)
 
@@ -203,5 +206,10 @@ class Units:
         self.executor.shutdown(wait=False, cancel_futures=True)
         self.executor = make_executor(self.workers, self.threads)
 
-    def close(self) -> None:
-        self.executor.shutdown(wait=True, cancel_futures=True)
+    def close(self, kill: bool = False) -> None:
+        """Wait for the units in flight, or (`kill`, on an interrupt) kill the workers now:
+        what they were doing is redone by the next run."""
+        if kill and isinstance(self.executor, ProcessPoolExecutor):
+            for process in list(getattr(self.executor, "_processes", {}).values()):
+                process.kill()
+        self.executor.shutdown(wait=not kill, cancel_futures=True)

@@ -354,11 +354,13 @@ class Run:
             jobs = self._ingest(inputs)
             self._report("videos_total", len(jobs))
             self._units = Units(self.workers, self.threads)
+            interrupted = True
             try:
                 self._schedule(jobs)
-            finally:
-                self._units.close()
-            self._write_index()
+                interrupted = False
+            finally:  # on an interrupt, units in flight are dropped (they are redone on rerun)
+                self._units.close(kill=interrupted)
+                self._write_index()
         return self.summary
 
     # -- ingest: content ids, duplicates, what is already done
