@@ -201,7 +201,7 @@ def test_a_folder_yields_its_videos_not_its_photos_or_text(tmp_path, shared):
     """What FFmpeg can open is not all video: its image2 demuxer reads a JPEG or MPO stereo
     photo as a one-frame clip, and its tty demuxer renders a text file as ANSI art. Inside a
     folder only moving video is taken, named like one or not."""
-    from wsvdcurate.runner import discover
+    from wsvdcurate.ingest import discover
 
     for name in ("opencv_aloe_via_xytong/aloeL.jpg", "pillow/sugarshack.mpo",
                  "faldoi_sintel/clean_alley_1/frame_0001.png",
@@ -212,3 +212,28 @@ def test_a_folder_yields_its_videos_not_its_photos_or_text(tmp_path, shared):
         (shared / "pyscenedetect_resources" / "counter.mp4").read_bytes())  # no extension
     middlebury_sbs(tmp_path / "clip.mp4", frames=4)
     assert [p.name for p in discover([tmp_path])] == ["clip.mp4", "recording"]
+
+
+def test_a_rerun_hashes_only_the_inputs_that_changed(tmp_path, monkeypatch):
+    """Content hashes (the video ids) are kept by path, size, mtime and inode: a rerun reads
+    no unchanged input again; a changed one, or --force, is hashed anew."""
+    import wsvdcurate.ingest as ingest
+
+    hashed: list[str] = []
+    real = ingest.sha256_file
+    monkeypatch.setattr(ingest, "sha256_file", lambda path: hashed.append(path.name) or real(path))
+    videos, out = tmp_path / "videos", tmp_path / "out"
+    for name in ("a.mp4", "b.mp4"):
+        middlebury_sbs(videos / name, frames=4, offset_px=-10.0 if name == "a.mp4" else 0.0)
+    args = ("run", str(videos), "--out", str(out), "--workers", "1", "--recipe",
+            str(_no_text(tmp_path)))
+    assert run_cli(*args)[0] == 0 and sorted(hashed) == ["a.mp4", "b.mp4"]
+    ids = {name: m["video"]["id"] for name, m in manifests(out).items()}
+    hashed.clear()
+    assert run_cli(*args)[0] == 0 and hashed == []
+    middlebury_sbs(videos / "b.mp4", frames=5)  # new content
+    assert run_cli(*args)[0] == 0 and hashed == ["b.mp4"]
+    now = {name: m["video"]["id"] for name, m in manifests(out).items()}
+    assert now["a.mp4"] == ids["a.mp4"] and now["b.mp4"] != ids["b.mp4"]
+    hashed.clear()
+    assert run_cli(*args, "--force")[0] == 0 and sorted(hashed) == ["a.mp4", "b.mp4"]

@@ -12,10 +12,11 @@ from typing import get_args
 
 import click
 
+from .ingest import discover
 from .manifest import ReasonCode, read_manifest, write_schema
 from .pipeline import CHUNK_FRAMES
-from .recipe import RecipeError, load_recipe, recipe_to_toml
-from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, discover
+from .recipe import Recipe, RecipeError, load_recipe, recipe_to_toml
+from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
 
 RUN_EPILOG = f"""\b
 Exit status:
@@ -61,8 +62,6 @@ def _interrupt(signum: int, _frame: object) -> None:
 def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
         threads: int | None, chunk_frames: int, force: bool, log_level: str) -> None:
     """Process videos (files or folders, searched recursively) into OUT."""
-    from .progress import Progress
-
     try:
         recipe = load_recipe(*recipes)
     except RecipeError as exc:
@@ -73,7 +72,22 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     inputs = discover(p for p in paths if p.exists())
     if not inputs:
         raise click.UsageError("no input videos found: pass video files or folders holding them")
-    signal.signal(signal.SIGTERM, _interrupt)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        summary = _run(out, recipe, workers, threads, chunk_frames, force, log_level, inputs)
+    finally:  # called as a library (the tests), the caller's handler comes back
+        signal.signal(signal.SIGTERM, previous)
+    counts = Counter(m.status for m in summary.manifests.values())
+    click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
+        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")
+    click.echo(f"inspect them with: wsvdcurate inspect {out}")
+    sys.exit(summary.exit_code)
+
+
+def _run(out: Path, recipe: Recipe, workers: int | None, threads: int | None, chunk_frames: int,
+         force: bool, log_level: str, inputs: list[Path]) -> RunSummary:
+    from .progress import Progress
+
     with Progress(log_level) as progress:
         try:
             summary = Run(out, recipe, workers or os.cpu_count() or 1, force,
@@ -88,11 +102,7 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
             click.echo(f"interrupted: what finished is kept in {out}; run the same command "
                        "again to resume", err=True)
             sys.exit(128 + signum)
-    counts = Counter(m.status for m in summary.manifests.values())
-    click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
-        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")
-    click.echo(f"inspect them with: wsvdcurate inspect {out}")
-    sys.exit(summary.exit_code)
+    return summary
 
 
 @main.command()

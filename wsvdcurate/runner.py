@@ -17,13 +17,14 @@ import logging
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import astuple, dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
 from . import __version__
+from .ingest import Digest, content_digests
 from .manifest import (
     ErrorInfo,
     Format,
@@ -55,7 +56,7 @@ from .pool import Unit, Units
 from .recipe import Recipe, RecipeError
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
-from .video import VIDEO_EXTENSIONS, Probe, VideoError, is_video_file, probe, sha256_file
+from .video import Probe, VideoError, probe, sha256_file
 
 log = logging.getLogger("wsvdcurate")
 T = TypeVar("T")
@@ -67,28 +68,6 @@ UNREADABLE_PREFIX = "unreadable-"  # the id of a file that could not be read, fr
 
 class RunLockedError(RuntimeError):
     pass
-
-
-# ---------------------------------------------------------------- inputs
-
-
-def discover(paths: Iterable[Path]) -> list[Path]:
-    """Files given directly, and in folders (recursively) every file that probes as a video."""
-    found: list[Path] = []
-    for path in paths:
-        if path.is_dir():
-            for child in sorted(p for p in path.rglob("*") if p.is_file()):
-                if not child.name.startswith(".") and _looks_like_video(child):
-                    found.append(child)
-        else:
-            found.append(path)
-    return list(dict.fromkeys(found))
-
-
-def _looks_like_video(path: Path) -> bool:
-    """A video extension is enough to be tried (and fail loudly); otherwise FFmpeg must read it
-    as a moving video (not a photo, not a text file)."""
-    return path.suffix.lower() in VIDEO_EXTENSIONS or is_video_file(path)
 
 
 # ---------------------------------------------------------------- keys and cache
@@ -367,8 +346,9 @@ class Run:
     def _ingest(self, inputs: list[Path]) -> list[VideoJob]:
         by_sha: dict[str, VideoJob] = {}
         jobs: list[VideoJob] = []
+        digests = content_digests(inputs, self.out, reuse=not self.force)
         for path in inputs:
-            job = self._new_job(path)
+            job = self._new_job(path, digests[path])
             first = by_sha.get(job.info.sha256)
             if first is not None and job.error is None:
                 first.info.duplicates.append(str(path))
@@ -381,10 +361,9 @@ class Run:
             jobs.append(job)
         return jobs
 
-    def _new_job(self, path: Path) -> VideoJob:
-        try:
-            sha, size = sha256_file(path), path.stat().st_size
-        except OSError as exc:
+    def _new_job(self, path: Path, digest: Digest | OSError) -> VideoJob:
+        if isinstance(digest, OSError):
+            exc = digest
             sha = hashlib.sha256(str(path.resolve()).encode()).hexdigest()
             info = VideoInfo(path=str(path), id=UNREADABLE_PREFIX + sha[:16], sha256="",
                              size_bytes=0)
@@ -394,7 +373,8 @@ class Run:
             else:
                 message = f"cannot read {path}: {exc.strerror or exc}; check that it exists"
             return VideoJob(info, path, error=VideoError("unreadable", message))
-        info = VideoInfo(path=str(path), id=sha[:16], sha256=sha, size_bytes=size)
+        info = VideoInfo(path=str(path), id=digest.sha256[:16], sha256=digest.sha256,
+                         size_bytes=digest.size)
         return VideoJob(info, path)
 
     def _manifest_path(self, video_id: str) -> Path:
