@@ -39,6 +39,12 @@ def test_sample_shows_each_verdict_and_preview_keeps_them_with_a_tenth_of_the_fr
     assert full["format"]["label"] == "sbs" and _verdicts(full) == VERDICTS
     all_frames = [f["frame"] for f in full["shots"][0]["frames"]]
     assert len(all_frames) >= 30
+    # The training list: one line per kept frame, with files that exist.
+    code, output = run_cli("frames", str(out), "--absolute")
+    rows = [json.loads(line) for line in output.splitlines()]
+    assert code == 0 and [r["frame"] for r in rows] == all_frames
+    assert all(Path(r["image"]).is_file() and Path(r["disparity"]).is_file() for r in rows)
+    assert {(r["video"], r["shot"]) for r in rows} == {(full["video"]["id"], 0)}
 
     # Preview into the same OUT: the same verdicts, every 10th frame, the shots' checks reused,
     # and the frames preview does not keep are gone from frames/.

@@ -143,6 +143,19 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         click.echo(render_text(summary))
 
 
+@main.command()
+@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--absolute", is_flag=True, help="absolute paths, not paths relative to OUT")
+def frames(out: Path, absolute: bool) -> None:
+    """Every kept frame as a JSON line: its video, shot, frame number and time, the left view and
+    disparity EXR (the list a training loader reads)."""
+    from .inspect import frame_rows
+
+    manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    for row in frame_rows(manifests, out.resolve() if absolute else None):
+        click.echo(json.dumps(row))
+
+
 @main.group()
 def recipe() -> None:
     """Recipes: the settings of every stage."""

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from .manifest import Manifest
@@ -143,3 +145,20 @@ def render_reason(rows: list[dict[str, Any]], code: str) -> str:
         lines.append(f"{value:>10} {threshold:>10}  {r['video']:<16}  {shot:>4}  {frames:<11}  "
                      f"{r['path']}")
     return "\n".join(lines)
+
+
+def frame_rows(manifests: list[Manifest], root: Path | None = None) -> Iterator[dict[str, Any]]:
+    """Every kept frame of every accepted shot, where it came from and its files: the list a
+    training loader reads. Paths are relative to the output folder, or under `root`."""
+    def place(path: str | None) -> str | None:
+        return str(root / path) if root is not None and path is not None else path
+
+    for m in manifests:
+        for shot in m.shots:
+            if shot.status != "accepted":
+                continue
+            for f in shot.frames:
+                yield {"video": m.video.id, "source": m.video.path, "shot": shot.index,
+                       "frame": f.frame, "time": f.time, "image": place(f.image),
+                       "disparity": place(f.disparity), "flow": place(f.flow),
+                       "valid_fraction": f.valid_fraction}
