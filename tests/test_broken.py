@@ -61,6 +61,10 @@ def test_run_goes_on_and_exit_status_says_some_failed(broken_run):
     assert good["status"] == "ok"
     assert good["format"]["label"] == "sbs"
     assert "README.txt" not in found
+    # The run ends with what failed and why, even at --log-level warning.
+    failures = [line for line in output.splitlines() if line.startswith("failed: ")]
+    assert len(failures) == sum(m["status"] == "failed" for m in found.values()) >= 6
+    assert any("empty.mp4: empty_file: " in line for line in failures), failures
 
 
 def test_duplicate_content_is_processed_once_and_recorded(broken_run):

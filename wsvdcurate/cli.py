@@ -33,6 +33,9 @@ def main() -> None:
     """Curate a depth-supervision dataset from stereo 3D videos (the WSVD pipeline)."""
 
 
+FAILURES_SHOWN = 20  # at the end of a run; inspect lists them all
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, handled as Ctrl-C is: the run stops at once and keeps what finished."""
 
@@ -80,6 +83,11 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     counts = Counter(m.status for m in summary.manifests.values())
     click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
         f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")
+    failed = [m for m in summary.manifests.values() if m.error is not None]
+    for m in failed[:FAILURES_SHOWN]:
+        click.echo(f"failed: {m.video.path}: {m.error.code}: {m.error.message}", err=True)
+    if len(failed) > FAILURES_SHOWN:
+        click.echo(f"... and {len(failed) - FAILURES_SHOWN} more failed", err=True)
     click.echo(f"inspect them with: wsvdcurate inspect {out}")
     sys.exit(summary.exit_code)
 

@@ -520,8 +520,11 @@ class Run:
         self.summary.manifests[job.id] = manifest
         rest = job.probe.frame_count - job.frames_reported if job.probe is not None else 0
         self._report("video_done", 1, frames=max(0, rest))
-        log.info("%s: %s%s", job.path, manifest.status,
-                 f" ({manifest.error.code}: {manifest.error.message})" if manifest.error else "")
+        if manifest.error is not None:  # shown whatever the log level, but for "error"
+            log.warning("%s: failed (%s: %s)", job.path, manifest.error.code,
+                        manifest.error.message)
+        else:
+            log.info("%s: %s", job.path, manifest.status)
 
     def _manifest(self, job: VideoJob) -> Manifest:
         info = job.info
