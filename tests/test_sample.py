@@ -17,6 +17,14 @@ def _verdicts(manifest: dict) -> list[tuple[str, list[str]]]:
     return [(s["status"], [r["code"] for r in s["reasons"]]) for s in manifest["shots"]]
 
 
+def _run(sample: Path, out: Path, *recipe: str) -> dict:
+    """`wsvdcurate run` on the sample into out; its one manifest."""
+    code, output = run_cli("run", str(sample), "--out", str(out), "--workers", "1", *recipe)
+    assert code == 0, output
+    (manifest,) = manifests(out).values()
+    return manifest
+
+
 def _files(out: Path, pattern: str) -> dict[Path, tuple[int, int]]:
     return {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in out.rglob(pattern)}
 
@@ -32,10 +40,7 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_sample_shows_each_verdict_and_preview_keeps_them_with_a_tenth_of_the_frames(
         sample, tmp_path):
     out = tmp_path / "dataset"
-    code, output = run_cli("run", str(sample), "--out", str(out), "--workers", "1",
-                           "--recipe", str(STAGES / "wsvd.toml"))
-    assert code == 0, output
-    (full,) = manifests(out).values()
+    full = _run(sample, out, "--recipe", str(STAGES / "wsvd.toml"))
     assert full["format"]["label"] == "sbs" and _verdicts(full) == VERDICTS
     all_frames = [f["frame"] for f in full["shots"][0]["frames"]]
     assert len(all_frames) >= 30
@@ -50,10 +55,7 @@ def test_sample_shows_each_verdict_and_preview_keeps_them_with_a_tenth_of_the_fr
     # and the frames preview does not keep are gone from frames/.
     checks = _files(out / "cache", "*.check.json")
     assert len(checks) == 4
-    code, output = run_cli("run", str(sample), "--out", str(out), "--workers", "1",
-                           "--recipe", str(STAGES / "preview.toml"))
-    assert code == 0, output
-    (preview,) = manifests(out).values()
+    preview = _run(sample, out, "--recipe", str(STAGES / "preview.toml"))
     assert preview["recipe"]["name"] == "preview" and _verdicts(preview) == VERDICTS
     kept = [f["frame"] for f in preview["shots"][0]["frames"]]
     assert kept == [f for f in all_frames if f % 10 == 0] and len(kept) >= 3
@@ -63,9 +65,7 @@ def test_sample_shows_each_verdict_and_preview_keeps_them_with_a_tenth_of_the_fr
     assert written == named
 
     # And back: the full recipe again equals its first run (timing aside).
-    code, output = run_cli("run", str(sample), "--out", str(out), "--workers", "1")
-    assert code == 0, output
-    (again,) = manifests(out).values()
+    again = _run(sample, out)
     volatile = {"timing"}
     assert ({k: v for k, v in again.items() if k not in volatile}
             == {k: v for k, v in full.items() if k not in volatile})
