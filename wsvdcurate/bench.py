@@ -50,6 +50,7 @@ from .video import (
 )
 
 FPS = 24
+RECIPES = Path(__file__).resolve().parents[1] / "stages"  # the checkout's recipes (make bench)
 
 
 @dataclass(frozen=True)
@@ -420,6 +421,9 @@ def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
     workers = os.cpu_count() or 1
     run = curate([clip], out / "runs" / "main", workers)
     e2e_fps = frames / run.seconds
+    preview = curate([clip], out / "runs" / "preview", workers,
+                     extra=("--recipe", str(RECIPES / "preview.toml")))
+    preview_fps = frames / preview.seconds
     ceiling = bench_costs(clip, out, decode_fps)
     table(f"throughput on {clip.name} ({frames} frames, 1920x1080 half SBS H.264)",
           ["pass", "seconds", "frames/s", "x decode-only", "target", "status"], [
@@ -428,6 +432,8 @@ def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
                ratio(analysed / analysis_s, decode_fps), "", ""),
               (f"end to end, `wsvdcurate run --workers {workers}`", run.seconds, e2e_fps,
                ratio(e2e_fps, decode_fps), ">= 0.5x", verdict(ratio(e2e_fps, decode_fps), 0.5)),
+              ("the same with stages/preview.toml (every 10th frame)", preview.seconds,
+               preview_fps, ratio(preview_fps, decode_fps), "", ""),
           ])
     print(f"end to end: {kept_summary(out / 'runs' / 'main')}; {run.cores_busy:.2f} of "
           f"{workers} cores busy on average; {ratio(e2e_fps, ceiling):.0%} of the ceiling above. "
