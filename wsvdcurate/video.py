@@ -266,9 +266,12 @@ def _decode_from(
             return
 
 
-def to_rgb(frame: av.VideoFrame, size: tuple[int, int]) -> np.ndarray:
-    """The frame as RGB at size = (width, height), scaled by FFmpeg."""
-    return frame.reformat(size[0], size[1], format="rgb24").to_ndarray()
+def to_rgb(frame: av.VideoFrame, size: tuple[int, int], interpolation: str | None = None
+           ) -> np.ndarray:
+    """The frame as RGB at size = (width, height), scaled by FFmpeg (swscale's `interpolation`,
+    its default bilinear when None)."""
+    return frame.reformat(size[0], size[1], format="rgb24",
+                          interpolation=interpolation).to_ndarray()
 
 
 def decode_frames(
