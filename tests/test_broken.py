@@ -216,6 +216,10 @@ def test_a_folder_yields_its_videos_not_its_photos_or_text(tmp_path, shared):
         (shared / "pyscenedetect_resources" / "counter.mp4").read_bytes())  # no extension
     middlebury_sbs(tmp_path / "clip.mp4", frames=4)
     assert [p.name for p in discover([tmp_path])] == ["clip.mp4", "recording"]
+    # An output folder among the inputs is not searched (nor its frames probed).
+    middlebury_sbs(tmp_path / "out" / "frames" / "not_an_input.mp4", frames=4)
+    assert [p.name for p in discover([tmp_path], exclude=tmp_path / "out")] == [
+        "clip.mp4", "recording"]
 
 
 def test_a_rerun_hashes_only_the_inputs_that_changed(tmp_path, monkeypatch):

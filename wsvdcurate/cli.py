@@ -72,7 +72,7 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     missing = [p for p in paths if not p.exists()]
     for path in missing:
         click.echo(f"warning: {path} does not exist (skipped)", err=True)
-    inputs = discover(p for p in paths if p.exists())
+    inputs = discover((p for p in paths if p.exists()), exclude=out)
     if not inputs:
         raise click.UsageError("no input videos found: pass video files or folders holding them")
     previous = signal.signal(signal.SIGTERM, _interrupt)

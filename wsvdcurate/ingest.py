@@ -24,12 +24,16 @@ log = logging.getLogger("wsvdcurate")
 HASH_THREADS = 4
 
 
-def discover(paths: Iterable[Path]) -> list[Path]:
-    """Files given directly, and in folders (recursively) every file that probes as a video."""
+def discover(paths: Iterable[Path], exclude: Path | None = None) -> list[Path]:
+    """Files given directly, and in folders (recursively) every file that probes as a video,
+    except under `exclude` (the output folder, when it sits among the inputs)."""
+    skip = exclude.resolve() if exclude is not None else None
     found: list[Path] = []
     for path in paths:
         if path.is_dir():
             for child in sorted(p for p in path.rglob("*") if p.is_file()):
+                if skip is not None and child.resolve().is_relative_to(skip):
+                    continue
                 if not child.name.startswith(".") and _looks_like_video(child):
                     found.append(child)
         else:
