@@ -53,7 +53,8 @@ def _interrupt(signum: int, _frame: object) -> None:
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="output folder")
 @click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
               help="TOML recipe overriding the defaults (repeatable; later wins)")
-@click.option("--workers", type=int, default=None, help="worker processes [default: cores]")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="worker processes [default: cores]")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="threads per worker (OpenCV, decoder, models) [default: cores / workers]")
 @click.option("--chunk-frames", type=click.IntRange(min=2), default=CHUNK_FRAMES,
