@@ -58,7 +58,7 @@ def content_digests(paths: list[Path], out: Path, reuse: bool = True
     """Each path's sha256 and size, or the OSError that kept it from being read. With `reuse`,
     a file whose size, modification time and inode are those hashed before is not read again."""
     store = out / "cache" / "hashes.json"
-    known = _read_store(store) if reuse else {}
+    known = _read_store(store)  # kept for the files not given this time, even without reuse
     results: dict[Path, Digest | OSError] = {}
     todo: dict[Path, tuple[str, list[int]]] = {}
     for path in paths:
@@ -68,7 +68,7 @@ def content_digests(paths: list[Path], out: Path, reuse: bool = True
             results[path] = exc
             continue
         key, stamp = str(path.resolve()), [st.st_size, st.st_mtime_ns, st.st_ino]
-        entry = known.get(key)
+        entry = known.get(key) if reuse else None
         if entry is not None and entry[:3] == stamp:
             results[path] = Digest(entry[3], st.st_size)
         else:
