@@ -34,7 +34,7 @@ import numpy as np
 from .flow import create_backend
 from .manifest import read_manifest
 from .outputs import write_exr, write_image
-from .pipeline import CHUNK_FRAMES, analyse_video, working_sizes
+from .pipeline import ANALYSIS_SCALER, CHUNK_FRAMES, analyse_video, working_sizes
 from .pool import threads_per_worker
 from .recipe import Recipe, load_recipe
 from .sample import Pair, render_views, side_by_side
@@ -375,7 +375,7 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
         costs = [
             ("decode 1080p (FFmpeg, 1 thread)", decode_ms),
             (f"scale to {small[0]}x{small[1]} for the shot split", _per_call_ms(
-                lambda: to_rgb(frame, small), 20)),
+                lambda: to_rgb(frame, small, ANALYSIS_SCALER), 20)),
             ("decode again in the shot unit", decode_ms),
             (f"scale to {size[0]}x{size[1]} (working size)", _per_call_ms(
                 lambda: to_rgb(frame, size), 20)),
