@@ -1,4 +1,4 @@
-"""The command line: run, inspect, recipe show, sample, schema."""
+"""The command line: run, inspect, frames, recipe show, sample, schema."""
 
 from __future__ import annotations
 
