@@ -150,3 +150,29 @@ def test_static_shot_is_rejected_static(tmp_path):
     (shot,) = manifests(tmp_path / "o")["still.mp4"]["shots"]
     assert [r["code"] for r in shot["reasons"]] == ["static"]
     assert shot["frames"] == []
+
+
+def test_vertical_check_ignores_flat_areas_of_real_footage(shared, tmp_path):
+    """fox.mp4, a real full-SBS render with a depth-of-field-blurred background: in the blur the
+    two flows agree and still drift vertically, 11.7 % of consistent pixels over 1 px. Measured
+    where the view has texture both ways, it is under the 10 % limit; the shot is rejected for
+    its left-right consistency alone. (A real vertical misalignment still fails: see the 2.5 px
+    shift in test_stereo_checks_verdicts.)"""
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "fox.mp4").symlink_to(shared / "stereopix_viewer_examples" / "fox.mp4")
+    found = {}
+    for texture in ("0.0001", "0"):
+        recipe = tmp_path / f"r{texture}.toml"
+        recipe.write_text(f"[text]\nenabled = false\n[stereo_checks]\n"
+                          f"vertical_min_texture = {texture}\n")
+        out = tmp_path / f"out{texture}"
+        code, output = run_cli("run", str(tmp_path / "v"), "--out", str(out), "--workers", "1",
+                               "--recipe", str(recipe))
+        assert code == 0, output
+        (shot,) = manifests(out)["fox.mp4"]["shots"]
+        found[texture] = shot
+    textured, everywhere = found["0.0001"]["metrics"], found["0"]["metrics"]
+    assert [r["code"] for r in found["0.0001"]["reasons"]] == ["lr_consistency"]
+    assert textured["vertical_fraction"] < 0.10 < everywhere["vertical_fraction"]
+    assert "vertical_disparity" in [r["code"] for r in found["0"]["reasons"]]
+    assert 0.2 < textured["vertical_support"] < everywhere["vertical_support"]

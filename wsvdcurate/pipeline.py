@@ -25,7 +25,12 @@ from .stages.brightness import check_brightness
 from .stages.frames import is_static, robust_max_flow, static_shot_reason
 from .stages.letterbox import Bars, bars_differ, detect_bars
 from .stages.shots import ShotSplitter
-from .stages.stereo_checks import compute_disparity, stereo_metrics, stereo_reasons
+from .stages.stereo_checks import (
+    compute_disparity,
+    stereo_metrics,
+    stereo_reasons,
+    texture_strength,
+)
 from .stages.stereo_format import STEREO_LABELS, declared_label, detect_format
 from .video import (
     Probe,
@@ -264,7 +269,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
         return _rejected(shot, [reason]), bars
     cfg = recipe.stereo_checks
     disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
-    metrics = stereo_metrics(disp, cfg)
+    metrics = stereo_metrics(disp, cfg, texture_strength(left))
     shot.metrics.update(metrics)
     reasons = stereo_reasons(metrics, cfg)
     return (_rejected(shot, reasons) if reasons else shot), bars

@@ -96,6 +96,11 @@ class StereoChecksConfig(_Stage):
     working_width: int = Field(640, ge=64, description="width of one un-squeezed view, px")
     vertical_px: float = Field(1.0, gt=0, description="paper: 1 px")
     max_vertical_fraction: float = Field(0.10, ge=0, le=1, description="paper: 10 %")
+    vertical_min_texture: float = Field(
+        1e-4, ge=0, description="vertical disparity is measured where the left view has texture "
+        "in both directions (Shi-Tomasi minimum eigenvalue, 7x7, above this; 0: everywhere): in "
+        "flat areas the vertical flow is unconstrained",
+    )
     min_range_px: float = Field(5.0, ge=0, description="paper: 5 px")
     range_percentiles: tuple[float, float] = Field(
         (2.0, 98.0), description="robust range of disparity over consistent pixels"

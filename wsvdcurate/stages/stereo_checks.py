@@ -3,7 +3,9 @@
 Measured naively over whole images these fail on good stereo: occlusions, textureless areas
 and borders produce wild flow there. So the vertical and range statistics are taken over the
 pixels that pass the left-right check, where the flow is trustworthy, and the range is a
-percentile range rather than max - min.
+percentile range rather than max - min. The vertical statistic is further limited to pixels
+with texture in both directions: in a flat area (a sky, a blurred background) the two flows can
+agree with each other and still drift vertically, as nothing there pins the vertical component.
 """
 
 from __future__ import annotations
@@ -60,20 +62,40 @@ def compute_disparity(
     return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view)
 
 
-def stereo_metrics(disp: Disparity, cfg: StereoChecksConfig) -> dict[str, float]:
+_TEXTURE_WINDOW = 7
+_MIN_VERTICAL_SUPPORT = 0.01  # fewer textured consistent pixels: measure over all consistent
+
+
+def texture_strength(image: np.ndarray) -> np.ndarray:
+    """Shi-Tomasi's measure per pixel (the smaller eigenvalue of the structure tensor over a
+    7x7 window): high where both flow components are constrained by the image."""
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+    return cv2.cornerMinEigenVal(gray, _TEXTURE_WINDOW, 3)
+
+
+def stereo_metrics(disp: Disparity, cfg: StereoChecksConfig,
+                   texture: np.ndarray | None = None) -> dict[str, float]:
+    """The checks' statistics; `texture` (texture_strength of the left view) limits the
+    vertical one to textured pixels."""
     # Pixels whose match falls outside the other view cannot be checked at all (a convergence
     # shift makes a whole strip of them); they are left out of the left-right fraction.
     checkable = disp.in_view if disp.in_view.any() else np.ones_like(disp.valid)
     lr_fraction = float(disp.valid[checkable].mean())
     if not disp.valid.any():
-        return {"lr_fraction": 0.0, "vertical_fraction": 1.0, "disparity_range": 0.0,
-                "disparity_min": 0.0, "disparity_max": 0.0}
+        return {"lr_fraction": 0.0, "vertical_fraction": 1.0, "vertical_support": 0.0,
+                "disparity_range": 0.0, "disparity_min": 0.0, "disparity_max": 0.0}
     d = disp.disparity[disp.valid]
     low, high = np.percentile(d, cfg.range_percentiles)
-    vertical = float((np.abs(disp.vertical[disp.valid]) > cfg.vertical_px).mean())
+    measured = disp.valid
+    if texture is not None and cfg.vertical_min_texture > 0:
+        textured = disp.valid & (texture > cfg.vertical_min_texture)
+        if textured.mean() >= _MIN_VERTICAL_SUPPORT:
+            measured = textured
+    vertical = float((np.abs(disp.vertical[measured]) > cfg.vertical_px).mean())
     return {
         "lr_fraction": round(lr_fraction, 4),
         "vertical_fraction": round(vertical, 4),
+        "vertical_support": round(float(measured.mean()), 4),
         "disparity_range": round(float(high - low), 3),
         "disparity_min": round(float(low), 3),
         "disparity_max": round(float(high), 3),
@@ -87,8 +109,8 @@ def stereo_reasons(metrics: dict[str, float], cfg: StereoChecksConfig) -> list[R
         reasons.append(Reason(
             code="vertical_disparity", stage="stereo_checks",
             value=metrics["vertical_fraction"], threshold=cfg.max_vertical_fraction,
-            message=f"{metrics['vertical_fraction']:.1%} of consistent pixels have vertical "
-            f"disparity > {cfg.vertical_px:g} px (limit {cfg.max_vertical_fraction:.0%})",
+            message=f"{metrics['vertical_fraction']:.1%} of consistent, textured pixels have "
+            f"vertical disparity > {cfg.vertical_px:g} px (limit {cfg.max_vertical_fraction:.0%})",
         ))
     if metrics["disparity_range"] < cfg.min_range_px:
         reasons.append(Reason(
