@@ -429,6 +429,8 @@ class Run:
             job.analysis = cached
             self._start_shots(job)
         else:
+            log.info("%s: %d frames %dx%d, analysing (format, shots: one decode pass)", job.path,
+                     job.probe.frame_count, job.probe.width, job.probe.height)
             self._submit(job, ("video",), video_unit, job.path, job.probe, self.recipe)
         self._finish_if_done(job)
 
@@ -440,6 +442,9 @@ class Run:
         elif kind[0] == "video":
             job.analysis = result
             cache.store_analysis(self.keys.analysis, result)
+            fmt = result.format
+            log.info("%s: %s (%s), %d shots", job.path, fmt.label, fmt.source,
+                     len(result.shots))
             self._start_shots(job)
         elif kind[0] == "check":
             cache.store_check(self.keys.checks, result)
