@@ -201,3 +201,20 @@ def test_declared_packing_without_left_right_halves_is_unsupported(tmp_path):
     (reason,) = rows["reasons"]
     assert reason["code"] == "unsupported_format" and "lines" in reason["message"]
     assert [r["code"] for r in found["plain.mkv"]["reasons"]] == ["not_stereo"]
+
+
+def test_a_mono_clip_tagged_stereo_is_taken_at_its_word_with_a_warning(tmp_path):
+    """The declaration decides, but a run says when the frames disagree with it."""
+    from fixtures import pan
+
+    from wsvdcurate.sample import encode
+
+    encode(tmp_path / "v" / "mistagged.mkv", pan(skdata.astronaut(), 6, size=(320, 180)),
+           stereo_mode="left_right")
+    code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
+                           "--workers", "1", "--log-level", "warning")
+    assert code == 0, output
+    (m,) = manifests(tmp_path / "o").values()
+    assert (m["format"]["label"], m["format"]["source"]) == ("sbs", "container")
+    assert "declares sbs, but its halves do not match" in output
+    assert "use_container = false" in output

@@ -445,6 +445,12 @@ class Run:
             fmt = result.format
             log.info("%s: %s (%s), %d shots", job.path, fmt.label, fmt.source,
                      len(result.shots))
+            threshold = self.recipe.stereo_format.min_stereo_score
+            if fmt.source == "container" and fmt.scores.get(fmt.label, 0.0) < threshold:
+                log.warning("%s declares %s, but its halves do not match as views would "
+                            "(score %.3f < %g): mis-tagged? [stereo_format] use_container = "
+                            "false lets the frames decide", job.path, fmt.label,
+                            fmt.scores.get(fmt.label, 0.0), threshold)
             self._start_shots(job)
         elif kind[0] == "check":
             cache.store_check(self.keys.checks, result)
