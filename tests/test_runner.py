@@ -350,3 +350,24 @@ def test_interrupted_run_stops_at_once_and_resumes(videos, reference, tmp_path, 
     assert code == 0, output
     want, got = manifests(reference), manifests(out)
     assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
+
+
+def test_a_long_decode_pass_reports_how_far_it_is(tmp_path, monkeypatch):
+    """The decode pass of one video holds its shots back: the run logs where it is (here every
+    poll; by default every 30 s), from the worker's progress file."""
+    import re
+
+    import skimage.data as skdata
+    from fixtures import mono_video
+
+    import wsvdcurate.runner as runner
+
+    monkeypatch.setattr(runner, "ANALYSIS_POLL_S", 0.02)
+    monkeypatch.setattr(runner, "ANALYSIS_LOG_S", 0.0)
+    mono_video(tmp_path / "v" / "long.mp4", skdata.coffee(), frames=600, size=(640, 360))
+    code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
+                           "--workers", "2")
+    assert code == 0, output
+    seen = [int(n) for n in re.findall(r"long\.mp4: decode pass at frame (\d+) of 600", output)]
+    assert seen and all(n % 100 == 0 and 0 < n <= 600 for n in seen), output
+    assert not list((tmp_path / "o" / "cache").rglob("analysis.progress"))

@@ -9,7 +9,7 @@ the video once, at a small size (`analyse_video`); a shot's checks run on its mi
 from __future__ import annotations
 
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,7 +63,11 @@ class VideoAnalysis:
     frames_decoded: int = 0
 
 
-def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
+PROGRESS_EVERY = 100  # frames of the decode pass between two progress reports
+
+
+def analyse_video(path: Path, probe: Probe, recipe: Recipe,
+                  progress: Callable[[int], None] | None = None) -> VideoAnalysis:
     """Format, shots and letterbox from a single decode pass.
 
     A long video (`seek_min_frames`) has its format samples fetched by seeking first: one that
@@ -80,12 +84,13 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
         if fmt.label not in STEREO_LABELS:
             return VideoAnalysis(format=fmt, frames_decoded=decoded)
-        splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size)
+        splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size,
+                                           progress)
         count += decoded
     else:
         labels = [declared] if declared else STEREO_LABELS  # a declared layout is the one
         splitters, samples, count = _decode_pass(path, probe, recipe, labels, sample_at,
-                                                 sample_size)
+                                                 sample_size, progress)
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
@@ -99,9 +104,10 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe) -> VideoAnalysis:
 
 def _decode_pass(
     path: Path, probe: Probe, recipe: Recipe, labels: Sequence[str], sample_at: Sequence[int],
-    sample_size: tuple[int, int],
+    sample_size: tuple[int, int], progress: Callable[[int], None] | None = None,
 ) -> tuple[dict[str, ShotSplitter], list[np.ndarray], int]:
-    """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded.
+    """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded
+    (reported to `progress` every PROGRESS_EVERY frames).
 
     While the layout is unknown the left view is split both ways as we go and the caller keeps
     the splitter of the layout that wins: one pass, memory independent of the length.
@@ -122,6 +128,8 @@ def _decode_pass(
         if index in wanted:
             samples.append(to_rgb(frame, sample_size, ANALYSIS_SCALER))
         last, count = frame, count + 1
+        if progress is not None and count % PROGRESS_EVERY == 0:
+            progress(count)
     if last is not None and len(samples) < len(wanted):  # the stream was shorter than probed
         samples.append(to_rgb(last, sample_size, ANALYSIS_SCALER))
     return splitters, samples, count

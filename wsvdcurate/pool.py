@@ -139,12 +139,15 @@ class Units:
         jobs, self._dropped = self._dropped, []
         return jobs
 
-    def results(self) -> list[tuple[Unit, Any]]:
-        """Submit what may go, wait for at least one unit; (unit, result or VideoError)."""
+    def results(self, timeout: float | None = None) -> list[tuple[Unit, Any]]:
+        """Submit what may go, wait for at least one unit (at most `timeout` seconds); (unit,
+        result or VideoError)."""
         self._pump()
         if not self.running:
             return []
-        done, _ = wait(self.running, return_when=FIRST_COMPLETED)
+        done, _ = wait(self.running, timeout=timeout, return_when=FIRST_COMPLETED)
+        if not done:
+            return []
         if any(isinstance(f.exception(), BrokenExecutor) for f in done):
             wait(self.running)  # the rest of the broken pool's units fail at once
             done = set(self.running)

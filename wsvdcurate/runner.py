@@ -63,6 +63,9 @@ T = TypeVar("T")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
+ANALYSIS_POLL_S = 2.0  # how long the run waits for a result before it looks at progress
+ANALYSIS_LOG_S = 30.0  # between two progress lines of one video's decode pass
+PROGRESS_FILE = "analysis.progress"  # in OUT/cache/<id>/, written by the decode pass
 UNREADABLE_PREFIX = "unreadable-"  # the id of a file that could not be read, from its path
 
 
@@ -191,9 +194,21 @@ def _chunk_name(chunk: ChunkTask) -> str:
 # ---------------------------------------------------------------- units (run in workers)
 
 
-def video_unit(path: Path, info: Probe, recipe: Recipe) -> VideoAnalysis | VideoError:
+def video_unit(path: Path, info: Probe, recipe: Recipe, progress_file: Path | None = None
+               ) -> VideoAnalysis | VideoError:
+    """The decode pass; how far it is goes to progress_file, for the run to read."""
+    def report(frames: int) -> None:
+        if progress_file is None:
+            return
+        try:
+            tmp = progress_file.with_name(f".{progress_file.name}.tmp{os.getpid()}")
+            tmp.write_text(str(frames))
+            os.replace(tmp, progress_file)
+        except OSError:
+            pass  # only a progress report
+
     try:
-        return analyse_video(path, info, recipe)
+        return analyse_video(path, info, recipe, report)
     except VideoError as exc:
         return exc
     except OSError as exc:  # the file went away or became unreadable mid-run
@@ -320,6 +335,7 @@ class Run:
         self.keys = Keys.of(recipe)
         self.progress = progress
         self.summary = RunSummary()
+        self._analysing: dict[str, tuple[VideoJob, int, float]] = {}  # decode passes in flight
 
     def execute(self, inputs: list[Path]) -> RunSummary:
         for name, cfg in (("flow", self.recipe.flow),
@@ -403,12 +419,29 @@ class Run:
             self._start(job)
         units = self._units
         while units.busy:
-            batch = units.results()
+            batch = units.results(timeout=ANALYSIS_POLL_S)
+            self._poll_analyses()
             for unit, result in batch:
                 self._collect(unit, result)
             # Only once the whole batch is in: a result in hand is work not yet counted.
             for job in {id(j): j for j in [u.job for u, _ in batch] + units.dropped()}.values():
                 self._finish_if_done(job)
+
+    def _poll_analyses(self) -> None:
+        """A log line now and then for each decode pass in flight (a long video's takes
+        minutes, and its shots wait for it)."""
+        now = time.monotonic()
+        for key, (job, logged, since) in list(self._analysing.items()):
+            if now - since < ANALYSIS_LOG_S:
+                continue
+            try:
+                frames = int((Cache(self.out, job.id).root / PROGRESS_FILE).read_text())
+            except (OSError, ValueError):
+                continue
+            if frames != logged:
+                total = job.probe.frame_count if job.probe else 0
+                log.info("%s: decode pass at frame %d of %d", job.path, frames, total)
+                self._analysing[key] = (job, frames, now)
 
     def _submit(self, job: VideoJob, kind: tuple, fn: Callable[..., Any], *args: Any) -> None:
         self._units.add(Unit(job, kind, fn, args, what=_describe(kind)))
@@ -431,7 +464,12 @@ class Run:
         else:
             log.info("%s: %d frames %dx%d, analysing (format, shots: one decode pass)", job.path,
                      job.probe.frame_count, job.probe.width, job.probe.height)
-            self._submit(job, ("video",), video_unit, job.path, job.probe, self.recipe)
+            progress_file = Cache(self.out, job.id).root / PROGRESS_FILE
+            progress_file.parent.mkdir(parents=True, exist_ok=True)
+            progress_file.unlink(missing_ok=True)
+            self._analysing[job.id] = (job, 0, time.monotonic())
+            self._submit(job, ("video",), video_unit, job.path, job.probe, self.recipe,
+                         progress_file)
         self._finish_if_done(job)
 
     def _collect(self, unit: Unit, result: Any) -> None:
@@ -440,6 +478,8 @@ class Run:
         if isinstance(result, VideoError):
             job.error = job.error or result
         elif kind[0] == "video":
+            self._analysing.pop(job.id, None)
+            (cache.root / PROGRESS_FILE).unlink(missing_ok=True)
             job.analysis = result
             cache.store_analysis(self.keys.analysis, result)
             fmt = result.format
