@@ -188,8 +188,6 @@ _WORKER = {"threads": 1}
 def set_worker_threads(threads: int) -> None:
     """The threads this worker may use: OpenCV, the FFmpeg decoder, OpenImageIO and each model
     (onnxruntime flow, text detector), so that N workers share the cores instead of fighting."""
-    import cv2
-
     _WORKER["threads"] = max(1, threads)
     cv2.setNumThreads(_WORKER["threads"])
     set_decode_threads(_WORKER["threads"])

@@ -120,6 +120,11 @@ class Cache:
     def __init__(self, out: Path, video_id: str) -> None:
         self.root = out / "cache" / video_id
 
+    @property
+    def progress_file(self) -> Path:
+        """How far the decode pass in flight is (frames), written by its worker."""
+        return self.root / PROGRESS_FILE
+
     def _read(self, name: str, key: str, parse: Callable[[dict[str, Any]], T]) -> T | None:
         """The value stored under key, parsed; None if absent, stale, or in another format
         (written by another version: the unit is redone)."""
@@ -435,13 +440,23 @@ class Run:
             if now - since < ANALYSIS_LOG_S:
                 continue
             try:
-                frames = int((Cache(self.out, job.id).root / PROGRESS_FILE).read_text())
+                frames = int(Cache(self.out, job.id).progress_file.read_text())
             except (OSError, ValueError):
                 continue
             if frames != logged:
                 total = job.probe.frame_count if job.probe else 0
                 log.info("%s: decode pass at frame %d of %d", job.path, frames, total)
                 self._analysing[key] = (job, frames, now)
+
+    def _reuse_or_submit(self, job: VideoJob, kind: tuple, cached: Any,
+                         fn: Callable[..., Any], go_on: Callable[[VideoJob, Any, Any], None]
+                         ) -> None:
+        """Go on from a unit's cached result as from a fresh one; without one, run the unit
+        (on kind's target) and go on when its result comes in (`_collect`)."""
+        if cached is not None:
+            go_on(job, kind[1], cached)
+        else:
+            self._submit(job, kind, fn, kind[1], self.recipe)
 
     def _submit(self, job: VideoJob, kind: tuple, fn: Callable[..., Any], *args: Any) -> None:
         self._units.add(Unit(job, kind, fn, args, what=_describe(kind)))
@@ -464,7 +479,7 @@ class Run:
         else:
             log.info("%s: %d frames %dx%d, analysing (format, shots: one decode pass)", job.path,
                      job.probe.frame_count, job.probe.width, job.probe.height)
-            progress_file = Cache(self.out, job.id).root / PROGRESS_FILE
+            progress_file = Cache(self.out, job.id).progress_file
             progress_file.parent.mkdir(parents=True, exist_ok=True)
             progress_file.unlink(missing_ok=True)
             self._analysing[job.id] = (job, 0, time.monotonic())
@@ -475,11 +490,12 @@ class Run:
     def _collect(self, unit: Unit, result: Any) -> None:
         job, kind = unit.job, unit.kind
         cache = Cache(self.out, job.id)
+        if kind[0] == "video":  # the decode pass is over, whatever came of it
+            self._analysing.pop(job.id, None)
+            cache.progress_file.unlink(missing_ok=True)
         if isinstance(result, VideoError):
             job.error = job.error or result
         elif kind[0] == "video":
-            self._analysing.pop(job.id, None)
-            (cache.root / PROGRESS_FILE).unlink(missing_ok=True)
             job.analysis = result
             cache.store_analysis(self.keys.analysis, result)
             fmt = result.format
@@ -516,11 +532,8 @@ class Run:
                 continue
             task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
                             index, start, end)
-            checked = cache.check(index, self.keys.checks)
-            if checked is not None:
-                self._checked(job, task, checked)
-            else:
-                self._submit(job, ("check", task), check_unit, task, self.recipe)
+            self._reuse_or_submit(job, ("check", task), cache.check(index, self.keys.checks),
+                                  check_unit, self._checked)
 
     def _checked(self, job: VideoJob, task: ShotTask, result: CheckResult) -> None:
         """A rejected shot is done; an accepted one goes on in chunks of frames."""
@@ -533,11 +546,8 @@ class Run:
         job.chunks[task.index], job.chunks_expected[task.index] = {}, len(chunks)
         cache = Cache(self.out, job.id)
         for chunk in chunks:
-            done = cache.chunk(chunk, self.keys.shots)
-            if done is not None:
-                self._chunk_done(job, chunk, done)
-            else:
-                self._submit(job, ("chunk", chunk), chunk_unit, chunk, self.recipe)
+            self._reuse_or_submit(job, ("chunk", chunk), cache.chunk(chunk, self.keys.shots),
+                                  chunk_unit, self._chunk_done)
 
     def _chunk_done(self, job: VideoJob, chunk: ChunkTask, result: ChunkResult) -> None:
         index = chunk.shot.index

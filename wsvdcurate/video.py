@@ -102,9 +102,9 @@ def is_video_file(path: Path) -> bool:
     try:
         with _open(path) as container:
             demuxer = container.format.name
-        if demuxer in _STILL_DEMUXERS or demuxer.endswith("_pipe"):
-            return False
-        probe(path)
+            if demuxer in _STILL_DEMUXERS or demuxer.endswith("_pipe"):
+                return False
+            _probe(container, path)
     except VideoError:
         return False
     return True
@@ -113,24 +113,28 @@ def is_video_file(path: Path) -> bool:
 def probe(path: Path) -> Probe:
     """Resolution, rate, length and codec; raises VideoError when the file is no video."""
     with _open(path) as container:
-        if not container.streams.video:
-            raise VideoError("no_video_stream", f"{path} has no video stream (audio only?)")
-        stream = container.streams.video[0]
-        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
-        if not rate or not stream.codec_context.width:
-            raise VideoError(
-                "no_frame_rate",
-                f"cannot obtain the frame rate or size of {path}: re-mux it (e.g. to MP4)",
-            )
-        fps = float(rate)
-        duration = _duration(container, stream)
-        frames = stream.frames or round(duration * fps)
-        if frames <= 0:
-            raise VideoError("no_frames", f"{path} has no video frames: it is probably truncated")
-        return Probe(
-            stream.codec_context.width, stream.codec_context.height, fps, frames, duration,
-            stream.codec_context.name,
+        return _probe(container, path)
+
+
+def _probe(container: av.container.InputContainer, path: Path) -> Probe:
+    if not container.streams.video:
+        raise VideoError("no_video_stream", f"{path} has no video stream (audio only?)")
+    stream = container.streams.video[0]
+    rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+    if not rate or not stream.codec_context.width:
+        raise VideoError(
+            "no_frame_rate",
+            f"cannot obtain the frame rate or size of {path}: re-mux it (e.g. to MP4)",
         )
+    fps = float(rate)
+    duration = _duration(container, stream)
+    frames = stream.frames or round(duration * fps)
+    if frames <= 0:
+        raise VideoError("no_frames", f"{path} has no video frames: it is probably truncated")
+    return Probe(
+        stream.codec_context.width, stream.codec_context.height, fps, frames, duration,
+        stream.codec_context.name,
+    )
 
 
 # FFmpeg's enum AVStereo3DType and AVSphericalProjection (libavutil/stereo3d.h, spherical.h);

@@ -105,17 +105,16 @@ def layout_for(
     """Half or full: a side-by-side view much narrower than wide screens is squeezed 2x, unless
     the container's projection says what each view's aspect is."""
     aspect = _PROJECTION_ASPECT.get(container.projection or "") if container else None
+    right_first = bool(container and container.packing == label and container.right_first)
     if label in STEREO_LABELS and aspect is not None:
         view_w, view_h = (width // 2, height) if label == "sbs" else (width, height // 2)
         stored = view_w / view_h
         squeeze_x, squeeze_y = max(1.0, aspect / stored), max(1.0, stored / aspect)
-        right_first = container.right_first if container.packing == label else False
         return Layout(half=max(squeeze_x, squeeze_y) > 1.01, squeeze_x=round(squeeze_x, 4),
                       squeeze_y=round(squeeze_y, 4), view_width=view_w, view_height=view_h,
                       right_first=right_first)
     layout = _aspect_layout(label, width, height, cfg)
-    if container is not None and container.packing == label and container.right_first:
-        layout.right_first = True
+    layout.right_first = right_first
     return layout
 
 
