@@ -91,3 +91,55 @@ def cuts_video(path: Path) -> tuple[Path, list[int]]:
             cuts.append(len(frames))
         frames += makers[name](count)
     return encode(path, frames), cuts
+
+
+# ------------------------------------------------------------------ stereo pairs with ground truth
+
+STEREO_GT = SHARED / "stereo_gt"
+
+
+def read_pfm(path: Path) -> np.ndarray:
+    """A PFM image as float32, top row first (the format stores rows bottom-up; a negative
+    scale means little-endian)."""
+    with open(path, "rb") as f:
+        kind = f.readline().strip()
+        dims = f.readline().split()
+        while len(dims) < 2:
+            dims += f.readline().split()
+        width, height = int(dims[0]), int(dims[1])
+        scale = float(f.readline())
+        data = np.frombuffer(f.read(), ("<" if scale < 0 else ">") + "f4")
+    channels = 3 if kind == b"PF" else 1
+    return data[: width * height * channels].reshape(height, width, channels)[::-1].squeeze()
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def _known(disparity: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(disparity), disparity, np.nan).astype(np.float32)
+
+
+def stereo_gt_pair(name: str) -> tuple[Pair, np.ndarray | None]:
+    """A rectified pair of `stereo_gt/` with its left ground truth (NaN where unknown) and, where
+    the set has one, the mask of left pixels the right view also sees."""
+    if name == "flyingthings":
+        base, frame = STEREO_GT / "SCENE_FLOW", "A-0032-0006"
+        occluded = cv2.imread(str(base / "occlusion" / "left" / f"{frame}.png"),
+                              cv2.IMREAD_UNCHANGED) > 0
+        return Pair(_read_rgb(base / "RGB_cleanpass" / "left" / f"{frame}.png"),
+                    _read_rgb(base / "RGB_cleanpass" / "right" / f"{frame}.png"),
+                    _known(read_pfm(base / "disparity" / "left" / f"{frame}.pfm"))), ~occluded
+    if name == "middlebury":
+        base = STEREO_GT / "MIDDLEBURY_2014" / "trainingQ" / "Motorcycle"
+        visible = cv2.imread(str(base / "mask0nocc.png"), cv2.IMREAD_GRAYSCALE) == 255
+        return Pair(_read_rgb(base / "im0.png"), _read_rgb(base / "im1.png"),
+                    _known(read_pfm(base / "disp0GT.pfm"))), visible
+    if name == "kitti":
+        base = STEREO_GT / "KITTI_2015" / "training"
+        raw = cv2.imread(str(base / "disp_occ_0" / "000046_10.png"), cv2.IMREAD_UNCHANGED)
+        disparity = np.where(raw > 0, raw / 256, np.nan).astype(np.float32)
+        return Pair(_read_rgb(base / "image_2" / "000046_10.png"),
+                    _read_rgb(base / "image_3" / "000046_10.png"), disparity), None
+    raise ValueError(f"unknown stereo_gt pair {name!r}")

@@ -104,10 +104,10 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
         assert channels["valid"].mean() > 0.7
         assert attributes["wsvd:video"] == m["video"]["id"]
         assert attributes["wsvd:frame"] == frame["frame"]
-        assert attributes["wsvd:flow_backend"] == "dis"
+        assert attributes["wsvd:flow_backend"] == "sgbm"
         assert "x_left - x_right" in attributes["wsvd:convention"]
         assert frame["max_flow"] >= m["recipe"]["frames"]["static_max_flow_px"]
-    assert m["flow"]["backend"] == "dis"
+    assert m["flow"]["backend"] == "sgbm"
 
 
 def _pixel_type(path: Path) -> str:

@@ -364,7 +364,8 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
         frame = frames[len(frames) // 2]
         left, right = split_views(to_rgb(frame, size), fmt.label)
         left, right = np.ascontiguousarray(left), np.ascontiguousarray(right)
-        disparity = create_backend("dis", preset=recipe.flow.preset)
+        disparity = create_backend(recipe.flow.backend)
+        previous = create_backend("dis", preset="medium")  # the default until issue 9
         temporal = create_backend("dis", preset=recipe.frames.temporal_flow.preset)
         tiny = scaled_size(width, height, recipe.frames.temporal_width)
         a, b = (cv2.resize(v, tiny, interpolation=cv2.INTER_AREA) for v in (left, right))
@@ -379,7 +380,7 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
             ("decode again in the shot unit", decode_ms),
             (f"scale to {size[0]}x{size[1]} (working size)", _per_call_ms(
                 lambda: to_rgb(frame, size), 20)),
-            (f"disparity: DIS {recipe.flow.preset} L->R and R->L + LR check", _per_call_ms(
+            (f"disparity: {recipe.flow.backend} L->R and R->L + LR check", _per_call_ms(
                 lambda: compute_disparity(left, right, disparity, 1.0), 10)),
             (f"temporal flow: DIS {recipe.frames.temporal_flow.preset} at {tiny[0]} px",
              _per_call_ms(lambda: temporal.flow(a, b), 20)),
@@ -391,6 +392,8 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
             ("JPEG write (q95)", _per_call_ms(lambda: write_image(scratch / "f.jpg", left), 20)),
         ]
         shutil.rmtree(scratch, ignore_errors=True)
+        costs.append(("(not in total) disparity: DIS medium, the previous default", _per_call_ms(
+            lambda: compute_disparity(left, right, previous, 1.0), 10)))
         return costs
     finally:
         cv2.setNumThreads(os.cpu_count() or 1)
@@ -400,11 +403,16 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
 def bench_costs(clip: Path, out: Path, decode_fps: float) -> float:
     """Where a kept frame's time goes, and the best frames/s this design allows; returns it."""
     costs = frame_costs(clip, out)
+    (_, dis_ms), costs = costs[-1], costs[:-1]
     total = sum(ms for _, ms in costs)
     cores = os.cpu_count() or 1
     table("cost of one kept frame, one thread (the shot unit decodes its frames again)",
           ["step", "ms per frame", "share"],
           [(name, ms, f"{ms / total:.0%}") for name, ms in costs] + [("total", total, "100%")])
+    before = total - costs[4][1] + dis_ms
+    print(f"a kept frame with DIS medium disparity (the default before): {before:.1f} ms; "
+          f"now {total:.1f} ms = {ratio(total, before):.2f}x (limit 1.5x). Disparity alone: "
+          f"{costs[4][1]:.1f} against {dis_ms:.1f} ms.")
     ceiling = cores * 1000 / total
     print(f"ceiling on {cores} cores with every core busy: {ceiling:.1f} frames/s = "
           f"{ratio(ceiling, decode_fps):.2f}x decode-only; the decode-only floor itself uses "
@@ -653,7 +661,9 @@ def accuracy_pair(out: Path, offset: float, frames: int) -> list[tuple[str, tupl
     views = list(render_views(Pair.middlebury(), (640, 360), frames, offset_px=offset))
     path = out / "clips" / f"accuracy_offset_{offset:+g}.mp4"
     encode(path, (side_by_side(v.left, v.right, half=False) for v in views), fps=FPS)
-    backends = {"DIS medium + LR check (ours)": create_backend("dis", preset="medium"),
+    backends = {"SGBM 0.625x + vertical fit + LR check (default)": create_backend("sgbm"),
+                "DIS medium + LR check (the default before)": create_backend("dis",
+                                                                             preset="medium"),
                 "DIS fast + LR check (cheaper)": create_backend("dis", preset="fast")}
     results: list[tuple[str, tuple]] = []
     for (_, rgb), view in zip(decode_frames(path, (1280, 360)), views, strict=True):

@@ -87,8 +87,11 @@ class TextConfig(_Stage):
 
 
 class FlowConfig(_Stage):
-    backend: str = Field("dis", description="'dis' or 'onnx:PATH'")
-    preset: Literal["ultrafast", "fast", "medium"] = "medium"
+    backend: str = Field(
+        "dis", description="'sgbm' (stereo matching, the disparity default), 'dis' (DIS "
+        "optical flow, the temporal default) or 'onnx:PATH' (any ONNX flow model)",
+    )
+    preset: Literal["ultrafast", "fast", "medium"] = Field("medium", description="DIS only")
     options: dict[str, Any] = Field(default_factory=dict, description="backend options")
 
 
@@ -139,7 +142,10 @@ class Recipe(_Stage):
     letterbox: LetterboxConfig = Field(default_factory=LetterboxConfig)
     brightness: BrightnessConfig = Field(default_factory=BrightnessConfig)
     text: TextConfig = Field(default_factory=TextConfig)
-    flow: FlowConfig = Field(default_factory=FlowConfig)
+    flow: FlowConfig = Field(
+        default_factory=lambda: FlowConfig(backend="sgbm"),
+        description="matches the left and right views: disparity and the stereo checks",
+    )
     stereo_checks: StereoChecksConfig = Field(default_factory=StereoChecksConfig)
     frames: FramesConfig = Field(default_factory=FramesConfig)
 
