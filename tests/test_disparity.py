@@ -153,7 +153,7 @@ def test_static_shot_is_rejected_static(tmp_path):
 
 
 def test_vertical_check_ignores_flat_areas_of_real_footage(shared, tmp_path):
-    """fox.mp4, a real full-SBS render with a depth-of-field-blurred background: in the blur the
+    """With the DIS backend (its v is the flow's own, per pixel): fox.mp4, a real full-SBS render with a depth-of-field-blurred background: in the blur the
     two flows agree and still drift vertically, 11.7 % of consistent pixels over 1 px. Measured
     where the view has texture both ways, it is under the 10 % limit; the shot is rejected for
     its left-right consistency alone. (A real vertical misalignment still fails: see the 2.5 px
@@ -163,8 +163,8 @@ def test_vertical_check_ignores_flat_areas_of_real_footage(shared, tmp_path):
     found = {}
     for texture in ("0.0001", "0"):
         recipe = tmp_path / f"r{texture}.toml"
-        recipe.write_text(f"[text]\nenabled = false\n[stereo_checks]\n"
-                          f"vertical_min_texture = {texture}\n")
+        recipe.write_text(f"[text]\nenabled = false\n[flow]\nbackend = \"dis\"\n"
+                          f"[stereo_checks]\nvertical_min_texture = {texture}\n")
         out = tmp_path / f"out{texture}"
         code, output = run_cli("run", str(tmp_path / "v"), "--out", str(out), "--workers", "1",
                                "--recipe", str(recipe))
