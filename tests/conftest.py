@@ -39,3 +39,7 @@ def shared() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"real data not found at {SHARED}")
     return SHARED
+
+
+# wsvdcurate.train's datasets, made once per session (tests/train_data.py says how).
+from train_data import made_dataset, train_out  # noqa: E402, F401

@@ -1,0 +1,109 @@
+"""The training pairs of a run's output: every kept frame with the next kept frame of its shot.
+
+Read from the manifests through the same listing as `wsvdcurate frames`, less what a person
+rejected by hand in OUT/overrides.json. No torch here: the Dataset and the shard export share it.
+
+overrides.json, as this module reads it (the review tool writes it: issue 11):
+
+    {"overrides": [{"video": "<video id>", "shot": 3, "verdict": "reject", "note": "...",
+                    "time": "..."}, ...]}
+
+(a bare list of entries is read too). An entry with verdict "reject" removes that shot; with
+"shot" null or absent it removes the whole video, as does verdict "not_stereo". Other verdicts
+("accept", "swap_eyes") need a rerun to change any frame, and are left to it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import groupby, pairwise
+from pathlib import Path
+from typing import Any
+
+from ..inspect import frame_rows
+from ..manifest import Manifest, read_manifest
+from .splits import DEFAULT_RATIOS, DEFAULT_SALT, SPLITS, split_of
+
+OVERRIDES_FILE = "overrides.json"
+_REMOVING = {"reject", "not_stereo"}
+
+
+@dataclass(frozen=True)
+class Clip:
+    """One training pair: a kept frame and the next kept frame of its shot. Paths are absolute;
+    `flow` is the run's temporal flow EXR from `frame` to `next_frame`, or None when the run
+    wrote none for this pair (then it is computed at load)."""
+
+    video: str
+    source: str
+    shot: int
+    frame: int
+    next_frame: int
+    time: float
+    image: Path
+    next_image: Path
+    disparity: Path
+    flow: Path | None
+    split: str
+
+
+def manual_rejects(out: Path) -> set[tuple[str, int | None]]:
+    """(video id, shot index) pairs rejected by hand in OUT/overrides.json, (video id, None) for a
+    whole video; empty when the file does not exist."""
+    path = Path(out) / OVERRIDES_FILE
+    if not path.is_file():
+        return set()
+    data = json.loads(path.read_text())
+    entries = data.get("overrides") if isinstance(data, dict) else data
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ValueError(f"{path}: expected {{'overrides': [{{'video': ID, 'shot': N, "
+                         "'verdict': 'reject', ...}, ...]}; fix or move the file")
+    def target(entry: dict[str, Any]) -> tuple[str, int | None]:
+        shot = entry.get("shot")
+        whole = shot is None or entry.get("verdict") == "not_stereo"
+        return str(entry["video"]), None if whole else int(shot)
+
+    return {target(e) for e in entries if e.get("verdict") in _REMOVING}
+
+
+def _is_rejected(row: dict[str, Any], rejects: set[tuple[str, int | None]]) -> bool:
+    return (row["video"], None) in rejects or (row["video"], row["shot"]) in rejects
+
+
+def _clip(out: Path, row: dict[str, Any], following: dict[str, Any], split: str) -> Clip:
+    # A written flow EXR holds the flow to the next source frame: it is this pair's flow only
+    # when the next kept frame is that frame (not after a static frame or with a stride).
+    flow = row["flow"] if row["flow"] and following["frame"] == row["frame"] + 1 else None
+    return Clip(
+        video=row["video"], source=row["source"], shot=row["shot"], frame=row["frame"],
+        next_frame=following["frame"], time=row["time"], image=out / row["image"],
+        next_image=out / following["image"], disparity=out / row["disparity"],
+        flow=out / flow if flow else None, split=split,
+    )
+
+
+def read_manifests(out: Path) -> list[Manifest]:
+    """Every manifest of a run's output, in file-name order."""
+    folder = Path(out) / "manifests"
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder} not found: pass the --out folder of a wsvdcurate run")
+    return [read_manifest(p) for p in sorted(folder.glob("*.json"))]
+
+
+def list_clips(out: Path, split: str | None = None, ratios: Sequence[float] = DEFAULT_RATIOS,
+               salt: str = DEFAULT_SALT) -> list[Clip]:
+    """Every training pair of OUT (split None), or those of the videos in one split."""
+    if split not in (None, *SPLITS):
+        raise ValueError(f"split must be None or one of {SPLITS}, not {split!r}")
+    out = Path(out).resolve()
+    rejects = manual_rejects(out)
+    rows = [r for r in frame_rows(read_manifests(out)) if not _is_rejected(r, rejects)]
+    clips = []
+    for (video, _), shot_rows in groupby(rows, key=lambda r: (r["video"], r["shot"])):
+        video_split = split_of(video, ratios, salt)
+        if split is None or video_split == split:
+            ordered = sorted(shot_rows, key=lambda r: r["frame"])
+            clips += [_clip(out, a, b, video_split) for a, b in pairwise(ordered)]
+    return clips

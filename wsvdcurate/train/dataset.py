@@ -1,0 +1,116 @@
+"""A PyTorch Dataset over a run's output, and a sampler that draws one clip per video per epoch,
+as the paper trained (§5: "we randomly sample 1 clip per video at each training epoch", so that
+long videos do not dominate)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from ..flow import FlowBackend
+from ..outputs import read_exr
+from ..pipeline import flow_backend
+from ..recipe import Recipe
+from .clips import Clip, list_clips, read_manifests
+from .splits import DEFAULT_RATIOS, DEFAULT_SALT
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """An image file as RGB uint8 (H, W, 3)."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise OSError(f"cannot read {path}: rerun `wsvdcurate run` into its OUT to rewrite it")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _image_tensor(rgb: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
+
+
+class WSVDDataset(Dataset):
+    """One item per kept frame that has a next kept frame in its shot (see `clips.list_clips`):
+
+    - `image`, `next_image`: (3, H, W) float in [0, 1], the left views of the two frames
+    - `flow`: (2, H, W) float, (u, v) px from `image` to `next_image`; `flow_source` says whether
+      it was read from the run's flow EXR ("written", recipe `frames.write_flow`) or computed
+      here ("computed", with the run's own temporal flow settings, `frames.temporal_flow`)
+    - `disparity`: (1, H, W) float, px at the working width, d = x_left - x_right (unknown
+      scale and shift: train with `nmg_loss`); `valid`: (1, H, W) bool, the left-right check
+    - `video` (id), `shot`, `frame`, `next_frame`
+
+    Manual rejects in OUT/overrides.json are left out. `split` picks the videos of one split by
+    id (`splits.split_of` with `ratios` and `salt`); None takes them all.
+    """
+
+    def __init__(self, out: Path | str, split: str | None = None,
+                 ratios: Sequence[float] = DEFAULT_RATIOS, salt: str = DEFAULT_SALT) -> None:
+        self.out = Path(out)
+        self.clips: list[Clip] = list_clips(self.out, split, ratios, salt)
+        recipes = {m.video.id: m.recipe for m in read_manifests(self.out)}
+        self._flow_configs = {c.video: Recipe.model_validate(recipes[c.video]).frames.temporal_flow
+                              for c in self.clips}
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        clip = self.clips[index]
+        image, next_image = read_rgb(clip.image), read_rgb(clip.next_image)
+        channels, _ = read_exr(clip.disparity)
+        if clip.flow is not None:
+            flow_exr, _ = read_exr(clip.flow)
+            flow, source = np.stack([flow_exr["u"], flow_exr["v"]], axis=-1), "written"
+        else:
+            flow, source = self._flow_backend(clip.video).flow(image, next_image), "computed"
+        return {
+            "image": _image_tensor(image), "next_image": _image_tensor(next_image),
+            "flow": torch.from_numpy(np.ascontiguousarray(flow.transpose(2, 0, 1))),
+            "flow_source": source,
+            "disparity": torch.from_numpy(channels["disparity"])[None],
+            "valid": torch.from_numpy(channels["valid"] > 0.5)[None],
+            "video": clip.video, "shot": clip.shot, "frame": clip.frame,
+            "next_frame": clip.next_frame,
+        }
+
+    def _flow_backend(self, video: str) -> FlowBackend:
+        """The run's temporal flow backend for this video, as the run makes it (once per
+        process and configuration)."""
+        return flow_backend(self._flow_configs[video])
+
+    def videos(self) -> list[str]:
+        """The video id of every item, in item order."""
+        return [c.video for c in self.clips]
+
+
+class VideoSampler(Sampler[int]):
+    """Each epoch, one item drawn at random from each video, the videos in random order: an
+    epoch is as long as the number of videos. Deterministic from `seed` and the epoch: each
+    iteration is the next epoch, and `set_epoch` (as with DistributedSampler) picks one."""
+
+    def __init__(self, dataset: WSVDDataset, seed: int = 0) -> None:
+        by_video: dict[str, list[int]] = defaultdict(list)
+        for index, video in enumerate(dataset.videos()):
+            by_video[video].append(index)
+        self.items = [by_video[v] for v in sorted(by_video)]
+        self.seed, self.epoch = seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __iter__(self) -> Iterator[int]:
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        self.epoch += 1  # without set_epoch, the next iteration is the next epoch
+        order = torch.randperm(len(self.items), generator=generator).tolist()
+        for v in order:
+            pick = torch.randint(len(self.items[v]), (1,), generator=generator).item()
+            yield self.items[v][pick]
