@@ -1,4 +1,4 @@
-"""The command line: run, inspect, frames, recipe show, sample, schema."""
+"""The command line: run, inspect, frames, export, recipe show, sample, schema."""
 
 from __future__ import annotations
 
@@ -163,6 +163,28 @@ def frames(out: Path, absolute: bool) -> None:
     manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
     for row in frame_rows(manifests, out.resolve() if absolute else None):
         click.echo(json.dumps(row))
+
+
+@main.command()
+@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--webdataset", "directory", required=True, type=click.Path(path_type=Path),
+              help="folder for the tar shards (WebDataset conventions: KEY.jpg, KEY.next.jpg, "
+              "KEY.disparity.npy, KEY.valid.png, KEY.json)")
+@click.option("--shard-size", type=click.IntRange(min=1), default=None,
+              help="samples per shard [default: 200, about 220 MB at 640 px, 330 MB with flow]")
+@click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
+              help="only the videos of this split (by video id, 80/10/10) [default: all]")
+def export(out: Path, directory: Path, shard_size: int | None, split: str | None) -> None:
+    """Write OUT's training pairs (each kept frame with the next kept frame of its shot, less
+    manual rejects in OUT/overrides.json) as WebDataset tar shards."""
+    from .train.shards import DEFAULT_SHARD_SIZE, write_shards
+
+    shards, samples = write_shards(out, directory, shard_size or DEFAULT_SHARD_SIZE, split)
+    if not shards:
+        click.echo(f"no training pairs in {out}: no accepted shot has two kept frames", err=True)
+        return
+    pattern = directory / f"wsvd-{{000000..{len(shards) - 1:06d}}}.tar"
+    click.echo(f"wrote {samples} samples in {len(shards)} shards: {pattern}")
 
 
 @main.group()

@@ -1,0 +1,122 @@
+"""`wsvdcurate export OUT --webdataset DIR`: the training pairs as WebDataset tar shards.
+
+WebDataset's conventions: a shard is a plain tar whose members are named KEY.EXTENSION, the
+members of one sample adjacent, the key free of dots. Per sample:
+
+    KEY.jpg            the frame's left view, the run's own file (KEY.png when the run wrote PNG)
+    KEY.next.jpg       the next kept frame of the shot (the pair's second image)
+    KEY.disparity.npy  float32 (H, W), px at the working width, d = x_left - x_right
+    KEY.valid.png      uint8 (H, W), 255 where the pixel passed the left-right check
+    KEY.flow.npy       float32 (H, W, 2), only where the run wrote this pair's temporal flow
+    KEY.json           provenance: video, source, shot, frames, split, files in OUT, EXR
+                       attributes, recipe hash, tool and flow backend versions
+
+KEY is `<video id>_<shot>_<frame>`. Shards are `wsvd-000000.tar`, ... (read them with
+`webdataset.WebDataset("DIR/wsvd-{000000..000009}.tar")`); files are written under a temporary
+name and renamed, and the same OUT exports to byte-identical shards.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tarfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ..manifest import Manifest
+from ..outputs import read_exr
+from .clips import Clip, list_clips, read_manifests
+from .splits import DEFAULT_RATIOS, DEFAULT_SALT
+
+SHARD_PATTERN = "wsvd-{:06d}.tar"
+SHARD_GLOB = "wsvd-[0-9][0-9][0-9][0-9][0-9][0-9].tar"
+DEFAULT_SHARD_SIZE = 200  # samples: 1.1 MB each at 640 px (1.7 MB with flow), 220 MB a shard
+
+
+def _npy(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, np.ascontiguousarray(array, np.float32))
+    return buffer.getvalue()
+
+
+def _png(mask: np.ndarray) -> bytes:
+    ok, encoded = cv2.imencode(".png", np.where(mask, 255, 0).astype(np.uint8))
+    if not ok:
+        raise OSError("OpenCV could not encode the valid mask as PNG")
+    return encoded.tobytes()
+
+
+def _provenance(clip: Clip, out: Path, manifest: Manifest, attributes: dict[str, Any],
+                valid: np.ndarray) -> dict[str, Any]:
+    relative = {name: str(getattr(clip, name).relative_to(out))
+                for name in ("image", "next_image", "disparity")}
+    return {
+        "video": clip.video, "source": clip.source, "shot": clip.shot, "frame": clip.frame,
+        "next_frame": clip.next_frame, "time": clip.time, "split": clip.split, **relative,
+        "flow": str(clip.flow.relative_to(out)) if clip.flow else None,
+        "valid_fraction": round(float(valid.mean()), 4),
+        "exr": {k: v for k, v in attributes.items() if k.startswith("wsvd:")},
+        "recipe_hash": manifest.recipe_hash, "tool_version": manifest.tool_version,
+        "flow_backend": manifest.flow,
+    }
+
+
+def sample_members(clip: Clip, out: Path, manifest: Manifest) -> Iterator[tuple[str, bytes]]:
+    """(extension, payload) of every member of one pair's sample, in a fixed order."""
+    channels, attributes = read_exr(clip.disparity)
+    valid = channels["valid"] > 0.5
+    image_ext = clip.image.suffix.lstrip(".")
+    yield image_ext, clip.image.read_bytes()
+    yield f"next.{image_ext}", clip.next_image.read_bytes()
+    yield "disparity.npy", _npy(channels["disparity"])
+    yield "valid.png", _png(valid)
+    if clip.flow is not None:
+        flow, _ = read_exr(clip.flow)
+        yield "flow.npy", _npy(np.stack([flow["u"], flow["v"]], axis=-1))
+    provenance = _provenance(clip, out, manifest, attributes, valid)
+    yield "json", json.dumps(provenance, sort_keys=True, default=str).encode()
+
+
+def _add(tar: tarfile.TarFile, name: str, payload: bytes) -> None:
+    info = tarfile.TarInfo(name)  # fixed owner, mode and time: the same input, the same bytes
+    info.size, info.mode, info.mtime = len(payload), 0o444, 0
+    tar.addfile(info, io.BytesIO(payload))
+
+
+def _write_shard(path: Path, clips: Sequence[Clip], out: Path,
+                 manifests: dict[str, Manifest]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with tarfile.open(tmp, "w", format=tarfile.USTAR_FORMAT) as tar:
+        for clip in clips:
+            key = f"{clip.video}_{clip.shot:04d}_{clip.frame:07d}"
+            for extension, payload in sample_members(clip, out, manifests[clip.video]):
+                _add(tar, f"{key}.{extension}", payload)
+    os.replace(tmp, path)
+
+
+def write_shards(out: Path, directory: Path, shard_size: int = DEFAULT_SHARD_SIZE,
+                 split: str | None = None, ratios: Sequence[float] = DEFAULT_RATIOS,
+                 salt: str = DEFAULT_SALT) -> tuple[list[Path], int]:
+    """Every training pair of OUT (or of one split) into tar shards of `shard_size` samples in
+    `directory`; shards of an earlier export there that this one did not write are removed.
+    Returns the shards and the number of samples."""
+    if shard_size < 1:
+        raise ValueError(f"shard_size must be at least 1, not {shard_size}")
+    out = Path(out).resolve()
+    clips = list_clips(out, split, ratios, salt)
+    manifests = {m.video.id: m for m in read_manifests(out)}
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for number, start in enumerate(range(0, len(clips), shard_size)):
+        path = directory / SHARD_PATTERN.format(number)
+        _write_shard(path, clips[start:start + shard_size], out, manifests)
+        written.append(path)
+    for stale in set(directory.glob(SHARD_GLOB)) - set(written):
+        stale.unlink()
+    return written, len(clips)
