@@ -138,3 +138,15 @@ def test_sampler_draws_one_clip_per_video_per_epoch(train_out):
     loader = torch.utils.data.DataLoader(data, batch_size=3, sampler=sampler)
     batch = next(iter(loader))
     assert batch["image"].shape == (3, 3, 360, 640) and sorted(batch["video"]) == videos
+
+
+def test_errors_say_what_to_pass(train_out, tmp_path):
+    with pytest.raises(FileNotFoundError, match="--out folder of a wsvdcurate run"):
+        WSVDDataset(tmp_path)
+    overrides = train_out / "overrides.json"
+    overrides.write_text(json.dumps({"overrides": {"a": "reject"}}))
+    try:
+        with pytest.raises(ValueError, match="'verdict': 'reject'"):
+            WSVDDataset(train_out)
+    finally:
+        overrides.unlink()

@@ -53,9 +53,7 @@ class WSVDDataset(Dataset):
                  ratios: Sequence[float] = DEFAULT_RATIOS, salt: str = DEFAULT_SALT) -> None:
         self.out = Path(out)
         self.clips: list[Clip] = list_clips(self.out, split, ratios, salt)
-        recipes = {m.video.id: m.recipe for m in read_manifests(self.out)}
-        self._flow_configs = {c.video: Recipe.model_validate(recipes[c.video]).frames.temporal_flow
-                              for c in self.clips}
+        self._recipes = {m.video.id: m.recipe for m in read_manifests(self.out)}
 
     def __len__(self) -> int:
         return len(self.clips)
@@ -82,7 +80,7 @@ class WSVDDataset(Dataset):
     def _flow_backend(self, video: str) -> FlowBackend:
         """The run's temporal flow backend for this video, as the run makes it (once per
         process and configuration)."""
-        return flow_backend(self._flow_configs[video])
+        return flow_backend(Recipe.model_validate(self._recipes[video]).frames.temporal_flow)
 
     def videos(self) -> list[str]:
         """The video id of every item, in item order."""
