@@ -8,6 +8,7 @@ import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import av
@@ -207,8 +208,10 @@ def iter_frames(
 ) -> Iterator[tuple[int, av.VideoFrame]]:
     """Yield (source frame number, decoded frame) from start_frame on.
 
-    Seeks to the key frame before start_frame when the stream allows it, then decodes forward;
-    frame numbers come from timestamps so that they agree with a decode from the start.
+    Seeks to the key frame before start_frame when the stream allows it, then decodes forward.
+    Frame numbers come from timestamps, so that they agree with a decode from the start: frame
+    n is the frame shown n / fps seconds after the first one, which is frame 0 whatever its
+    own timestamp (manifests/README.md, "Frame numbers").
     `threads`: decoder threads, 0 for FFmpeg's choice; None for this process's setting.
     """
     for index, frame in _decode_from(path, start_frame, fps, threads):
@@ -240,26 +243,17 @@ def _decode_from(
     for seek in (True, False) if start_frame > 0 else (False,):
         decoded = False
         with _open(path) as container:
-            stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
-            if threads:
-                stream.codec_context.thread_count = threads
+            stream = _video_stream(container, threads)
             rate = fps or float(stream.average_rate or stream.guessed_rate)
-            origin = stream.start_time or 0
-            if seek and stream.time_base:
-                target = origin + int(start_frame / rate / stream.time_base)
-                try:
-                    container.seek(target, backward=True, any_frame=False, stream=stream)
-                except av.error.FFmpegError:
-                    continue
+            origin = _first_pts(container, stream) if seek else None
+            if seek and not _seek(container, stream, origin, start_frame / rate):
+                continue
             index = -1
             try:
                 for frame in container.decode(stream):
-                    if frame.pts is not None and stream.time_base:
-                        seconds = float((frame.pts - origin) * stream.time_base)
-                        index = max(index + 1, round(seconds * rate))
-                    else:
-                        index += 1
+                    if origin is None:
+                        origin = frame.pts  # decoding from the start: this frame is frame 0
+                    index = _frame_index(frame, origin, stream.time_base, rate, index)
                     if seek and not decoded and index > start_frame:
                         break  # landed past the target: decode from the start instead
                     decoded = True
@@ -268,6 +262,53 @@ def _decode_from(
                 raise _decode_error(path, index + 1, exc) from exc
         if decoded:
             return
+
+
+def _video_stream(container: av.container.InputContainer, threads: int
+                  ) -> av.video.stream.VideoStream:
+    stream = container.streams.video[0]
+    stream.thread_type = "AUTO"
+    if threads:
+        stream.codec_context.thread_count = threads
+    return stream
+
+
+def _first_pts(container: av.container.InputContainer, stream: av.video.stream.VideoStream
+               ) -> int | None:
+    """The timestamp of the stream's first frame, which is frame 0.
+
+    Not the stream's start_time: an MPEG-4 Part 2 AVI with B-frames starts at 0 and its first
+    frame has pts 1 (the demuxer's dts plus the decoder's delay). Decoding that one frame is the
+    only way to know; it costs one frame per seek.
+    """
+    try:
+        for frame in container.decode(stream):
+            return frame.pts
+    except av.error.FFmpegError:
+        pass  # a damaged start: the decode after the seek says what is wrong
+    return None
+
+
+def _seek(container: av.container.InputContainer, stream: av.video.stream.VideoStream,
+          origin: int | None, seconds: float) -> bool:
+    """Seek to the key frame at or before `seconds` after the first frame; False if it cannot."""
+    if origin is None or not stream.time_base:
+        return False
+    try:
+        container.seek(origin + int(seconds / stream.time_base), backward=True, any_frame=False,
+                       stream=stream)
+    except av.error.FFmpegError:
+        return False
+    return True
+
+
+def _frame_index(frame: av.VideoFrame, origin: int | None, time_base: Fraction | None,
+                 rate: float, previous: int) -> int:
+    """The frame number from the timestamp: round((pts - first pts) * rate), and never the
+    previous number or less (a frame without pts, or timestamps closer than a frame, counts on)."""
+    if frame.pts is None or origin is None or not time_base:
+        return previous + 1
+    return max(previous + 1, round(float((frame.pts - origin) * time_base) * rate))
 
 
 def to_rgb(frame: av.VideoFrame, size: tuple[int, int], interpolation: str | None = None
