@@ -30,23 +30,34 @@ def pan(image: np.ndarray, frames: int, size: tuple[int, int] = VIEW, speed: flo
 
 
 def middlebury_sbs(path: Path, frames: int = 30, half: bool = True, offset_px: float = 0.0,
-                   vertical_px: float = 0.0) -> Path:
-    """Middlebury motorcycle pair panned (camera motion), side by side, H.264.
-    `offset_px` shifts the right view (convergence), `vertical_px` shifts it down (bad rig)."""
+                   vertical_px: float = 0.0, size: tuple[int, int] = VIEW) -> Path:
+    """Middlebury motorcycle pair panned (camera motion), side by side, H.264; views of `size`
+    before a half SBS squeezes them (their ground truth: `render_views(Pair.middlebury(), size,
+    frames, offset_px=offset_px)`). `offset_px` shifts the right view (convergence),
+    `vertical_px` shifts it down (bad rig)."""
     out = []
-    for v in render_views(Pair.middlebury(), VIEW, frames, offset_px=offset_px):
+    for v in render_views(Pair.middlebury(), size, frames, offset_px=offset_px):
         right = v.right
         if vertical_px:
             m = np.float32([[1, 0, 0], [0, 1, vertical_px]])
-            right = cv2.warpAffine(right, m, VIEW, borderMode=cv2.BORDER_REFLECT)
+            right = cv2.warpAffine(right, m, size, borderMode=cv2.BORDER_REFLECT)
         out.append(side_by_side(v.left, right, half=half))
     return encode(path, out)
 
 
-def middlebury_top_bottom(path: Path, frames: int = 24) -> Path:
-    """Middlebury pair panned, left view on top of the right view (full resolution)."""
-    return encode(path, [np.vstack([v.left, v.right])
-                         for v in render_views(Pair.middlebury(), VIEW, frames)])
+def middlebury_top_bottom(path: Path, frames: int = 24, half: bool = False,
+                          size: tuple[int, int] = VIEW) -> Path:
+    """Middlebury pair panned, left view on top of the right view; half squeezes each view to
+    half its height (half top-bottom). Ground truth as for `middlebury_sbs`."""
+    out = []
+    for v in render_views(Pair.middlebury(), size, frames):
+        left, right = v.left, v.right
+        if half:
+            squeezed = (size[0], size[1] // 2)
+            left = cv2.resize(left, squeezed, interpolation=cv2.INTER_AREA)
+            right = cv2.resize(right, squeezed, interpolation=cv2.INTER_AREA)
+        out.append(np.vstack([left, right]))
+    return encode(path, out)
 
 
 def middlebury_anaglyph(path: Path, frames: int = 24) -> Path:
@@ -91,3 +102,32 @@ def cuts_video(path: Path) -> tuple[Path, list[int]]:
             cuts.append(len(frames))
         frames += makers[name](count)
     return encode(path, frames), cuts
+
+
+def reencode(source: Path, path: Path, codec: str, first_pts: int = 0, b_frames: int = 0,
+             size: tuple[int, int] = (640, 360)) -> Path:
+    """`source`'s frames re-encoded at `size` with `codec` into the container the suffix names,
+    the first frame's pts `first_pts` (in frames), with up to `b_frames` B-frames.
+
+    MPEG-4 Part 2 ("mpeg4") with B-frames in an AVI is the real case of a first frame with pts 1:
+    AVI stores no timestamps, FFmpeg derives them from the decoder delay, and the stream's
+    start_time stays 0. An MKV keeps `first_pts` as an offset, its start_time with it.
+    """
+    from fractions import Fraction
+
+    import av
+
+    from wsvdcurate.video import decode_frames, probe
+
+    rate = Fraction(probe(source).fps).limit_denominator(1001)
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream(codec, rate=rate)
+        stream.width, stream.height, stream.pix_fmt = size[0], size[1], "yuv420p"
+        stream.codec_context.max_b_frames = b_frames
+        stream.time_base = 1 / rate
+        for index, rgb in decode_frames(source, size):
+            frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+            frame.pts, frame.time_base = index + first_pts, 1 / rate
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+    return path

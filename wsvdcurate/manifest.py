@@ -116,6 +116,25 @@ class Crop(_Model):
     height: int
 
 
+class DisparityScale(_Model):
+    """What one pixel of a frame's EXR disparity is in the source video's pixels (horizontal).
+
+    Disparity is computed on un-squeezed views `working_width` px wide, so for half side by side
+    a working pixel is fewer stored pixels than display pixels: display = stored x squeeze_x.
+    """
+
+    working_width: int = Field(description="width of one view as its disparity was computed, px")
+    working_height: int = Field(description="height of one view as its disparity was computed")
+    stored_px_per_px: float = Field(
+        description="source pixels as stored in the file (squeezed: half SBS views are half "
+        "as wide) per working pixel; disparity x this = disparity between the stored views"
+    )
+    display_px_per_px: float = Field(
+        description="un-squeezed (display aspect) source pixels per working pixel; "
+        "stored_px_per_px x layout.squeeze_x"
+    )
+
+
 class Frame(_Model):
     frame: int = Field(description="source frame number")
     time: float = Field(description="seconds")
@@ -146,6 +165,9 @@ class Manifest(_Model):
     format: Format | None = None
     reasons: list[Reason] = Field(default_factory=list)
     crop: Crop | None = Field(None, description="video-level letterbox crop of one view")
+    disparity_scale: DisparityScale | None = Field(
+        None, description="source pixels per pixel of the EXRs' disparity; null unless stereo"
+    )
     shots: list[Shot] = Field(default_factory=list)
     shot_scores: dict[str, list[float | None]] | None = Field(
         None, description="per-frame shot-detector scores, to re-tune thresholds offline"

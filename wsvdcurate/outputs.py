@@ -12,7 +12,11 @@ import cv2
 import numpy as np
 
 DISPARITY_CHANNELS = ("disparity", "vertical", "valid")
-DISPARITY_CONVENTION = "d = x_left - x_right = -u of flow(left, right); px at working resolution"
+DISPARITY_CONVENTION = (
+    "d = x_left - x_right = -u of flow(left, right); px at working resolution: x "
+    "wsvd:disparity_stored_px_per_px for stored (squeezed) source px, x "
+    "wsvd:disparity_display_px_per_px for display (un-squeezed) source px"
+)
 _JPEG_QUALITY = 95
 _OIIO = {"threads": 0, "applied": False}  # 0: OpenImageIO's default (one per core)
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import outputs
 from .flow import FlowBackend, create_backend
-from .manifest import Crop, Format, Frame, Reason, Shot
+from .manifest import Crop, DisparityScale, Format, Frame, Reason, Shot
 from .recipe import FlowConfig, Recipe
 from .stages.brightness import check_brightness
 from .stages.frames import is_static, robust_max_flow, static_shot_reason
@@ -178,6 +178,18 @@ def working_sizes(
     if fmt.label == "sbs":
         return (2 * width, height), width, height
     return (width, 2 * height), width, height
+
+
+def disparity_scale(probe: Probe, fmt: Format, working_width: int) -> DisparityScale:
+    """Source pixels per working pixel of disparity, stored (squeezed) and display (un-squeezed).
+
+    A letterbox crop cuts the working view but does not rescale it, so the uncropped working
+    width is the one that counts.
+    """
+    _, width, height = working_sizes(probe, fmt, working_width)
+    stored = (fmt.layout.view_width or probe.width) / width
+    return DisparityScale(working_width=width, working_height=height, stored_px_per_px=stored,
+                          display_px_per_px=stored * fmt.layout.squeeze_x)
 
 
 _BACKENDS: dict[str, FlowBackend] = {}
@@ -425,13 +437,12 @@ def _write_frame(
     disp = compute_disparity(left, right, backend, recipe.stereo_checks.lr_tolerance_px)
     time = frame_number / task.probe.fps
     stem = shot_dir / f"{frame_number:07d}"
-    scale = (task.format.layout.view_width or left.shape[1]) / (
-        left.shape[1] * task.format.layout.squeeze_x
-    )
+    scale = disparity_scale(task.probe, task.format, recipe.stereo_checks.working_width)
     attributes = {
         "wsvd:video": task.video_id, "wsvd:frame": frame_number, "wsvd:time": time,
         "wsvd:flow_backend": recipe.flow.backend, "wsvd:convention": outputs.DISPARITY_CONVENTION,
-        "wsvd:source_px_per_px": float(scale),
+        "wsvd:disparity_stored_px_per_px": scale.stored_px_per_px,
+        "wsvd:disparity_display_px_per_px": scale.display_px_per_px,
     }
     outputs.write_exr(stem.with_suffix(".exr"), {
         "disparity": disp.disparity, "vertical": disp.vertical,

@@ -46,6 +46,7 @@ from .pipeline import (
     analyse_video,
     check_flow,
     crop_of,
+    disparity_scale,
     finish_shot,
     flow_provenance,
     frame_chunks,
@@ -626,6 +627,9 @@ class Run:
                                 "frames"]
         manifest.shot_scores = analysis.shot_scores
         manifest.crop = crop_of(analysis.bars, fmt)
+        if job.probe is not None:
+            manifest.disparity_scale = disparity_scale(job.probe, fmt,
+                                                       self.recipe.stereo_checks.working_width)
         manifest.shots = [job.shots[i] for i in sorted(job.shots)]
         # From the workers: the parent never loads a model just to describe it.
         ran = job.flow or {"backend": self.recipe.flow.backend.partition(":")[0]}
