@@ -58,7 +58,10 @@ class ShotsConfig(_Stage):
     threshold: float | None = Field(
         None, description="detector threshold; None keeps scenedetect's default for the detector"
     )
-    min_scene_len: int = Field(15, ge=1, description="frames")
+    min_scene_len: int = Field(
+        15, ge=1, description="frames: no shot is shorter unless the video is, and a black "
+        "stretch this long is a shot of its own (manifests/README.md, Shots)",
+    )
     analysis_width: int = Field(320, ge=32, description="left view width fed to the detector, px")
     fade_luma: float = Field(
         12.0, ge=0, le=255, description="mean luma (0-255) under which a frame is black (fades)"
