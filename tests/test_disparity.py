@@ -153,7 +153,8 @@ def test_static_shot_is_rejected_static(tmp_path):
 
 
 def test_vertical_check_ignores_flat_areas_of_real_footage(shared, tmp_path):
-    """With the DIS backend (its v is the flow's own, per pixel): fox.mp4, a real full-SBS render with a depth-of-field-blurred background: in the blur the
+    """With the DIS backend (its v is the flow's own, per pixel): fox.mp4, a real full-SBS
+    render with a depth-of-field-blurred background: in the blur the
     two flows agree and still drift vertically, 11.7 % of consistent pixels over 1 px. Measured
     where the view has texture both ways, it is under the 10 % limit; the shot is rejected for
     its left-right consistency alone. (A real vertical misalignment still fails: see the 2.5 px
