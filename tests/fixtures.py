@@ -183,3 +183,20 @@ def reencode(source: Path, path: Path, codec: str, first_pts: int = 0, b_frames:
             container.mux(stream.encode(frame))
         container.mux(stream.encode())
     return path
+
+
+FLYINGTHINGS_SEQ = SHARED / "flyingthings_seq"
+
+
+def flyingthings_seq_clip(path: Path, layout: str = "sbs", repeat: int = 2) -> Path:
+    """The 9 rectified FlyingThings3D stereo frames (960x540 a view, disparities up to ~100 px,
+    strong motion) as a half-SBS (`sbs`) or half top-bottom (`top_bottom`) H.264 clip of
+    960x540, each frame held `repeat` times."""
+    frames = []
+    for i in range(9):
+        left, right = (_read_rgb(FLYINGTHINGS_SEQ / f"{i:07d}-img{eye}.png") for eye in "LR")
+        h, w = left.shape[:2]
+        size = (w // 2, h) if layout == "sbs" else (w, h // 2)
+        halves = [cv2.resize(v, size, interpolation=cv2.INTER_AREA) for v in (left, right)]
+        frames += [np.hstack(halves) if layout == "sbs" else np.vstack(halves)] * repeat
+    return encode(path, frames)

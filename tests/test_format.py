@@ -218,3 +218,22 @@ def test_a_mono_clip_tagged_stereo_is_taken_at_its_word_with_a_warning(tmp_path)
     assert (m["format"]["label"], m["format"]["source"]) == ("sbs", "container")
     assert "declares sbs, but its halves do not match" in output
     assert "use_container = false" in output
+
+
+@pytest.mark.parametrize("layout", ["sbs", "top_bottom"])
+def test_large_disparities_score_well_over_the_stereo_threshold(shared, tmp_path, layout):
+    """FlyingThings3D's 9-frame sequence (disparities up to ~100 px at 960 px) as half SBS and
+    half top-bottom: the halves, un-squeezed before matching, score at least twice
+    min_stereo_score (half SBS scored 0.066 with squeezed halves, just over the 0.06 line)."""
+    from fixtures import flyingthings_seq_clip
+
+    from wsvdcurate.pipeline import analyse_video
+    from wsvdcurate.recipe import Recipe
+    from wsvdcurate.video import probe
+
+    clip = flyingthings_seq_clip(tmp_path / f"ft_{layout}.mp4", layout)
+    recipe = Recipe()
+    fmt = analyse_video(clip, probe(clip), recipe).format
+    assert fmt.label == layout, fmt
+    assert fmt.layout.half
+    assert fmt.scores[layout] >= 2 * recipe.stereo_format.min_stereo_score, fmt.scores

@@ -93,6 +93,23 @@ class ContainerStereo(_Model):
     )
 
 
+class EyeOrder(_Model):
+    """Which stored view is the left eye, and what decided it."""
+
+    right_first: bool = Field(description="the right eye's view is stored first (left or top)")
+    source: Literal["container", "content", "recipe", "default"] = Field(
+        description="the file's metadata, the occlusion strips of the content, the recipe's "
+        "eye_order, or left first for want of evidence"
+    )
+    score: float = Field(
+        0.0, ge=-1, le=1, description="occlusion strips' vote: +1 all say the first stored view "
+        "is the left eye, -1 all say it is the right eye"
+    )
+    votes: int = Field(0, ge=0, description="occlusion strips that voted, over the samples")
+    confidence: float = Field(0.0, ge=0, le=1, description="how clear the content's vote is")
+    warning: str | None = Field(None, description="content and container disagree")
+
+
 class Format(_Model):
     label: FormatLabel
     confidence: float = Field(ge=0.0, le=1.0)
@@ -104,6 +121,9 @@ class Format(_Model):
     )
     container: ContainerStereo | None = Field(
         None, description="the container's stereo metadata; null when it declares none"
+    )
+    eye_order: EyeOrder | None = Field(
+        None, description="how layout.right_first was decided; null for a video not stereo"
     )
 
 

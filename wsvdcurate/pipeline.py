@@ -19,9 +19,10 @@ import numpy as np
 
 from . import outputs
 from .flow import FlowBackend, create_backend
-from .manifest import Crop, DisparityScale, Format, Frame, Reason, Shot
+from .manifest import Crop, DisparityScale, EyeOrder, Format, Frame, Reason, Shot
 from .recipe import FlowConfig, Recipe
 from .stages.brightness import check_brightness
+from .stages.eye_order import Votes, decide_eye_order, occlusion_votes
 from .stages.frames import is_static, robust_max_flow, static_shot_reason
 from .stages.letterbox import Bars, bars_differ, detect_bars
 from .stages.shots import ShotSplitter
@@ -94,12 +95,34 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
+        fmt.eye_order = _eye_order(samples, probe, fmt, recipe)
+        fmt.layout.right_first = fmt.eye_order.right_first
         splitter = splitters[fmt.label]
         analysis.shots = splitter.finish()
         analysis.shot_scores = splitter.scores()
         lefts = [split_views(s, fmt.label, fmt.layout.right_first)[0] for s in samples]
         analysis.bars = detect_bars(lefts, recipe.letterbox)
     return analysis
+
+
+def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
+               recipe: Recipe) -> EyeOrder:
+    """The eye order from the container, the recipe or the samples' occlusion strips, each sample
+    matched at the working size in its stored order (the first view taken as the left eye)."""
+    cfg = recipe.stereo_format
+    declared = (fmt.container.right_first if fmt.source == "container" and fmt.container
+                else None)
+    votes: list[Votes] = []
+    if cfg.eye_order == "auto":
+        size, _, _ = working_sizes(probe, fmt, recipe.stereo_checks.working_width)
+        backend = flow_backend(recipe.flow)
+        for sample in samples:
+            rgb = cv2.resize(sample, size, interpolation=cv2.INTER_LINEAR)
+            first, second = (np.ascontiguousarray(v) for v in split_views(rgb, fmt.label))
+            disp = compute_disparity(first, second, backend,
+                                     recipe.stereo_checks.lr_tolerance_px)
+            votes.append(occlusion_votes(first, disp))
+    return decide_eye_order(votes, declared, cfg)
 
 
 def _decode_pass(

@@ -51,6 +51,21 @@ class StereoFormatConfig(_Stage):
     half_min_view_aspect_tb: float = Field(
         2.5, gt=0, description="a top-bottom view wider than this (w/h) is squeezed"
     )
+    eye_order: Literal["auto", "left_first", "right_first"] = Field(
+        "auto", description="which stored view is the left eye; auto: the container's word, "
+        "else the content's occlusion strips (measured with the [flow] backend)",
+    )
+    eye_order_min_votes: int = Field(
+        100, ge=1, description="occlusion strips over the samples for the content to decide"
+    )
+    eye_order_min_score: float = Field(
+        0.15, ge=0, le=1, description="|vote| for the content to decide where no container does "
+        "(stereo_gt pairs: 0.16-0.73 either way)",
+    )
+    eye_order_strong_score: float = Field(
+        0.6, ge=0, le=1, description="|vote| (with twice min_votes) that overrules a container "
+        "(stereo_gt pairs: 0.18-0.70; testRoom1, a CG 360 clip declared top first: -0.53)"
+    )
 
 
 class ShotsConfig(_Stage):

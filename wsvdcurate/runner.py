@@ -92,7 +92,8 @@ def flow_identity(recipe: Recipe) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Keys:
-    """What each cached result depends on. The decode pass: format, shots, letterbox. A shot's
+    """What each cached result depends on. The decode pass: format (with the eye order, voted on
+    with the disparity flow), shots, letterbox. A shot's
     checks: those and the shot filters, stereo checks and flow (so a recipe that changes only
     how frames are kept, such as preview.toml's stride, reuses them). Frames and whole shots:
     all of the recipe."""
@@ -106,7 +107,9 @@ class Keys:
     def of(cls, recipe: Recipe) -> Keys:
         data = recipe.model_dump(mode="json")
         flow = flow_identity(recipe)
-        analysis = _digest([__version__, data["stereo_format"], data["shots"], data["letterbox"]])
+        # The eye order is voted on with the disparity backend, so the decode pass depends on it.
+        analysis = _digest([__version__, data["stereo_format"], data["shots"], data["letterbox"],
+                            data["flow"], flow])
         checks = _digest([analysis, data["brightness"], data["text"], data["stereo_checks"],
                           data["flow"], flow])
         shots = _digest([analysis, data, flow])

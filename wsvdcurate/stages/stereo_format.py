@@ -66,6 +66,24 @@ def coherent_match_fraction(a: np.ndarray, b: np.ndarray, cfg: StereoFormatConfi
     return float(coherent.sum() / min(len(keys_a), len(keys_b)))
 
 
+def display_views(frame: np.ndarray, label: str,
+                  cfg: StereoFormatConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The two halves of a frame for `label`, un-squeezed to display aspect where the aspect says
+    they are squeezed (as `layout_for` decides): ORB's descriptors are not invariant to a 2x
+    squeeze, and on large disparities the squeezed halves of half SBS matched a third fewer
+    keypoints (FlyingThings as half SBS: 0.085 against 0.138)."""
+    a, b = split_views(frame, label)
+    h, w = a.shape[:2]
+    if label == "sbs" and w / h < cfg.half_max_view_aspect:
+        size = (2 * w, h)
+    elif label == "top_bottom" and w / h > cfg.half_min_view_aspect_tb:
+        size = (w, 2 * h)
+    else:
+        return a, b
+    return cv2.resize(a, size, interpolation=cv2.INTER_LINEAR), cv2.resize(
+        b, size, interpolation=cv2.INTER_LINEAR)
+
+
 def anaglyph_score(image: np.ndarray, cfg: StereoFormatConfig) -> float:
     """Share of textured pixels whose red edges match the cyan edges only at a horizontal shift."""
     h, w = image.shape[:2]
@@ -148,7 +166,8 @@ def detect_format(
     per_label: dict[str, list[float]] = {"sbs": [], "top_bottom": [], "anaglyph": []}
     for frame in samples:
         for label in STEREO_LABELS:
-            per_label[label].append(coherent_match_fraction(*split_views(frame, label), cfg))
+            per_label[label].append(coherent_match_fraction(*display_views(frame, label, cfg),
+                                                            cfg))
         per_label["anaglyph"].append(anaglyph_score(frame, cfg))
     scores = {k: float(np.median(v)) if v else 0.0 for k, v in per_label.items()}
     stereo = max(STEREO_LABELS, key=lambda k: scores[k])
