@@ -200,3 +200,26 @@ def flyingthings_seq_clip(path: Path, layout: str = "sbs", repeat: int = 2) -> P
         halves = [cv2.resize(v, size, interpolation=cv2.INTER_AREA) for v in (left, right)]
         frames += [np.hstack(halves) if layout == "sbs" else np.vstack(halves)] * repeat
     return encode(path, frames)
+
+
+def equirect_eye(view: np.ndarray, fov_deg: float, size: tuple[int, int], lon_span: float,
+                 filler: np.ndarray) -> np.ndarray:
+    """A perspective view (pinhole, `fov_deg` wide, looking at the panorama's centre) drawn into
+    an equirectangular eye of `size` spanning `lon_span` degrees by 180, over `filler` (what the
+    view does not cover), the inverse of the mapping `wsvdcurate` reprojects with."""
+    width, height = size
+    h, w = view.shape[:2]
+    focal = w / 2 / np.tan(np.radians(fov_deg) / 2)
+    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    lon = ((xs + 0.5) / width - 0.5) * np.radians(lon_span)
+    lat = ((ys + 0.5) / height - 0.5) * np.pi
+    ray = np.stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)], -1)
+    ahead = ray[..., 2] > 1e-6
+    z = np.where(ahead, ray[..., 2], 1.0)
+    map_x = np.where(ahead, focal * ray[..., 0] / z + (w - 1) / 2, -1e4).astype(np.float32)
+    map_y = np.where(ahead, focal * ray[..., 1] / z + (h - 1) / 2, -1e4).astype(np.float32)
+    drawn = cv2.remap(view, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    inside = cv2.remap(np.ones(view.shape[:2], np.uint8), map_x, map_y, cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT).astype(bool)
+    back = cv2.resize(filler, size, interpolation=cv2.INTER_AREA)
+    return np.where(inside[..., None], drawn, back)

@@ -96,9 +96,18 @@ def render_video(m: Manifest) -> str:
                 f"projection {c.projection}" if c.projection else ""]))
             decided = "it decided the label" if fmt.source == "container" else "not used"
             lines.append(f"container declares: {declared} ({decided})")
+    if fmt is not None and fmt.projection != "perspective":
+        lines.append(f"projection: {fmt.projection} ({fmt.projection_source}), "
+                     "reprojected to perspective views")
+    if fmt is not None and fmt.eye_order is not None:
+        order = fmt.eye_order
+        lines.append(f"eye order: {'right' if order.right_first else 'left'} view stored first "
+                     f"({order.source}; occlusion vote {order.score:+.2f} over {order.votes})"
+                     + (f": {order.warning}" if order.warning else ""))
     lines += [f"reason: {r.code}: {r.message}" for r in m.reasons]
     for s in m.shots:
-        head = (f"shot {s.index:>3}  frames {s.start_frame}-{s.end_frame - 1}  "
+        view = (f"  view yaw {s.view.yaw_deg:g} pitch {s.view.pitch_deg:g}" if s.view else "")
+        head = (f"shot {s.index:>3}  frames {s.start_frame}-{s.end_frame - 1}{view}  "
                 f"{s.status:<8}")
         if s.status == "accepted":
             lines.append(f"{head} {len(s.frames)} frames kept, "

@@ -122,6 +122,13 @@ class Format(_Model):
     container: ContainerStereo | None = Field(
         None, description="the container's stereo metadata; null when it declares none"
     )
+    projection: Literal["perspective", "equirect_360", "equirect_180"] = Field(
+        "perspective", description="each eye's projection"
+    )
+    projection_source: Literal["file", "recipe", "container", "default"] = Field(
+        "default", description="stereo_format.projection_of, stereo_format.projection, the "
+        "container's spherical metadata, or perspective for want of one"
+    )
     eye_order: EyeOrder | None = Field(
         None, description="how layout.right_first was decided; null for a video not stereo"
     )
@@ -165,6 +172,19 @@ class Frame(_Model):
     valid_fraction: float | None = None
 
 
+class View(_Model):
+    """A perspective view taken from equirectangular eyes (360°, VR180)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)  # hashable: keys the remap tables
+
+    yaw_deg: float = Field(description="direction, degrees right of the panorama's centre")
+    pitch_deg: float = Field(description="degrees up")
+    fov_deg: float = Field(description="horizontal field of view, degrees")
+    focal_px: float = Field(description="pinhole focal length, px of the view")
+    width: int
+    height: int
+
+
 class Shot(_Model):
     index: int
     start_frame: int
@@ -173,6 +193,12 @@ class Shot(_Model):
     reasons: list[Reason] = Field(default_factory=list)
     metrics: dict[str, float] = Field(default_factory=dict)
     crop: Crop | None = None
+    view: View | None = Field(
+        None, description="the perspective view of an equirectangular video this shot is of"
+    )
+    source_shot: int | None = Field(
+        None, description="the shot of the video it is a view of (equirectangular videos)"
+    )
     frames: list[Frame] = Field(default_factory=list)
 
 

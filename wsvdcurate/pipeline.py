@@ -19,12 +19,29 @@ import numpy as np
 
 from . import outputs
 from .flow import FlowBackend, create_backend
-from .manifest import Crop, DisparityScale, EyeOrder, Format, Frame, Reason, Shot
-from .recipe import FlowConfig, Recipe
+from .manifest import (
+    ContainerStereo,
+    Crop,
+    DisparityScale,
+    EyeOrder,
+    Format,
+    Frame,
+    Reason,
+    Shot,
+    View,
+)
+from .recipe import FlowConfig, Recipe, StereoFormatConfig
 from .stages.brightness import check_brightness
 from .stages.eye_order import Votes, decide_eye_order, occlusion_votes
 from .stages.frames import is_static, robust_max_flow, static_shot_reason
 from .stages.letterbox import Bars, bars_differ, detect_bars
+from .stages.reproject import (
+    CONTAINER_NAME,
+    panorama_size,
+    to_perspective,
+    video_projection,
+    views_for,
+)
 from .stages.shots import ShotSplitter
 from .stages.stereo_checks import (
     compute_disparity,
@@ -32,7 +49,7 @@ from .stages.stereo_checks import (
     stereo_reasons,
     texture_strength,
 )
-from .stages.stereo_format import STEREO_LABELS, declared_label, detect_format
+from .stages.stereo_format import STEREO_LABELS, declared_label, detect_format, layout_for
 from .video import (
     Probe,
     VideoError,
@@ -95,14 +112,26 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
+        _set_projection(path, probe, fmt, fmt_cfg)
         fmt.eye_order = _eye_order(samples, probe, fmt, recipe)
         fmt.layout.right_first = fmt.eye_order.right_first
         splitter = splitters[fmt.label]
         analysis.shots = splitter.finish()
         analysis.shot_scores = splitter.scores()
-        lefts = [split_views(s, fmt.label, fmt.layout.right_first)[0] for s in samples]
-        analysis.bars = detect_bars(lefts, recipe.letterbox)
+        if fmt.projection == "perspective":  # a panorama has no letterbox
+            lefts = [split_views(s, fmt.label, fmt.layout.right_first)[0] for s in samples]
+            analysis.bars = detect_bars(lefts, recipe.letterbox)
     return analysis
+
+
+def _set_projection(path: Path, probe: Probe, fmt: Format, cfg: StereoFormatConfig) -> None:
+    """Each eye's projection; an equirectangular one fixes the eye's display aspect, declared
+    or not."""
+    fmt.projection, fmt.projection_source = video_projection(path, fmt.container, cfg)
+    if fmt.projection != "perspective":
+        declared = fmt.container or ContainerStereo()
+        spherical = declared.model_copy(update={"projection": CONTAINER_NAME[fmt.projection]})
+        fmt.layout = layout_for(fmt.label, probe.width, probe.height, cfg, spherical)
 
 
 def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
@@ -188,6 +217,34 @@ class ShotTask:
     index: int
     start_frame: int
     end_frame: int
+    view: View | None = None  # the perspective view of equirectangular eyes
+    source_shot: int | None = None  # the video's shot it is a view of
+
+
+def shot_tasks(path: Path, video_id: str, out_root: Path, probe: Probe, analysis: VideoAnalysis,
+               recipe: Recipe) -> list[ShotTask]:
+    """One unit per shot, or, for equirectangular eyes, per shot and perspective view (index =
+    shot x views + view)."""
+    fmt = analysis.format
+    views = views_for(fmt.projection, recipe.equirect, recipe.stereo_checks.working_width)
+    if not views:
+        return [ShotTask(path, video_id, out_root, probe, fmt, analysis.bars, index, start, end)
+                for index, (start, end) in enumerate(analysis.shots)]
+    return [ShotTask(path, video_id, out_root, probe, fmt, Bars(), shot * len(views) + v, start,
+                     end, view, shot)
+            for shot, (start, end) in enumerate(analysis.shots) for v, view in enumerate(views)]
+
+
+def decode_size(task: ShotTask, recipe: Recipe) -> tuple[int, int]:
+    """The whole frame's decode size: the working size, or for a perspective view of
+    equirectangular eyes, the panorama size that view samples at its own resolution."""
+    if task.view is None:
+        return working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)[0]
+    layout = task.format.layout
+    eye = (round((layout.view_width or task.probe.width) * layout.squeeze_x),
+           round((layout.view_height or task.probe.height) * layout.squeeze_y))
+    width, height = panorama_size(task.format.projection, task.view, eye)
+    return (2 * width, height) if task.format.label == "sbs" else (width, 2 * height)
 
 
 def working_sizes(
@@ -279,6 +336,9 @@ def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int) -> np.
 
 def _views(task: ShotTask, rgb: np.ndarray, bars: Bars) -> tuple[np.ndarray, np.ndarray]:
     left, right = split_views(rgb, task.format.label, task.format.layout.right_first)
+    if task.view is not None:
+        return (to_perspective(left, task.format.projection, task.view),
+                to_perspective(right, task.format.projection, task.view))
     return bars.apply(left), bars.apply(right)
 
 
@@ -292,15 +352,16 @@ def crop_of(bars: Bars, fmt: Format) -> Crop | None:
 
 def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
     """The shot-level filters on the middle frame: brightness, text, stereo checks."""
-    size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
     middle = (task.start_frame + task.end_frame - 1) // 2
-    rgb = _read_frame(task, size, middle)
+    rgb = _read_frame(task, decode_size(task, recipe), middle)
     bars = task.bars
-    own = detect_bars([_views(task, rgb, Bars())[0]], recipe.letterbox)
+    own = (detect_bars([_views(task, rgb, Bars())[0]], recipe.letterbox) if task.view is None
+           else Bars())
     if bars_differ(own, bars) and not own.is_full:
         bars = own
     left, right = _views(task, rgb, bars)
     shot = Shot(index=task.index, start_frame=task.start_frame, end_frame=task.end_frame,
+                view=task.view, source_shot=task.source_shot,
                 status="accepted", crop=crop_of(bars, task.format) if bars != task.bars else None)
     luma, reason = check_brightness(left, recipe.brightness)
     shot.metrics["middle_mean_luma"] = round(luma, 3)
@@ -383,7 +444,7 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe) -> ChunkResult:
     (the shot's last frame is never kept: it has no next frame).
     """
     task, cfg = chunk.shot, recipe.frames
-    size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
+    size = decode_size(task, recipe)
     backend = flow_backend(recipe.flow)
     motion_of = _TemporalFlow(recipe)
     result = ChunkResult(chunk.start, [], 0, 0.0)
@@ -460,13 +521,20 @@ def _write_frame(
     disp = compute_disparity(left, right, backend, recipe.stereo_checks.lr_tolerance_px)
     time = frame_number / task.probe.fps
     stem = shot_dir / f"{frame_number:07d}"
-    scale = disparity_scale(task.probe, task.format, recipe.stereo_checks.working_width)
-    attributes = {
+    attributes: dict[str, Any] = {
         "wsvd:video": task.video_id, "wsvd:frame": frame_number, "wsvd:time": time,
         "wsvd:flow_backend": recipe.flow.backend, "wsvd:convention": outputs.DISPARITY_CONVENTION,
-        "wsvd:disparity_stored_px_per_px": scale.stored_px_per_px,
-        "wsvd:disparity_display_px_per_px": scale.display_px_per_px,
     }
+    if task.view is None:
+        scale = disparity_scale(task.probe, task.format, recipe.stereo_checks.working_width)
+        attributes["wsvd:disparity_stored_px_per_px"] = scale.stored_px_per_px
+        attributes["wsvd:disparity_display_px_per_px"] = scale.display_px_per_px
+    else:  # a pinhole view: disparity converts to depth with its focal length
+        attributes.update({
+            "wsvd:projection": task.format.projection, "wsvd:view_yaw_deg": task.view.yaw_deg,
+            "wsvd:view_pitch_deg": task.view.pitch_deg, "wsvd:view_fov_deg": task.view.fov_deg,
+            "wsvd:focal_px": task.view.focal_px,
+        })
     outputs.write_exr(stem.with_suffix(".exr"), {
         "disparity": disp.disparity, "vertical": disp.vertical,
         "valid": disp.valid.astype(np.float32),

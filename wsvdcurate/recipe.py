@@ -51,6 +51,14 @@ class StereoFormatConfig(_Stage):
     half_min_view_aspect_tb: float = Field(
         2.5, gt=0, description="a top-bottom view wider than this (w/h) is squeezed"
     )
+    projection: Literal["auto", "perspective", "equirect_360", "equirect_180"] = Field(
+        "auto", description="each eye's projection; auto: the container's spherical metadata "
+        "(sv3d), else perspective. Equirectangular eyes are reprojected ([equirect])",
+    )
+    projection_of: dict[str, Literal["perspective", "equirect_360", "equirect_180"]] = Field(
+        default_factory=dict, description="per video: file-name pattern (fnmatch) -> projection; "
+        "the first match wins over `projection` and the container",
+    )
     eye_order: Literal["auto", "left_first", "right_first"] = Field(
         "auto", description="which stored view is the left eye; auto: the container's word, "
         "else the content's occlusion strips (measured with the [flow] backend)",
@@ -66,6 +74,21 @@ class StereoFormatConfig(_Stage):
         0.6, ge=0, le=1, description="|vote| (with twice min_votes) that overrules a container "
         "(stereo_gt pairs: 0.18-0.70; testRoom1, a CG 360 clip declared top first: -0.53)"
     )
+
+
+class EquirectConfig(_Stage):
+    """The perspective views taken from 360° and VR180 eyes."""
+
+    fov_deg: float = Field(90.0, gt=10, lt=170, description="horizontal field of view, degrees")
+    yaws_360: list[float] = Field(
+        default_factory=lambda: [0.0, 90.0, 180.0, 270.0],
+        description="view directions around the horizon for 360° video, degrees (right +)",
+    )
+    yaws_180: list[float] = Field(default_factory=lambda: [0.0],
+                                  description="view directions for VR180, degrees")
+    pitch_deg: float = Field(0.0, ge=-80, le=80, description="up +, degrees")
+    aspect_w: int = Field(16, ge=1, description="view aspect, width part")
+    aspect_h: int = Field(9, ge=1, description="view aspect, height part")
 
 
 class ShotsConfig(_Stage):
@@ -156,6 +179,7 @@ class FramesConfig(_Stage):
 class Recipe(_Stage):
     name: str = "wsvd"
     stereo_format: StereoFormatConfig = Field(default_factory=StereoFormatConfig)
+    equirect: EquirectConfig = Field(default_factory=EquirectConfig)
     shots: ShotsConfig = Field(default_factory=ShotsConfig)
     letterbox: LetterboxConfig = Field(default_factory=LetterboxConfig)
     brightness: BrightnessConfig = Field(default_factory=BrightnessConfig)

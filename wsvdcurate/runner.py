@@ -51,6 +51,7 @@ from .pipeline import (
     flow_provenance,
     frame_chunks,
     process_chunk,
+    shot_tasks,
     start_shot,
 )
 from .pool import Unit, Units
@@ -528,15 +529,14 @@ class Run:
         assert analysis is not None and job.probe is not None
         if analysis.format.label not in STEREO_LABELS:
             return
-        self._report("shots_total", len(analysis.shots))
-        for index, (start, end) in enumerate(analysis.shots):
-            finished = cache.shot(index, self.keys.shots)
+        tasks = shot_tasks(job.path, job.id, self.out, job.probe, analysis, self.recipe)
+        self._report("shots_total", len(tasks))
+        for task in tasks:
+            finished = cache.shot(task.index, self.keys.shots)
             if finished is not None:
-                self._shot_done(job, finished, frames=end - start)
+                self._shot_done(job, finished, frames=task.end_frame - task.start_frame)
                 continue
-            task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
-                            index, start, end)
-            self._reuse_or_submit(job, ("check", task), cache.check(index, self.keys.checks),
+            self._reuse_or_submit(job, ("check", task), cache.check(task.index, self.keys.checks),
                                   check_unit, self._checked)
 
     def _checked(self, job: VideoJob, task: ShotTask, result: CheckResult) -> None:
@@ -630,7 +630,7 @@ class Run:
                                 "frames"]
         manifest.shot_scores = analysis.shot_scores
         manifest.crop = crop_of(analysis.bars, fmt)
-        if job.probe is not None:
+        if job.probe is not None and fmt.projection == "perspective":  # views: each has focal_px
             manifest.disparity_scale = disparity_scale(job.probe, fmt,
                                                        self.recipe.stereo_checks.working_width)
         manifest.shots = [job.shots[i] for i in sorted(job.shots)]
