@@ -146,8 +146,8 @@ def test_container_metadata_decides_the_layout_and_each_view_s_aspect(shared):
 def test_declared_right_first_packing_gives_true_disparity(tmp_path):
     """The Middlebury pair stored right view first, in Matroska tagged right_left (StereoMode),
     and the same clip untagged. Tagged, the views are swapped back: disparity has the ground
-    truth's sign and value. Untagged, nothing can tell the eyes apart, and disparity comes out
-    negated; this is what the tag is for."""
+    truth's sign and value. Untagged, the content's occlusion strips find the eyes swapped
+    (it came out negated before the content could tell)."""
     from fixtures import VIEW
 
     from wsvdcurate.outputs import read_exr
@@ -168,10 +168,13 @@ def test_declared_right_first_packing_gives_true_disparity(tmp_path):
     assert tagged["format"]["container"] == {"packing": "sbs", "right_first": True,
                                              "projection": None}
     assert tagged["format"]["layout"]["right_first"] is True
+    assert tagged["format"]["eye_order"]["source"] == "container"
     assert untagged["format"]["source"] == "content" and untagged["format"]["container"] is None
+    assert untagged["format"]["eye_order"]["source"] == "content"
+    assert untagged["format"]["layout"]["right_first"] is True
     (shot,) = tagged["shots"]
     assert shot["status"] == "accepted" and shot["metrics"]["disparity_min"] > 0, shot
-    assert untagged["shots"][0]["metrics"]["disparity_max"] < 0
+    assert untagged["shots"][0]["metrics"]["disparity_min"] > 0
     for frame in shot["frames"]:
         channels, _ = read_exr(out / frame["disparity"])
         truth = views[frame["frame"]].disparity
