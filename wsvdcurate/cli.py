@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import get_args
 
@@ -14,6 +15,7 @@ import click
 
 from .ingest import discover
 from .manifest import ReasonCode, read_manifest, write_schema
+from .overrides import OverridesError
 from .pipeline import CHUNK_FRAMES
 from .recipe import Recipe, RecipeError, load_recipe, recipe_to_toml
 from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
@@ -104,7 +106,7 @@ def _run(out: Path, recipe: Recipe, workers: int | None, threads: int | None, ch
         except RunLockedError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(EXIT_USAGE)
-        except RecipeError as exc:
+        except (RecipeError, OverridesError) as exc:
             raise click.UsageError(str(exc)) from exc
         except KeyboardInterrupt as exc:
             signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
@@ -150,6 +152,49 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         click.echo(json.dumps(summary, indent=2))
     else:
         click.echo(render_text(summary))
+
+
+VERDICT_FLAGS = {"accept": "accept the shot (over the shot-level checks that rejected it)",
+                 "reject": "reject the shot, or with no --shot the whole video",
+                 "swap-eyes": "the video's eyes are stored the other way round: redo its shots",
+                 "not-stereo": "the video is not stereo: reject it",
+                 "clear": "remove the verdict given to the shot (or video)"}
+
+
+def _verdict_options(command: Callable[..., None]) -> Callable[..., None]:
+    for flag, help_text in reversed(VERDICT_FLAGS.items()):
+        command = click.option(f"--{flag}", "verdict", flag_value=flag.replace("-", "_"),
+                               help=help_text)(command)
+    return command
+
+
+@main.command()
+@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("video", metavar="VIDEO")
+@click.option("--shot", type=click.IntRange(min=0), default=None, help="the shot's index")
+@_verdict_options
+@click.option("--note", default="", help="why (kept in the manifest's reason message)")
+def override(out: Path, video: str, shot: int | None, verdict: str | None, note: str) -> None:
+    """Give a verdict by hand to a VIDEO (id prefix or file name) or one of its shots; it is
+    written to OUT/overrides.json, and the next run into OUT honours it."""
+    from .inspect import find_video
+    from .overrides import set_override
+
+    if verdict is None:
+        raise click.UsageError(f"give one of {', '.join('--' + f for f in VERDICT_FLAGS)}")
+    manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    try:
+        m = find_video(manifests, video)
+        if shot is not None and shot not in {s.index for s in m.shots}:
+            raise LookupError(f"{m.video.path} has no shot {shot} (it has "
+                              f"{len(m.shots)}: `wsvdcurate inspect {out} --video {m.video.id}`)")
+        set_override(out, m.video.id, shot, None if verdict == "clear" else verdict, note)
+    except (LookupError, OverridesError) as exc:
+        raise click.UsageError(str(exc)) from exc
+    what = f"{m.video.path} (id {m.video.id})" + (f" shot {shot}" if shot is not None else "")
+    done = "cleared" if verdict == "clear" else verdict
+    click.echo(f"{what}: {done}; written to {out / 'overrides.json'}. Rerun into {out} "
+               "(the same `wsvdcurate run` command) to apply it")
 
 
 @main.command()

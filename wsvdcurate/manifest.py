@@ -24,6 +24,7 @@ ReasonCode = Literal[
     "disparity_range",
     "lr_consistency",
     "static",
+    "manual",
 ]
 FormatLabel = Literal["sbs", "top_bottom", "anaglyph", "mono"]
 VideoStatus = Literal["ok", "rejected", "failed"]
@@ -42,6 +43,18 @@ class Reason(_Model):
     value: float | None = None
     threshold: float | None = None
     message: str
+
+
+class Override(_Model):
+    """A verdict given by hand (OUT/overrides.json): `review --serve` or `override`."""
+
+    video: str = Field(description="the video's id")
+    shot: int | None = Field(None, description="the shot's index; null: the whole video")
+    verdict: Literal["accept", "reject", "swap_eyes", "not_stereo"] = Field(
+        description="shots: accept, reject; videos: reject, swap_eyes, not_stereo"
+    )
+    note: str = ""
+    time: str = Field("", description="when it was given, ISO 8601 UTC")
 
 
 class ErrorInfo(_Model):
@@ -154,6 +167,10 @@ class Shot(_Model):
     metrics: dict[str, float] = Field(default_factory=dict)
     crop: Crop | None = None
     frames: list[Frame] = Field(default_factory=list)
+    override: Literal["accept", "reject"] | None = Field(
+        None, description="the verdict given to this shot by hand, if any (its note and time "
+        "are in the manifest's overrides); an accepted shot with reasons was accepted over them"
+    )
 
 
 class Manifest(_Model):
@@ -176,6 +193,10 @@ class Manifest(_Model):
     recipe: dict[str, Any] = Field(default_factory=dict)
     recipe_hash: str = ""
     flow: dict[str, Any] | None = Field(None, description="flow backend provenance")
+    overrides: list[Override] = Field(
+        default_factory=list, description="the verdicts given by hand that this manifest "
+        "honours (OUT/overrides.json when it was written)"
+    )
     timing: dict[str, float] = Field(default_factory=dict, description="seconds per stage")
 
 

@@ -395,7 +395,8 @@ def finish_shot(shot: Shot, chunks: Sequence[ChunkResult], recipe: Recipe) -> Sh
     checked = sum(c.checked for c in chunks)
     if not shot.frames:
         best = max((c.best_max_flow for c in chunks), default=0.0)
-        return _rejected(shot, [static_shot_reason(checked, best, recipe.frames)])
+        # An accepted shot has no reasons but those a manual accept overruled: they stay.
+        return _rejected(shot, [*shot.reasons, static_shot_reason(checked, best, recipe.frames)])
     shot.metrics["frames_kept"] = len(shot.frames)
     shot.metrics["frames_static"] = checked - len(shot.frames)
     return shot

@@ -24,12 +24,21 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from . import __version__
+from .fold import (
+    effective_format,
+    fold_overrides,
+    rejects_video,
+    shot_overrides,
+    shot_to_finish,
+    video_override,
+)
 from .ingest import Digest, content_digests
 from .manifest import (
     ErrorInfo,
     Format,
     Frame,
     Manifest,
+    Override,
     Reason,
     Shot,
     VideoInfo,
@@ -37,6 +46,7 @@ from .manifest import (
     read_manifest,
     write_manifest,
 )
+from .overrides import overrides_of, read_overrides
 from .pipeline import (
     CHUNK_FRAMES,
     ChunkResult,
@@ -111,6 +121,20 @@ class Keys:
                           data["flow"], flow])
         shots = _digest([analysis, data, flow])
         return cls(analysis=analysis, checks=checks, shots=shots, video=shots)
+
+    def of_video(self, overrides: list[Override]) -> Keys:
+        """The keys of one video's units: the eye order it is worked with (a manual swap_eyes
+        redoes its shots) is part of what its checks and frames depend on."""
+        entry = video_override(overrides)
+        if entry is None or entry.verdict != "swap_eyes":
+            return self
+        return Keys(analysis=self.analysis, checks=_digest([self.checks, "swap_eyes"]),
+                    shots=_digest([self.shots, "swap_eyes"]), video=self.video)
+
+    def shot(self, overrides: list[Override], index: int) -> str:
+        """A finished shot's key: a manual verdict decides whether its frames exist."""
+        entry = shot_overrides(overrides).get(index)
+        return self.shots if entry is None else _digest([self.shots, entry.verdict])
 
 
 class Cache:
@@ -276,6 +300,8 @@ def _write_error(task: ShotTask, exc: OSError) -> VideoError:
 class VideoJob:
     info: VideoInfo
     path: Path
+    overrides: list[Override] = field(default_factory=list)  # given by hand, this video's
+    keys: Keys | None = None  # the run's, for this video's eye order
     probe: Probe | None = None
     analysis: VideoAnalysis | None = None
     shots: dict[int, Shot] = field(default_factory=dict)
@@ -352,6 +378,7 @@ class Run:
                 raise RecipeError(f"[{name}] cannot be used: {exc}") from exc
         with run_lock(self.out):
             _remove_temporaries(self.out)
+            self.overrides = read_overrides(self.out)
             jobs = self._ingest(inputs)
             self._report("videos_total", len(jobs))
             self._units = Units(self.workers, self.threads)
@@ -379,6 +406,8 @@ class Run:
                 log.info("%s has the same content as %s: processed once", path, first.path)
                 continue
             by_sha[job.info.sha256] = job
+            job.overrides = overrides_of(self.overrides, job.id)
+            job.keys = self.keys.of_video(job.overrides)
             self.summary.index.append({"path": str(path), "id": job.id})
             jobs.append(job)
         return jobs
@@ -412,7 +441,8 @@ class Run:
             return False
         # A failed video is tried again: the cause (space, permissions, a crash) may be gone.
         return (old.status != "failed" and old.recipe_hash == self.keys.video
-                and old.video.duplicates == job.info.duplicates)
+                and old.video.duplicates == job.info.duplicates
+                and old.overrides == job.overrides)
 
     # -- scheduling: a unit is ("video",), ("check", ShotTask) or ("chunk", ChunkTask)
     def _schedule(self, jobs: list[VideoJob]) -> None:
@@ -510,10 +540,10 @@ class Run:
                             fmt.scores.get(fmt.label, 0.0), threshold)
             self._start_shots(job)
         elif kind[0] == "check":
-            cache.store_check(self.keys.checks, result)
+            cache.store_check(job.keys.checks, result)
             self._checked(job, kind[1], result)
         else:
-            cache.store_chunk(self.keys.shots, kind[1], result)
+            cache.store_chunk(job.keys.shots, kind[1], result)
             self._chunk_done(job, kind[1], result)
 
     def _finish_if_done(self, job: VideoJob) -> None:
@@ -521,33 +551,38 @@ class Run:
             self._finish(job)
 
     def _start_shots(self, job: VideoJob) -> None:
-        analysis, cache = job.analysis, Cache(self.out, job.id)
-        assert analysis is not None and job.probe is not None
-        if analysis.format.label not in STEREO_LABELS:
+        analysis, cache, keys = job.analysis, Cache(self.out, job.id), job.keys
+        assert analysis is not None and job.probe is not None and keys is not None
+        fmt = effective_format(analysis.format, job.overrides)
+        if fmt.label not in STEREO_LABELS or rejects_video(job.overrides):
             return
         self._report("shots_total", len(analysis.shots))
         for index, (start, end) in enumerate(analysis.shots):
-            finished = cache.shot(index, self.keys.shots)
-            if finished is not None:
+            finished = cache.shot(index, keys.shot(job.overrides, index))
+            if finished is not None and _frames_exist(self.out, finished.shot):
                 self._shot_done(job, finished, frames=end - start)
                 continue
-            task = ShotTask(job.path, job.id, self.out, job.probe, analysis.format, analysis.bars,
+            task = ShotTask(job.path, job.id, self.out, job.probe, fmt, analysis.bars,
                             index, start, end)
-            self._reuse_or_submit(job, ("check", task), cache.check(index, self.keys.checks),
+            self._reuse_or_submit(job, ("check", task), cache.check(index, keys.checks),
                                   check_unit, self._checked)
 
     def _checked(self, job: VideoJob, task: ShotTask, result: CheckResult) -> None:
-        """A rejected shot is done; an accepted one goes on in chunks of frames."""
-        if result.shot.status == "rejected":
-            self._fold(job, ShotResult(result.shot, result.flow),
+        """A rejected shot is done; an accepted one goes on in chunks of frames (a verdict
+        given by hand may decide otherwise: `fold.shot_to_finish`)."""
+        entry = shot_overrides(job.overrides).get(task.index)
+        shot, needs_frames = shot_to_finish(result.shot, entry.verdict if entry else None)
+        if not needs_frames:
+            self._fold(job, ShotResult(shot, result.flow),
                        frames=task.end_frame - task.start_frame)
             return
+        result = CheckResult(shot, result.bars, result.flow)
         job.checks[task.index] = result
         chunks = frame_chunks(task, result.bars, self.chunk_frames)
         job.chunks[task.index], job.chunks_expected[task.index] = {}, len(chunks)
         cache = Cache(self.out, job.id)
         for chunk in chunks:
-            self._reuse_or_submit(job, ("chunk", chunk), cache.chunk(chunk, self.keys.shots),
+            self._reuse_or_submit(job, ("chunk", chunk), cache.chunk(chunk, job.keys.shots),
                                   chunk_unit, self._chunk_done)
 
     def _chunk_done(self, job: VideoJob, chunk: ChunkTask, result: ChunkResult) -> None:
@@ -563,7 +598,8 @@ class Run:
 
     def _fold(self, job: VideoJob, result: ShotResult, frames: int) -> None:
         """A shot is finished: cache it (its check and chunks fold into it) and count it."""
-        Cache(self.out, job.id).store_shot(self.keys.shots, result)
+        assert job.keys is not None
+        Cache(self.out, job.id).store_shot(job.keys.shot(job.overrides, result.shot.index), result)
         self._shot_done(job, result, frames)
 
     def _shot_done(self, job: VideoJob, result: ShotResult, frames: int) -> None:
@@ -576,9 +612,9 @@ class Run:
     # -- manifests
     def _finish(self, job: VideoJob) -> None:
         job.finished = True
-        manifest = self._manifest(job)
+        manifest = fold_overrides(self._manifest(job), job.overrides)
         write_manifest(manifest, self._manifest_path(job.id))
-        self._prune_frames(job)
+        self._prune_frames(job.id, manifest)
         self.summary.manifests[job.id] = manifest
         rest = job.probe.frame_count - job.frames_reported if job.probe is not None else 0
         self._report("video_done", 1, frames=max(0, rest))
@@ -636,13 +672,14 @@ class Run:
         manifest.flow = {**ran, **flow_identity(self.recipe)}
         return manifest
 
-    def _prune_frames(self, job: VideoJob) -> None:
+    def _prune_frames(self, video_id: str, manifest: Manifest) -> None:
         """Files under frames/<id>/ that the manifest does not name: folders of shots that no
-        longer exist (the shot split changed), frames an earlier recipe kept (another stride)."""
-        root = self.out / "frames" / job.id
+        longer exist (the shot split changed), frames an earlier recipe kept (another stride),
+        shots rejected by hand."""
+        root = self.out / "frames" / video_id
         if not root.is_dir():
             return
-        named = {self.out / path for s in job.shots.values() for f in s.frames
+        named = {self.out / path for s in manifest.shots for f in s.frames
                  for path in (f.image, f.disparity, f.flow) if path}
         folders = {path.parent for path in named}
         for child in root.iterdir():
@@ -698,6 +735,12 @@ def _describe(kind: tuple) -> str:
     if what == "check":
         return f"the checks of shot {target.index}"
     return f"frames {target.start}-{target.stop - 1} of shot {target.shot.index}"
+
+
+def _frames_exist(out: Path, shot: Shot) -> bool:
+    """Whether a cached shot's frames are all on disk (a video rejected by hand has its frames
+    removed; cleared, the shot is redone from its cached check)."""
+    return all((out / f.disparity).is_file() and (out / f.image).is_file() for f in shot.frames)
 
 
 def _resolved(path: str) -> Path:

@@ -1,0 +1,102 @@
+"""Verdicts given by hand: OUT/overrides.json, written by `review --serve` and `override`.
+
+The paper curated by hand twice: outliers removed after the stereo split, and videos with
+obviously wrong disparity removed at the end. This file holds those decisions so that a rerun
+honours them (`fold.py` folds them into the manifests):
+
+    {"overrides": [{"video": "<id>", "shot": 3, "verdict": "reject", "note": "...",
+                    "time": "2025-01-01T12:00:00+00:00"}, ...]}
+
+One entry per (video, shot); `shot` null is the video itself. Shot verdicts: `accept`,
+`reject`. Video verdicts: `swap_eyes` (the eyes are stored the other way round), `not_stereo`,
+`reject`. wsvdcurate.train reads the same file (`train/clips.py`).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Literal, get_args
+
+from pydantic import ValidationError
+
+from .manifest import Override, atomic_write_text
+
+OVERRIDES_FILE = "overrides.json"
+Verdict = Literal["accept", "reject", "swap_eyes", "not_stereo"]
+SHOT_VERDICTS = ("accept", "reject")
+VIDEO_VERDICTS = ("reject", "swap_eyes", "not_stereo")
+
+
+class OverridesError(ValueError):
+    """overrides.json cannot be read or an override makes no sense; the message says why."""
+
+
+def check_entry(verdict: str, shot: int | None) -> None:
+    """Raise OverridesError for a verdict that does not apply at that level."""
+    if verdict not in get_args(Verdict):
+        raise OverridesError(f"unknown verdict {verdict!r}: one of {', '.join(get_args(Verdict))}")
+    if shot is not None and verdict not in SHOT_VERDICTS:
+        raise OverridesError(f"{verdict} is about a whole video: give no shot")
+    if shot is None and verdict not in VIDEO_VERDICTS:
+        raise OverridesError(f"{verdict} is about one shot: give its index")
+
+
+def read_overrides(out: Path) -> list[Override]:
+    """Every entry of OUT/overrides.json, in file order; none when it does not exist."""
+    path = Path(out) / OVERRIDES_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError) as exc:
+        raise OverridesError(f"{path} cannot be read ({exc}): fix or move it") from exc
+    entries = data.get("overrides") if isinstance(data, dict) else data
+    try:
+        found = [Override.model_validate(e) for e in entries]
+        for entry in found:
+            check_entry(entry.verdict, entry.shot)
+    except (TypeError, ValidationError, OverridesError) as exc:
+        raise OverridesError(f"{path}: expected {{'overrides': [{{'video': ID, 'shot': N or "
+                             f"null, 'verdict': ..., 'note': ..., 'time': ...}}]}} ({exc}); "
+                             "fix or move the file") from exc
+    return found
+
+
+def write_overrides(out: Path, entries: list[Override]) -> None:
+    """OUT/overrides.json, atomically (readers never see half a file)."""
+    data = {"overrides": [e.model_dump(mode="json") for e in entries]}
+    atomic_write_text(Path(out) / OVERRIDES_FILE, json.dumps(data, indent=2) + "\n")
+
+
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """One writer at a time (the server's threads, a shell `override` beside it)."""
+    Path(out).mkdir(parents=True, exist_ok=True)
+    with open(Path(out) / ".overrides.lock", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+
+
+def set_override(out: Path, video: str, shot: int | None, verdict: str | None,
+                 note: str = "") -> list[Override]:
+    """Set (or with verdict None, clear) the entry of (video, shot); returns every entry."""
+    if verdict is not None:
+        check_entry(verdict, shot)
+    with _locked(out):
+        entries = [e for e in read_overrides(out) if (e.video, e.shot) != (video, shot)]
+        if verdict is not None:
+            entries.append(Override(video=video, shot=shot, verdict=verdict, note=note,
+                                    time=datetime.now(UTC).isoformat(timespec="seconds")))
+        write_overrides(out, entries)
+    return entries
+
+
+def overrides_of(entries: list[Override], video: str) -> list[Override]:
+    """The entries about one video, the video's own first, then by shot."""
+    mine = [e for e in entries if e.video == video]
+    return sorted(mine, key=lambda e: -1 if e.shot is None else e.shot)
