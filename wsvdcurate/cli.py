@@ -1,4 +1,4 @@
-"""The command line: run, inspect, frames, export, recipe show, sample, schema."""
+"""The command line: run, inspect, review, override, frames, export, recipe show, sample, schema."""
 
 from __future__ import annotations
 
@@ -152,6 +152,37 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         click.echo(json.dumps(summary, indent=2))
     else:
         click.echo(render_text(summary))
+
+
+@main.command()
+@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--serve", is_flag=True, help="serve the page on 127.0.0.1, with buttons that "
+              "give verdicts by hand (written to OUT/overrides.json)")
+@click.option("--port", type=click.IntRange(min=0, max=65535), default=8765, show_default=True,
+              help="with --serve (0: any free port)")
+def review(out: Path, serve: bool, port: int) -> None:
+    """Write OUT/review/index.html: every video and shot with its pictures, metrics against
+    their thresholds and reasons (pictures a run did not make are made first)."""
+    from .review.build import build_review
+    from .review.page import read_manifests
+    from .review.server import serve as serve_page
+
+    page, stats = build_review(out)
+    click.echo(f"{page}: {stats.shots} shots; pictures made now: "
+               f"{stats.pictures_from_frames} from kept frames, {stats.pictures_decoded} "
+               f"decoded again, {stats.strips} strips" + (
+                   f"; {stats.pictures_missing} without (video not readable)"
+                   if stats.pictures_missing else ""))
+    if not serve:
+        return
+    try:
+        serve_page(out, read_manifests(out), port,
+                   lambda url: click.echo(f"serving {url} (Ctrl-C to stop)"))
+    except OSError as exc:
+        raise click.UsageError(f"cannot serve on 127.0.0.1:{port}: {exc}; "
+                               "try another --port") from exc
+    except KeyboardInterrupt:
+        click.echo("stopped")
 
 
 VERDICT_FLAGS = {"accept": "accept the shot (over the shot-level checks that rejected it)",

@@ -21,6 +21,7 @@ from . import outputs
 from .flow import FlowBackend, create_backend
 from .manifest import Crop, DisparityScale, Format, Frame, Reason, Shot
 from .recipe import FlowConfig, Recipe
+from .review.thumbs import ShotThumbs, write_check_thumbnails
 from .stages.brightness import check_brightness
 from .stages.frames import is_static, robust_max_flow, static_shot_reason
 from .stages.letterbox import Bars, bars_differ, detect_bars
@@ -284,13 +285,29 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
     if reason is None and recipe.text.enabled:
         reason = _text_reason(left, right, recipe, shot)
     if reason is not None:
+        write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
         return _rejected(shot, [reason]), bars
     cfg = recipe.stereo_checks
     disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
+    # The review page's pictures of this frame, while its disparity is in hand (a few ms).
+    write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
     shot.metrics.update(metrics)
     reasons = stereo_reasons(metrics, cfg)
     return (_rejected(shot, reasons) if reasons else shot), bars
+
+
+def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:
+    """The review page's pictures of a shot checked before the checks made them: its middle
+    frame decoded again, and its disparity computed again where its checks measured one."""
+    size, _, _ = working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)
+    middle = (task.start_frame + task.end_frame - 1) // 2
+    left, right = _views(task, _read_frame(task, size, middle), task.bars)
+    disp = None
+    if with_disparity:
+        disp = compute_disparity(left, right, flow_backend(recipe.flow),
+                                 recipe.stereo_checks.lr_tolerance_px)
+    write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
 
 
 def _text_reason(left: np.ndarray, right: np.ndarray, recipe: Recipe, shot: Shot) -> Reason | None:

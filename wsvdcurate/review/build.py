@@ -1,0 +1,124 @@
+"""`wsvdcurate review OUT`: the pictures a run did not make yet, then the page.
+
+A shot checked by this version has its middle-frame pictures already (its check made them). One
+checked before has them made here: from a kept frame's image and EXR when the middle frame was
+kept (no flow run), else by decoding the middle frame again (and running the disparity flow
+again only where its checks measured one). An accepted shot's strip is made from its kept
+frames' images, again when they changed.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+
+from ..manifest import Manifest, Shot
+from ..outputs import read_exr
+from ..pipeline import ShotTask, write_shot_pictures
+from ..recipe import Recipe
+from ..stages.letterbox import Bars
+from ..stages.stereo_checks import Disparity
+from ..video import VideoError, probe
+from .page import read_manifests, write_page
+from .thumbs import ShotThumbs, write_check_thumbnails, write_strip
+
+log = logging.getLogger("wsvdcurate")
+
+
+@dataclass
+class ReviewStats:
+    shots: int = 0
+    pictures_from_frames: int = 0  # middle frame kept: read back, no flow
+    pictures_decoded: int = 0
+    pictures_missing: int = 0  # the video cannot be read any more
+    strips: int = 0
+
+
+def _bars(m: Manifest, shot: Shot) -> Bars:
+    crop, layout = shot.crop or m.crop, m.format.layout if m.format else None
+    if crop is None or layout is None or not layout.view_width or not layout.view_height:
+        return Bars()
+    w, h = layout.view_width, layout.view_height
+    return Bars(crop.x / w, crop.y / h, (crop.x + crop.width) / w, (crop.y + crop.height) / h)
+
+
+def _from_kept_frame(out: Path, m: Manifest, shot: Shot, thumbs: ShotThumbs) -> bool:
+    """The pictures from the middle frame's own image and EXR, when it was kept."""
+    middle = (shot.start_frame + shot.end_frame - 1) // 2
+    kept = next((f for f in shot.frames if f.frame == middle), None)
+    if kept is None:
+        return False
+    left = cv2.imread(str(out / kept.image))
+    try:
+        channels, _ = read_exr(out / kept.disparity)
+    except OSError:
+        return False
+    if left is None:
+        return False
+    valid = channels["valid"] > 0.5
+    disp = Disparity(channels["disparity"], channels["vertical"], valid, valid)
+    write_check_thumbnails(thumbs, cv2.cvtColor(left, cv2.COLOR_BGR2RGB), disp)
+    return True
+
+
+def _decoded(out: Path, m: Manifest, shots: list[Shot], stats: ReviewStats) -> None:
+    """The pictures of these shots from the video, decoded again."""
+    try:
+        info = probe(Path(m.video.path))
+        recipe = Recipe.model_validate(m.recipe)
+    except (VideoError, ValueError) as exc:
+        log.warning("%s: no pictures for %d shots (%s)", m.video.path, len(shots), exc)
+        stats.pictures_missing += len(shots)
+        return
+    assert m.format is not None
+    for shot in shots:
+        task = ShotTask(Path(m.video.path), m.video.id, out, info, m.format, _bars(m, shot),
+                        shot.index, shot.start_frame, shot.end_frame)
+        try:
+            write_shot_pictures(task, recipe, "lr_fraction" in shot.metrics)
+            stats.pictures_decoded += 1
+        except VideoError as exc:
+            log.warning("%s shot %d: no pictures (%s)", m.video.path, shot.index, exc)
+            stats.pictures_missing += 1
+
+
+def _strip(out: Path, m: Manifest, shot: Shot, thumbs: ShotThumbs, stats: ReviewStats) -> None:
+    images = [out / f.image for f in shot.frames]
+    if not images:
+        thumbs.strip.unlink(missing_ok=True)
+        return
+    newest = max((p.stat().st_mtime_ns for p in images if p.is_file()), default=0)
+    if thumbs.strip.is_file() and thumbs.strip.stat().st_mtime_ns >= newest:
+        return
+    if write_strip(thumbs.strip, images):
+        stats.strips += 1
+
+
+def video_pictures(out: Path, m: Manifest, stats: ReviewStats) -> None:
+    """Every picture of one video's shots that is missing or stale."""
+    to_decode = []
+    for shot in m.shots:
+        stats.shots += 1
+        thumbs = ShotThumbs.of(out, m.video.id, shot.index)
+        if not thumbs.left.is_file():
+            if _from_kept_frame(out, m, shot, thumbs):
+                stats.pictures_from_frames += 1
+            else:
+                to_decode.append(shot)
+        _strip(out, m, shot, thumbs, stats)
+    if to_decode:
+        _decoded(out, m, to_decode, stats)
+
+
+def build_review(out: Path) -> tuple[Path, ReviewStats]:
+    """Make what pictures are missing and write OUT/review/index.html."""
+    out = Path(out)
+    manifests = read_manifests(out)
+    stats = ReviewStats()
+    for m in manifests:
+        video_pictures(out, m, stats)
+    return write_page(out, manifests), stats
+

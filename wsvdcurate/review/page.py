@@ -1,0 +1,149 @@
+"""OUT/review/index.html: every video and shot of a run, with its pictures, metrics against their
+thresholds and reasons, on one static page that opens from disk (no network: its script and
+styles are inline, its pictures are files under OUT).
+
+The page's data is one JSON block in the HTML, escaped so that nothing taken from a file (a video
+named `<script>…`) can end it; the script only ever puts text into the page as text. It pages
+through the shots (PAGE_SIZE a page, pictures loaded lazily), so 20,000 shots stay fast.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import secrets
+from collections import Counter
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from ..manifest import Manifest, Shot, atomic_write_text, read_manifest
+from ..overrides import read_overrides
+from .thumbs import ShotThumbs, colormap_stops
+
+log = logging.getLogger("wsvdcurate")
+STATIC = Path(__file__).with_name("static")
+PAGE_FILE = Path("review") / "index.html"
+_PLACEHOLDER = re.compile(r"__(NONCE|TOKEN|STYLE|SCRIPT|DATA|OVERRIDES)__")
+
+# metric: (recipe section, setting, reason code, rejects when the value is "below" or "above")
+METRICS = {
+    "middle_mean_luma": ("brightness", "min_mean_luma", "dark", "below"),
+    "text_coverage": ("text", "max_coverage", "text", "above"),
+    "vertical_fraction": ("stereo_checks", "max_vertical_fraction", "vertical_disparity", "above"),
+    "disparity_range": ("stereo_checks", "min_range_px", "disparity_range", "below"),
+    "lr_fraction": ("stereo_checks", "min_lr_fraction", "lr_consistency", "below"),
+}
+
+
+def read_manifests(out: Path) -> list[Manifest]:
+    return [read_manifest(p) for p in sorted((Path(out) / "manifests").glob("*.json"))]
+
+
+def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
+    """Each metric's threshold in a manifest's recipe (missing where the recipe lacks it)."""
+    found = {}
+    for metric, (section, setting, _, _) in METRICS.items():
+        value = recipe.get(section, {}).get(setting)
+        if isinstance(value, int | float):
+            found[metric] = float(value)
+    return found
+
+
+def _pictures(out: Path, video_id: str, shot: Shot) -> dict[str, Any]:
+    """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip)
+    and the colour map's range."""
+    thumbs = ShotThumbs.of(out, video_id, shot.index)
+    have = "".join(flag for flag, path in (("l", thumbs.left), ("d", thumbs.disparity),
+                                           ("v", thumbs.valid), ("s", thumbs.strip))
+                   if path.is_file())
+    found: dict[str, Any] = {"p": have}
+    try:
+        meta = json.loads(thumbs.meta.read_text())
+        found["lo"], found["hi"] = meta.get("disparity_min"), meta.get("disparity_max")
+    except (OSError, ValueError):
+        pass
+    return found
+
+
+def _reason(r: Any) -> list[Any]:
+    return [r.code, r.stage, r.value, r.threshold, r.message]
+
+
+def shot_data(out: Path, video_id: str, shot: Shot) -> dict[str, Any]:
+    return {"i": shot.index, "a": shot.start_frame, "b": shot.end_frame, "s": shot.status,
+            "r": [_reason(r) for r in shot.reasons], "m": shot.metrics, "o": shot.override,
+            "k": len(shot.frames), **_pictures(out, video_id, shot)}
+
+
+def video_data(out: Path, m: Manifest) -> dict[str, Any]:
+    fmt = m.format
+    return {
+        "id": m.video.id, "path": m.video.path, "status": m.status,
+        "format": fmt.label if fmt else None,
+        "right_first": fmt.layout.right_first if fmt else None,
+        "reasons": [_reason(r) for r in m.reasons],
+        "error": f"{m.error.code}: {m.error.message}" if m.error else None,
+        "thresholds": thresholds(m.recipe),
+        "o": next((e.verdict for e in m.overrides if e.shot is None), None),
+        "shots": [shot_data(out, m.video.id, s) for s in m.shots],
+    }
+
+
+def metric_specs(manifests: list[Manifest]) -> list[dict[str, Any]]:
+    """Each metric's histogram settings: its reason code, direction, and the threshold most
+    videos were run with."""
+    specs = []
+    for metric, (_, _, code, rejects) in METRICS.items():
+        used = Counter(thresholds(m.recipe).get(metric) for m in manifests)
+        used.pop(None, None)
+        threshold = used.most_common(1)[0][0] if used else None
+        specs.append({"key": metric, "code": code, "rejects": rejects, "threshold": threshold})
+    return specs
+
+
+def page_data(out: Path, manifests: list[Manifest]) -> dict[str, Any]:
+    return {
+        "title": Path(out).resolve().name,
+        "generated": datetime.now(UTC).isoformat(timespec="seconds"),
+        "colormap": colormap_stops(), "metrics": metric_specs(manifests),
+        "videos": [video_data(out, m) for m in manifests],
+    }
+
+
+def script_json(data: Any) -> str:
+    """JSON safe inside a <script> element: no `<`, `>` or `&` can close it or start a comment,
+    and the line separators JavaScript once rejected are escaped too."""
+    text = json.dumps(data, separators=(",", ":"), ensure_ascii=False)
+    for raw, escaped in (("<", "\\u003c"), (">", "\\u003e"), ("&", "\\u0026"),
+                         ("\u2028", "\\u2028"), ("\u2029", "\\u2029")):
+        text = text.replace(raw, escaped)
+    return text
+
+
+def render_page(data_json: str, overrides_json: str, token: str | None) -> str:
+    """The page's HTML: the template with its data, the overrides, and for a served page the
+    token its clicks must carry (absent: a static page, no buttons)."""
+    nonce = secrets.token_urlsafe(16)
+    html = (STATIC / "page.html").read_text(encoding="utf-8")
+    parts = {
+        "__NONCE__": nonce, "__TOKEN__": token or "",
+        "__STYLE__": (STATIC / "page.css").read_text(encoding="utf-8"),
+        "__SCRIPT__": (STATIC / "page.js").read_text(encoding="utf-8"),
+        "__DATA__": data_json, "__OVERRIDES__": overrides_json,
+    }
+    # One pass over the template: what is put in is never searched for placeholders again.
+    return _PLACEHOLDER.sub(lambda found: parts[found.group(0)], html)
+
+
+def overrides_json(out: Path) -> str:
+    return script_json([e.model_dump(mode="json") for e in read_overrides(out)])
+
+
+def write_page(out: Path, manifests: list[Manifest]) -> Path:
+    """OUT/review/index.html, the static page (opens from disk, no buttons)."""
+    path = Path(out) / PAGE_FILE
+    html = render_page(script_json(page_data(out, manifests)), overrides_json(out), None)
+    atomic_write_text(path, html)
+    return path

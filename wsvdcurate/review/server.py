@@ -1,0 +1,156 @@
+"""`wsvdcurate review OUT --serve`: the review page on 127.0.0.1, with a verdict per click.
+
+It serves the page, the pictures under OUT (JPEG and PNG, nothing else: not the manifests, not
+the EXRs) and the overrides. A verdict changes only on a POST that carries the token printed in
+the page it served (another page open in the same browser cannot read it, so cannot forge a
+click), from a page whose Host is this server (no DNS rebinding).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import secrets
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+from urllib.parse import unquote, urlsplit
+
+from ..manifest import Manifest
+from ..overrides import OverridesError, read_overrides, set_override
+from .page import PAGE_FILE, overrides_json, page_data, render_page, script_json
+
+log = logging.getLogger("wsvdcurate")
+HOST = "127.0.0.1"
+PICTURE_TYPES = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png"}
+MAX_BODY = 64 * 1024
+TOKEN_HEADER = "X-WSVD-Token"
+PAGE_URL = "/" + PAGE_FILE.as_posix()
+API_URL = "/api/overrides"
+SECURITY_HEADERS = {"X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer",
+                    "X-Frame-Options": "DENY", "Cache-Control": "no-store"}
+
+
+class ReviewServer(ThreadingHTTPServer):
+    """The page's data is made once; the overrides are read at every request."""
+
+    daemon_threads = True
+
+    def __init__(self, out: Path, manifests: list[Manifest], port: int) -> None:
+        super().__init__((HOST, port), ReviewHandler)
+        self.out = Path(out).resolve()
+        self.token = secrets.token_urlsafe(32)
+        self.data_json = script_json(page_data(self.out, manifests))
+        self.shots = {m.video.id: {s.index for s in m.shots} for m in manifests}
+
+    @property
+    def url(self) -> str:
+        return f"http://{HOST}:{self.server_address[1]}{PAGE_URL}"
+
+
+def picture_path(out: Path, url_path: str) -> Path | None:
+    """The picture under OUT that a URL path names, or None (outside OUT, `..`, not a picture,
+    missing)."""
+    parts = unquote(url_path).split("/")
+    if any(p in ("..", ".") or "\\" in p or "\x00" in p for p in parts):
+        return None
+    path = (out / "/".join(p for p in parts if p)).resolve()
+    if not path.is_relative_to(out) or path.suffix.lower() not in PICTURE_TYPES:
+        return None
+    return path if path.is_file() else None
+
+
+class ReviewHandler(BaseHTTPRequestHandler):
+    server: ReviewServer
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, format: str, *args: Any) -> None:
+        log.debug("review: " + format, *args)
+
+    def _send(self, status: int, body: bytes, content_type: str,
+              extra: dict[str, str] | None = None) -> None:
+        self.send_response(status)
+        for name, value in {**SECURITY_HEADERS, "Content-Type": content_type,
+                            "Content-Length": str(len(body)), **(extra or {})}.items():
+            self.send_header(name, value)
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, status: int, value: Any) -> None:
+        self._send(status, json.dumps(value).encode(), "application/json")
+
+    def _not_found(self) -> None:
+        self._send(HTTPStatus.NOT_FOUND, b"not found\n", "text/plain; charset=utf-8")
+
+    def do_GET(self) -> None:
+        path = urlsplit(self.path).path
+        if path == "/":
+            self._send(HTTPStatus.FOUND, b"", "text/plain", {"Location": PAGE_URL})
+        elif path == PAGE_URL:
+            html = render_page(self.server.data_json, overrides_json(self.server.out),
+                               self.server.token)
+            self._send(HTTPStatus.OK, html.encode(), "text/html; charset=utf-8")
+        elif path == API_URL:
+            self._json(HTTPStatus.OK, {"overrides": self._overrides()})
+        else:
+            picture = picture_path(self.server.out, path)
+            if picture is None:
+                self._not_found()
+                return
+            self._send(HTTPStatus.OK, picture.read_bytes(), PICTURE_TYPES[picture.suffix.lower()])
+
+    do_HEAD = do_GET
+
+    def _overrides(self) -> list[dict[str, Any]]:
+        return [e.model_dump(mode="json") for e in read_overrides(self.server.out)]
+
+    def _refusal(self) -> str | None:
+        """Why this POST may not change anything, or None."""
+        port = self.server.server_address[1]
+        if self.headers.get("Host") not in (f"{HOST}:{port}", f"localhost:{port}"):
+            return "wrong Host"
+        if not secrets.compare_digest(self.headers.get(TOKEN_HEADER, ""), self.server.token):
+            return "missing or wrong token: reload the page"
+        if self.headers.get_content_type() != "application/json":
+            return "expected application/json"
+        return None
+
+    def do_POST(self) -> None:
+        if urlsplit(self.path).path != API_URL:
+            self._not_found()
+            return
+        length = int(self.headers.get("Content-Length") or 0)
+        refusal = self._refusal() or ("body too large" if length > MAX_BODY else None)
+        if refusal is not None:
+            self._json(HTTPStatus.FORBIDDEN, {"error": refusal})
+            return
+        try:
+            entry = json.loads(self.rfile.read(length) or b"null")
+            self._apply(entry)
+        except (ValueError, TypeError, KeyError, OverridesError) as exc:
+            self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
+            return
+        self._json(HTTPStatus.OK, {"overrides": self._overrides()})
+
+    def _apply(self, entry: dict[str, Any]) -> None:
+        video, shot = str(entry["video"]), entry.get("shot")
+        if video not in self.server.shots:
+            raise KeyError(f"no video {video} in this run")
+        if shot is not None and (type(shot) is not int or shot not in self.server.shots[video]):
+            raise ValueError(f"video {video} has no shot {shot!r}")
+        verdict = entry.get("verdict")
+        note = str(entry.get("note") or "")[:2000]
+        set_override(self.server.out, video, shot, verdict, note)
+        log.info("review: %s shot %s: %s", video, shot, verdict or "cleared")
+
+
+def serve(out: Path, manifests: list[Manifest], port: int, ready: Any = print) -> None:
+    """Serve until interrupted; `ready(url)` is told where."""
+    server = ReviewServer(out, manifests, port)
+    ready(server.url)
+    try:
+        server.serve_forever()
+    finally:
+        server.server_close()

@@ -1,0 +1,314 @@
+"use strict";
+// The review page. Everything taken from the data is put into the page as text (textContent,
+// attribute values), never parsed as HTML. Shots are paged, and pictures load lazily.
+(() => {
+  const data = JSON.parse(document.getElementById("wsvd-data").textContent);
+  let overrides = JSON.parse(document.getElementById("wsvd-overrides").textContent);
+  const token = document.querySelector('meta[name="wsvd-token"]').content;
+  const served = token !== "" && location.protocol.startsWith("http");
+  const PAGE_SIZE = 50;
+  const LABELS = {
+    middle_mean_luma: "mean luma (middle frame)", text_coverage: "text coverage",
+    vertical_fraction: "vertical disparity fraction", disparity_range: "disparity range (px)",
+    lr_fraction: "left-right consistent fraction",
+  };
+  const specs = Object.fromEntries(data.metrics.map((m) => [m.key, m]));
+  let page = 0;
+
+  function el(tag, attrs, ...children) {
+    const node = document.createElement(tag);
+    for (const [key, value] of Object.entries(attrs || {})) {
+      if (key === "class") node.className = value;
+      else if (key === "text") node.textContent = value;
+      else node.setAttribute(key, value);
+    }
+    for (const child of children) if (child !== null && child !== undefined) node.append(child);
+    return node;
+  }
+  const fmt = (v) => (v === null || v === undefined ? "–" : Math.abs(v) >= 100 ? v.toFixed(1)
+    : Math.abs(v) >= 1 ? v.toFixed(2) : v.toFixed(3));
+  const pad = (n) => String(n).padStart(4, "0");
+  const thumb = (video, index, kind) => `thumbs/${video}/shot_${pad(index)}.${kind}`;
+  const key = (video, shot) => `${video}/${shot === null || shot === undefined ? "" : shot}`;
+  const overrideOf = (video, shot) => overrides.find((e) => key(e.video, e.shot) === key(video, shot));
+  const failing = (spec, value, threshold) => spec.rejects === "below" ? value < threshold : value > threshold;
+  const name = (path) => path.split("/").pop();
+
+  // ------------------------------------------------------------------ rows and filters
+  const rows = [];
+  for (const video of data.videos) {
+    if (video.shots.length === 0) rows.push({ video, shot: null });
+    for (const shot of video.shots) rows.push({ video, shot });
+  }
+  const codes = (row) => [...row.video.reasons.map((r) => r[0]), ...(row.shot ? row.shot.r.map((r) => r[0]) : [])];
+  const shotStatus = (row) => (row.shot ? row.shot.s : "");
+  const groupOf = {
+    video: () => "",
+    status: (row) => row.shot ? `shot ${row.shot.s}` : `video ${row.video.status}`,
+    reason: (row) => codes(row)[0] || (row.shot ? row.shot.s : row.video.status),
+    format: (row) => row.video.format || "unknown",
+  };
+  const hasHand = (row) => overrides.some((e) => e.video === row.video.id && (e.shot === null || (row.shot && e.shot === row.shot.i)));
+
+  function fillSelect(id, values) {
+    const select = document.getElementById(id);
+    for (const value of [...new Set(values)].sort()) select.append(el("option", { value, text: value }));
+  }
+  fillSelect("f-status", data.videos.map((v) => v.status));
+  fillSelect("f-shot", rows.filter((r) => r.shot).map(shotStatus));
+  fillSelect("f-reason", rows.flatMap(codes));
+  fillSelect("f-format", data.videos.map((v) => v.format || "unknown"));
+
+  function filtered() {
+    const value = (id) => document.getElementById(id).value;
+    const [status, shot, reason, format, hand] = ["f-status", "f-shot", "f-reason", "f-format", "f-hand"].map(value);
+    const text = value("f-text").trim().toLowerCase();
+    const kept = rows.filter((row) => (!status || row.video.status === status)
+      && (!shot || shotStatus(row) === shot) && (!reason || codes(row).includes(reason))
+      && (!format || (row.video.format || "unknown") === format)
+      && (!hand || (hand === "yes") === hasHand(row))
+      && (!text || row.video.path.toLowerCase().includes(text) || row.video.id.startsWith(text)));
+    const group = groupOf[value("f-group")];
+    if (value("f-group") !== "video") {
+      const order = new Map(kept.map((row, i) => [row, i]));
+      kept.sort((a, b) => group(a).localeCompare(group(b)) || order.get(a) - order.get(b));
+    }
+    return { kept, group };
+  }
+
+  // ------------------------------------------------------------------ clicks (served only)
+  async function post(video, shot, verdict, note) {
+    const message = document.getElementById("message");
+    try {
+      const response = await fetch("/api/overrides", {
+        method: "POST", headers: { "Content-Type": "application/json", "X-WSVD-Token": token },
+        body: JSON.stringify({ video, shot, verdict, note }),
+      });
+      const body = await response.json();
+      if (!response.ok) throw new Error(body.error || response.statusText);
+      overrides = body.overrides;
+      message.className = "";
+      message.textContent = `saved: ${name(data.videos.find((v) => v.id === video).path)}`
+        + `${shot === null ? "" : ` shot ${shot}`} ${verdict || "cleared"}; rerun into this folder to apply it`;
+      render();
+    } catch (error) {
+      message.className = "error";
+      message.textContent = `not saved: ${error.message}`;
+    }
+  }
+
+  function controls(video, shot, verdicts) {
+    if (!served) return null;
+    const current = overrideOf(video.id, shot);
+    const note = el("input", { type: "text", placeholder: "note", "aria-label": "note" });
+    note.value = current ? current.note : "";
+    const box = el("div", { class: "controls" });
+    for (const [verdict, label] of verdicts) {
+      const button = el("button", { type: "button", "data-verdict": verdict || "clear", text: label });
+      button.addEventListener("click", () => post(video.id, shot, verdict, note.value));
+      box.append(button);
+    }
+    box.append(note);
+    return box;
+  }
+
+  // ------------------------------------------------------------------ cards
+  function handBadge(video, shot, applied) {
+    const entry = overrideOf(video.id, shot);
+    if (!entry && !applied) return null;
+    if (!entry) return el("span", { class: "badge pending", text: `by hand: ${applied} cleared (rerun to apply)` });
+    const pending = entry.verdict !== applied;
+    const text = `by hand: ${entry.verdict}${entry.note ? ` – ${entry.note}` : ""}${pending ? " (rerun to apply)" : ""}`;
+    return el("span", { class: `badge hand${pending ? " pending" : ""}`, "data-override": entry.verdict, text });
+  }
+
+  function videoCard(video) {
+    const head = el("h2", {}, el("span", { text: video.path }),
+      el("span", { class: `badge ${video.status}`, text: video.status }),
+      el("span", { class: "badge", text: video.format || "unknown format" }),
+      video.right_first ? el("span", { class: "badge", text: "right view stored first" }) : null,
+      handBadge(video, null, video.o));
+    const card = el("section", { class: "video", "data-video": video.id }, head,
+      el("div", { text: `id ${video.id} · ${video.shots.length} shots` }));
+    if (video.error) card.append(el("div", { text: `error: ${video.error}` }));
+    if (video.reasons.length) card.append(reasonList(video.reasons));
+    card.append(...[controls(video, null, [["swap_eyes", "eyes swapped"], ["not_stereo", "not stereo"], [null, "clear"]])].filter(Boolean));
+    return card;
+  }
+
+  const reasonList = (reasons) => el("ul", { class: "reasons" },
+    ...reasons.map((r) => el("li", { text: `${r[0]} (${r[1]}): ${r[4]}` })));
+
+  function picture(src, caption, alt) {
+    const img = el("img", { src, alt, loading: "lazy", width: "240", height: "135" });
+    img.addEventListener("load", () => img.removeAttribute("height"), { once: true });
+    return el("figure", {}, img, el("figcaption", { text: caption }));
+  }
+
+  function disparityPicture(video, shot) {
+    if (!shot.p.includes("d")) {
+      return el("figure", {}, el("div", { class: "none", text: "no disparity: rejected before the stereo checks" }),
+        el("figcaption", { text: "disparity" }));
+    }
+    const figure = picture(thumb(video.id, shot.i, "disparity.jpg"), "disparity (px, left − right)", "disparity");
+    const scale = el("div", { class: "scale" });
+    scale.style.background = `linear-gradient(to right, ${data.colormap.join(", ")})`;
+    figure.append(scale, el("div", { class: "scale-labels" }, el("span", { text: fmt(shot.lo) }),
+      el("span", { text: fmt((shot.lo + shot.hi) / 2) }), el("span", { text: `${fmt(shot.hi)} px` })));
+    return figure;
+  }
+
+  function metricTable(video, shot) {
+    const table = el("table", { class: "metrics" },
+      el("tr", {}, el("th", { text: "metric" }), el("th", { text: "value" }), el("th", { text: "threshold" })));
+    for (const [metric, value] of Object.entries(shot.m)) {
+      const threshold = video.thresholds[metric];
+      const spec = specs[metric];
+      const fails = spec && threshold !== undefined && failing(spec, value, threshold);
+      const limit = spec && threshold !== undefined ? `${spec.rejects === "below" ? "≥" : "≤"} ${fmt(threshold)}` : "";
+      table.append(el("tr", {}, el("td", { text: LABELS[metric] || metric }),
+        el("td", { class: fails ? "fail" : "", text: fmt(value) }), el("td", { text: limit })));
+    }
+    return table;
+  }
+
+  function shotCard(video, shot) {
+    const middle = Math.floor((shot.a + shot.b - 1) / 2);
+    const head = el("h3", {}, el("span", { text: `shot ${shot.i} · frames ${shot.a}–${shot.b - 1}` }),
+      el("span", { class: `badge ${shot.s}`, "data-status": shot.s, text: shot.s }),
+      shot.s === "accepted" ? el("span", { class: "badge", text: `${shot.k} frames kept` }) : null,
+      handBadge(video, shot.i, shot.o));
+    const pics = el("div", { class: "pics" });
+    pics.append(shot.p.includes("l") ? picture(thumb(video.id, shot.i, "left.jpg"), `left view, frame ${middle}`, "left view")
+      : el("figure", {}, el("div", { class: "none", text: "no picture (run `wsvdcurate review` with the video in place)" })));
+    pics.append(disparityPicture(video, shot));
+    if (shot.p.includes("v")) pics.append(picture(thumb(video.id, shot.i, "valid.png"), "valid (left-right consistent)", "valid mask"));
+    const card = el("article", { class: "card", "data-video": video.id, "data-shot": String(shot.i) }, head, pics,
+      metricTable(video, shot));
+    if (shot.r.length) card.append(reasonList(shot.r));
+    if (shot.p.includes("s")) card.append(el("img", { class: "strip", src: thumb(video.id, shot.i, "strip.jpg"), alt: "kept frames", loading: "lazy" }));
+    card.append(...[controls(video, shot.i, [["accept", "accept"], ["reject", "reject"], [null, "clear"]])].filter(Boolean));
+    return card;
+  }
+
+  // ------------------------------------------------------------------ the list, paged
+  function pager(id, pages, total) {
+    const nav = document.getElementById(id);
+    nav.replaceChildren();
+    const go = (to) => { page = Math.max(0, Math.min(pages - 1, to)); render(); window.scrollTo(0, 0); };
+    const prev = el("button", { type: "button", text: "← previous" });
+    const next = el("button", { type: "button", text: "next →" });
+    prev.disabled = page === 0;
+    next.disabled = page >= pages - 1;
+    prev.addEventListener("click", () => go(page - 1));
+    next.addEventListener("click", () => go(page + 1));
+    nav.append(prev, el("span", { text: `page ${page + 1} of ${pages} · ${total} rows` }), next);
+  }
+
+  function render() {
+    const { kept, group } = filtered();
+    const pages = Math.max(1, Math.ceil(kept.length / PAGE_SIZE));
+    page = Math.min(page, pages - 1);
+    const list = document.getElementById("list");
+    const items = [];
+    let lastGroup = null;
+    let lastVideo = null;
+    for (const row of kept.slice(page * PAGE_SIZE, (page + 1) * PAGE_SIZE)) {
+      const heading = group(row);
+      if (heading !== lastGroup && heading) items.push(el("h2", { class: "group", text: heading }));
+      if (heading !== lastGroup || row.video !== lastVideo) items.push(videoCard(row.video));
+      if (row.shot) items.push(shotCard(row.video, row.shot));
+      lastGroup = heading;
+      lastVideo = row.video;
+    }
+    list.replaceChildren(...items);
+    pager("pager-top", pages, kept.length);
+    pager("pager-bottom", pages, kept.length);
+  }
+
+  // ------------------------------------------------------------------ histograms
+  const SVG = "http://www.w3.org/2000/svg";
+  function svg(tag, attrs) {
+    const node = document.createElementNS(SVG, tag);
+    for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, v);
+    return node;
+  }
+
+  function moved(spec, shots, threshold) {
+    // Won: rejected now for this metric alone, and would pass. Lost: accepted (not by hand)
+    // and would fail.
+    let won = 0, lost = 0, pass = 0;
+    for (const { shot, threshold: own } of shots) {
+      const value = shot.m[spec.key];
+      const fails = failing(spec, value, threshold);
+      if (!fails) pass += 1;
+      const only = shot.s === "rejected" && shot.r.length > 0 && shot.r.every((r) => r[0] === spec.code);
+      if (only && failing(spec, value, own) && !fails) won += 1;
+      if (shot.s === "accepted" && !shot.o && !failing(spec, value, own) && fails) lost += 1;
+    }
+    return { won, lost, pass };
+  }
+
+  function histogram(spec) {
+    const shots = [];
+    for (const video of data.videos) for (const shot of video.shots) {
+      if (typeof shot.m[spec.key] === "number" && Number.isFinite(shot.m[spec.key])) {
+        shots.push({ shot, threshold: video.thresholds[spec.key] ?? spec.threshold });
+      }
+    }
+    if (!shots.length || spec.threshold === null) return null;
+    const values = shots.map((s) => s.shot.m[spec.key]);
+    let lo = Math.min(spec.threshold, ...values), hi = Math.max(spec.threshold, ...values);
+    if (hi - lo < 1e-9) { lo -= 0.5; hi += 0.5; }
+    const BINS = 30, W = 320, H = 90;
+    const counts = new Array(BINS).fill(0);
+    for (const v of values) counts[Math.min(BINS - 1, Math.floor(((v - lo) / (hi - lo)) * BINS))] += 1;
+    const top = Math.max(...counts);
+    const chart = svg("svg", { width: W, height: H + 14, viewBox: `0 0 ${W} ${H + 14}`, role: "img" });
+    const bars = counts.map((c, i) => {
+      const h = c ? Math.max(1, (c / top) * H) : 0;
+      const bar = svg("rect", { x: (i * W) / BINS, y: H - h, width: W / BINS - 1, height: h });
+      chart.append(bar);
+      return bar;
+    });
+    const line = svg("line", { y1: 0, y2: H, stroke: "#c00", "stroke-width": 2 });
+    chart.append(line);
+    const lowLabel = svg("text", { x: 0, y: H + 12, "font-size": 10 });
+    lowLabel.textContent = fmt(lo);
+    const highLabel = svg("text", { x: W, y: H + 12, "font-size": 10, "text-anchor": "end" });
+    highLabel.textContent = fmt(hi);
+    chart.append(lowLabel, highLabel);
+    const slider = el("input", { type: "range", min: lo, max: hi, step: "any", "aria-label": `${spec.key} threshold` });
+    slider.value = spec.threshold;
+    const text = el("p", { "data-metric": spec.key });
+    const update = () => {
+      const t = Number(slider.value);
+      line.setAttribute("x1", ((t - lo) / (hi - lo)) * W);
+      line.setAttribute("x2", ((t - lo) / (hi - lo)) * W);
+      bars.forEach((bar, i) => bar.setAttribute("fill", failing(spec, lo + ((i + 0.5) * (hi - lo)) / BINS, t) ? "#e99" : "#7b7"));
+      const { won, lost, pass } = moved(spec, shots, t);
+      text.textContent = `threshold ${fmt(t)} (run with ${fmt(spec.threshold)}; rejects ${spec.rejects} it): `
+        + `${pass} of ${shots.length} shots pass; moving it here wins ${won} shot(s) rejected for ${spec.code} alone, loses ${lost} accepted`;
+    };
+    slider.addEventListener("input", update);
+    update();
+    return el("div", { class: "histogram" }, el("h3", { text: LABELS[spec.key] || spec.key }), chart, slider, text);
+  }
+
+  // ------------------------------------------------------------------ start
+  function summary() {
+    const shots = rows.filter((r) => r.shot);
+    const accepted = shots.filter((r) => r.shot.s === "accepted").length;
+    return `${data.videos.length} videos, ${shots.length} shots (${accepted} accepted), `
+      + `${overrides.length} verdicts by hand · made ${data.generated}`
+      + (served ? "" : " · static copy: run `wsvdcurate review OUT --serve` to give verdicts");
+  }
+  document.getElementById("title").textContent = `wsvdcurate review: ${data.title}`;
+  document.title = `review: ${data.title}`;
+  document.getElementById("summary").textContent = summary();
+  const histograms = document.getElementById("histograms");
+  for (const spec of data.metrics) { const h = histogram(spec); if (h) histograms.append(h); }
+  document.getElementById("filters").addEventListener("input", () => { page = 0; render(); });
+  document.getElementById("filters").addEventListener("submit", (event) => event.preventDefault());
+  render();
+})();
