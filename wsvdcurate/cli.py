@@ -15,7 +15,7 @@ import click
 
 from .ingest import discover
 from .manifest import ReasonCode, read_manifest, write_schema
-from .overrides import OverridesError
+from .overrides import OverridesError, read_overrides
 from .pipeline import CHUNK_FRAMES
 from .recipe import Recipe, RecipeError, load_recipe, recipe_to_toml
 from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
@@ -145,7 +145,11 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
             m = find_video(manifests, video)
         except LookupError as exc:
             raise click.UsageError(str(exc)) from exc
-        click.echo(m.model_dump_json(indent=2) if as_json else render_video(m))
+        try:
+            entries = read_overrides(out)
+        except OverridesError as exc:
+            raise click.UsageError(str(exc)) from exc
+        click.echo(m.model_dump_json(indent=2) if as_json else render_video(m, entries))
         return
     summary = summarise(manifests)
     if as_json:

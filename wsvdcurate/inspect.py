@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from .manifest import Manifest
+from .manifest import Manifest, Override
 
 
 def _video_line(m: Manifest) -> dict[str, Any]:
@@ -37,6 +37,7 @@ def summarise(manifests: list[Manifest]) -> dict[str, Any]:
         "frames": sum(len(s.frames) for m in manifests for s in m.shots),
         "reasons": dict(reasons.most_common()),
         "errors": dict(Counter(m.error.code for m in manifests if m.error)),
+        "overrides": sum(len(m.overrides) for m in manifests),
         "per_video": [_video_line(m) for m in manifests],
     }
 
@@ -54,6 +55,9 @@ def render_text(summary: dict[str, Any]) -> str:
     ]
     if summary["errors"]:
         lines.append(f"errors: {counts(summary['errors'])}")
+    if summary["overrides"]:
+        lines.append(f"verdicts by hand honoured: {summary['overrides']} "
+                     "(`inspect --video` lists them)")
     lines.append("")
     for v in summary["per_video"]:
         detail = v["error"]["message"] if v["error"] else (
@@ -79,7 +83,23 @@ def find_video(manifests: list[Manifest], key: str) -> Manifest:
     return found[0]
 
 
-def render_video(m: Manifest) -> str:
+def override_lines(m: Manifest, entries: list[Override] | None = None) -> list[str]:
+    """The verdicts given by hand that the manifest honours, and those in OUT/overrides.json
+    (`entries`) that it does not yet (a rerun applies them)."""
+    def line(e: Override, state: str) -> str:
+        where = "video" if e.shot is None else f"shot {e.shot}"
+        note = f" ({e.note})" if e.note else ""
+        return f"by hand: {where} {e.verdict}{note}, {e.time}{state}"
+
+    lines = [line(e, "") for e in m.overrides]
+    if entries is not None:
+        current = [e for e in entries if e.video == m.video.id]
+        lines += [line(e, " — not applied yet: rerun") for e in current if e not in m.overrides]
+        lines += [line(e, " — cleared since: rerun") for e in m.overrides if e not in current]
+    return lines
+
+
+def render_video(m: Manifest, entries: list[Override] | None = None) -> str:
     """One video: its verdict, format, and every shot with its reasons, values and thresholds."""
     fmt = m.format
     lines = [f"{m.video.path}  (id {m.video.id})", f"status: {m.status}"]
@@ -97,14 +117,16 @@ def render_video(m: Manifest) -> str:
             decided = "it decided the label" if fmt.source == "container" else "not used"
             lines.append(f"container declares: {declared} ({decided})")
     lines += [f"reason: {r.code}: {r.message}" for r in m.reasons]
+    lines += override_lines(m, entries)
     for s in m.shots:
         head = (f"shot {s.index:>3}  frames {s.start_frame}-{s.end_frame - 1}  "
                 f"{s.status:<8}")
         if s.status == "accepted":
             lines.append(f"{head} {len(s.frames)} frames kept, "
                          f"{int(s.metrics.get('frames_static', 0))} static")
+        overruled = " (overruled by hand)" if s.status == "accepted" else ""
         for r in s.reasons:
-            lines.append(f"{head} {r.code} ({r.stage}): {r.message}")
+            lines.append(f"{head} {r.code} ({r.stage}): {r.message}{overruled}")
     return "\n".join(lines)
 
 
