@@ -94,6 +94,8 @@ class ReviewHandler(BaseHTTPRequestHandler):
             self._send(HTTPStatus.OK, html.encode(), "text/html; charset=utf-8")
         elif path == API_URL:
             self._json(HTTPStatus.OK, {"overrides": self._overrides()})
+        elif path == "/favicon.ico":  # asked for by every browser; there is none
+            self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
         else:
             picture = picture_path(self.server.out, path)
             if picture is None:

@@ -1,0 +1,196 @@
+"""`wsvdcurate review`: the static page, its pictures, the server's limits, and a person's clicks
+in a real browser. The video is the embedded sample under a name that is also markup."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import re
+import shutil
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from browser import browser_page, nonblank
+from conftest import manifests, run_cli
+
+from wsvdcurate.review.page import read_manifests
+from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
+
+NAME = "<img src=x onerror=alert(1)>.mp4"
+
+
+@pytest.fixture(scope="module")
+def sample_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("review")
+    code, output = run_cli("sample", str(root / "videos" / NAME))
+    assert code == 0, output
+    code, output = run_cli("run", str(root / "videos"), "--out", str(root / "out"),
+                           "--workers", "1")
+    assert code == 0, output
+    return root / "videos", root / "out"
+
+
+@pytest.fixture
+def run_copy(sample_run: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
+    videos, out = sample_run
+    shutil.copytree(out, tmp_path / "out")
+    return videos, tmp_path / "out"
+
+
+def test_the_static_page_shows_every_shot_and_runs_nothing_from_files(run_copy):
+    _, out = run_copy
+    code, output = run_cli("review", str(out))
+    assert code == 0, output
+    assert "4 shots" in output and "0 decoded again" in output  # the checks made the pictures
+    html = (out / "review" / "index.html").read_text()
+    assert "<img src=x" not in html and "\\u003cimg src=x onerror=alert(1)\\u003e.mp4" in html
+    assert not re.search(r"""(src|href)=["']?(https?:)?//""", html) and "<link" not in html
+    thumbs = [p for p in (out / "review" / "thumbs").rglob("*") if p.suffix in (".jpg", ".png")]
+    assert len(thumbs) == 4 + 2 * 2 + 1  # 4 left views, 2 disparities + masks, 1 strip
+    assert all(p.stat().st_size < 60_000 for p in thumbs)
+
+    with browser_page() as (page, problems):
+        page.goto((out / "review" / "index.html").as_uri())
+        page.wait_for_selector("article.card")
+        assert page.locator("article.card").count() == 4
+        assert page.locator("section.video h2 span").first.text_content() == str(
+            Path(manifests(out)[NAME]["video"]["path"]))
+        assert page.locator("img[src='x']").count() == 0
+        page.select_option("#f-reason", "text")
+        assert page.locator("article.card").count() == 1
+        page.select_option("#f-reason", "")
+        page.evaluate("() => window.scrollTo(0, document.body.scrollHeight)")
+        page.wait_for_function("() => [...document.images].every(i => i.complete)")
+        broken = page.evaluate("() => [...document.images].filter(i => !i.naturalWidth)"
+                               ".map(i => i.getAttribute('src'))")
+        assert broken == [] and page.locator("img").count() == len(thumbs)
+        assert page.locator(".controls").count() == 0  # static: no buttons
+        assert page.locator(".histogram").count() == 5
+        counts = page.locator(".histogram p[data-metric=disparity_range]")
+        assert "1 of 2 shots pass" in counts.text_content()  # shots 0 and 3 were measured
+        page.locator("input[aria-label='disparity_range threshold']").evaluate(
+            "s => { s.value = 0.2; s.dispatchEvent(new Event('input')); }")
+        assert "2 of 2 shots pass; moving it here wins 1 shot(s)" in counts.text_content()
+        assert nonblank(page.screenshot())
+        assert problems == []
+
+
+def test_review_makes_the_pictures_a_run_did_not(run_copy):
+    _, out = run_copy
+    shutil.rmtree(out / "review")
+    code, output = run_cli("review", str(out))
+    assert code == 0, output
+    # Shot 0's middle frame was kept: read back from its EXR; the others decoded again.
+    assert "1 from kept frames, 3 decoded again, 1 strips" in output
+    assert len(list((out / "review" / "thumbs").rglob("*.jpg"))) == 4 + 2 + 1
+    code, output = run_cli("review", str(out))
+    assert "0 from kept frames, 0 decoded again, 0 strips" in output
+
+
+@pytest.fixture
+def server(run_copy) -> Iterator[ReviewServer]:
+    _, out = run_copy
+    run_cli("review", str(out))
+    server = ReviewServer(out, read_manifests(out), 0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield server
+    server.shutdown()
+    server.server_close()
+
+
+def _request(server: ReviewServer, method: str, path: str, body: object = None,
+             headers: dict[str, str] | None = None) -> tuple[int, bytes]:
+    connection = http.client.HTTPConnection("127.0.0.1", server.server_address[1], timeout=10)
+    data = None if body is None else json.dumps(body).encode()
+    connection.request(method, path, data, headers or {})
+    response = connection.getresponse()
+    result = response.status, response.read()
+    connection.close()
+    return result
+
+
+def test_the_server_serves_only_the_page_and_pictures(server):
+    out = server.out
+    assert server.server_address[0] == "127.0.0.1"
+    m = read_manifests(out)[0]
+    frame = m.shots[0].frames[0]
+    status, page = _request(server, "GET", "/review/index.html")
+    assert status == 200 and server.token.encode() in page
+    assert _request(server, "GET", "/")[0] == 302
+    assert _request(server, "GET", "/" + frame.image)[0] == 200
+    for path in ("/../" + frame.image, "/review/../" + frame.image, "/review/../../etc/passwd",
+                 "/%2e%2e/%2e%2e/etc/passwd", "/review/thumbs/..%2f..%2f" + frame.image,
+                 f"/manifests/{m.video.id}.json", "/" + frame.disparity, "/overrides.json",
+                 "/cache/hashes.json", "/etc/passwd"):
+        assert _request(server, "GET", path)[0] == 404, path
+
+
+def test_a_verdict_changes_only_with_the_page_token(server):
+    out, token = server.out, server.token
+    video = read_manifests(out)[0].video.id
+    entry = {"video": video, "shot": 0, "verdict": "reject", "note": "no"}
+    host = f"127.0.0.1:{server.server_address[1]}"
+    json_type = {"Content-Type": "application/json", "Host": host}
+    for headers in (json_type, {**json_type, TOKEN_HEADER: "forged"},
+                    {"Content-Type": "text/plain", TOKEN_HEADER: token, "Host": host},
+                    {**json_type, TOKEN_HEADER: token, "Host": "evil.example:80"}):
+        assert _request(server, "POST", "/api/overrides", entry, headers)[0] == 403, headers
+    assert not (out / "overrides.json").exists()
+    good = {**json_type, TOKEN_HEADER: token}
+    assert _request(server, "POST", "/api/overrides", {**entry, "shot": 9}, good)[0] == 400
+    status, body = _request(server, "POST", "/api/overrides", entry, good)
+    assert status == 200 and json.loads(body)["overrides"][0]["verdict"] == "reject"
+    saved = json.loads((out / "overrides.json").read_text())["overrides"]
+    assert [(e["video"], e["shot"], e["verdict"], e["note"]) for e in saved] == [
+        (video, 0, "reject", "no")]
+
+
+def _serve(out: Path) -> tuple[subprocess.Popen, str]:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "wsvdcurate.cli", "review", str(out), "--serve", "--port", "0"],
+        stdout=subprocess.PIPE, text=True)
+    assert process.stdout is not None
+    for line in process.stdout:
+        found = re.search(r"serving (http://127\.0\.0\.1:\d+/\S+)", line)
+        if found:
+            return process, found.group(1)
+    raise AssertionError("the server did not start")
+
+
+def test_a_person_rejects_a_shot_in_the_browser_and_the_rerun_honours_it(run_copy):
+    videos, out = run_copy
+    process, url = _serve(out)
+    try:
+        with browser_page() as (page, problems):
+            page.goto(url)
+            card = "article.card[data-shot='0']"
+            page.fill(f"{card} .controls input", "blurry")
+            page.click(f"{card} button[data-verdict=reject]")
+            page.wait_for_selector(f"{card} .badge.hand[data-override=reject]")
+            assert "saved" in page.locator("#message").text_content()
+            page.reload()
+            badge = page.locator(f"{card} .badge.hand[data-override=reject]")
+            assert "rerun to apply" in badge.text_content()
+            assert page.locator(f"{card} .controls input").input_value() == "blurry"
+            assert nonblank(page.screenshot(full_page=True))
+            assert problems == []
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1")
+    assert code == 0, output
+    shot = manifests(out)[NAME]["shots"][0]
+    assert (shot["status"], shot["override"], shot["frames"]) == ("rejected", "reject", [])
+    assert shot["reasons"][0]["message"] == "rejected by hand: blurry"
+    run_cli("review", str(out))
+    with browser_page() as (page, problems):
+        page.goto((out / "review" / "index.html").as_uri())
+        assert page.locator(
+            "article.card[data-shot='0'] .badge[data-status=rejected]").count() == 1
+        assert "rerun" not in page.locator("article.card[data-shot='0'] .badge.hand").text_content()
+        assert problems == []
