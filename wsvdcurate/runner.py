@@ -614,7 +614,8 @@ class Run:
         job.finished = True
         manifest = fold_overrides(self._manifest(job), job.overrides)
         write_manifest(manifest, self._manifest_path(job.id))
-        self._prune_frames(job.id, manifest)
+        # A failed video keeps the frames of its finished shots, for its retry.
+        self._prune_frames(job.id, list(job.shots.values()) if manifest.error else manifest.shots)
         self.summary.manifests[job.id] = manifest
         rest = job.probe.frame_count - job.frames_reported if job.probe is not None else 0
         self._report("video_done", 1, frames=max(0, rest))
@@ -672,14 +673,14 @@ class Run:
         manifest.flow = {**ran, **flow_identity(self.recipe)}
         return manifest
 
-    def _prune_frames(self, video_id: str, manifest: Manifest) -> None:
+    def _prune_frames(self, video_id: str, shots: list[Shot]) -> None:
         """Files under frames/<id>/ that the manifest does not name: folders of shots that no
         longer exist (the shot split changed), frames an earlier recipe kept (another stride),
         shots rejected by hand."""
         root = self.out / "frames" / video_id
         if not root.is_dir():
             return
-        named = {self.out / path for s in manifest.shots for f in s.frames
+        named = {self.out / path for s in shots for f in s.frames
                  for path in (f.image, f.disparity, f.flow) if path}
         folders = {path.parent for path in named}
         for child in root.iterdir():
@@ -718,7 +719,7 @@ class Run:
                 continue
             log.warning("%s has changed since it was run (id %s, now another): the results of "
                         "its old content are removed", old.video.path, old.video.id)
-            for folder in ("frames", "cache"):
+            for folder in ("frames", "cache", "review/thumbs"):
                 shutil.rmtree(self.out / folder / path.stem, ignore_errors=True)
             path.unlink(missing_ok=True)  # last: a kill before it leaves this to the next run
 
