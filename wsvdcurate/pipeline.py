@@ -31,6 +31,7 @@ from .manifest import (
     View,
 )
 from .recipe import FlowConfig, Recipe, StereoFormatConfig
+from .review.thumbs import ShotThumbs, write_check_thumbnails
 from .stages.brightness import check_brightness
 from .stages.eye_order import Votes, decide_eye_order, occlusion_votes
 from .stages.frames import is_static, robust_max_flow, static_shot_reason
@@ -222,10 +223,11 @@ class ShotTask:
 
 
 def shot_tasks(path: Path, video_id: str, out_root: Path, probe: Probe, analysis: VideoAnalysis,
-               recipe: Recipe) -> list[ShotTask]:
+               recipe: Recipe, fmt: Format | None = None) -> list[ShotTask]:
     """One unit per shot, or, for equirectangular eyes, per shot and perspective view (index =
-    shot x views + view)."""
-    fmt = analysis.format
+    shot x views + view). `fmt` is the video's format as overrides leave it (the analysis's by
+    default)."""
+    fmt = fmt or analysis.format
     views = views_for(fmt.projection, recipe.equirect, recipe.stereo_checks.working_width)
     if not views:
         return [ShotTask(path, video_id, out_root, probe, fmt, analysis.bars, index, start, end)
@@ -368,13 +370,28 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
     if reason is None and recipe.text.enabled:
         reason = _text_reason(left, right, recipe, shot)
     if reason is not None:
+        write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
         return _rejected(shot, [reason]), bars
     cfg = recipe.stereo_checks
     disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
+    # The review page's pictures of this frame, while its disparity is in hand (a few ms).
+    write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
     shot.metrics.update(metrics)
     reasons = stereo_reasons(metrics, cfg)
     return (_rejected(shot, reasons) if reasons else shot), bars
+
+
+def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:
+    """The review page's pictures of a shot checked before the checks made them: its middle
+    frame decoded again, and its disparity computed again where its checks measured one."""
+    middle = (task.start_frame + task.end_frame - 1) // 2
+    left, right = _views(task, _read_frame(task, decode_size(task, recipe), middle), task.bars)
+    disp = None
+    if with_disparity:
+        disp = compute_disparity(left, right, flow_backend(recipe.flow),
+                                 recipe.stereo_checks.lr_tolerance_px)
+    write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
 
 
 def _text_reason(left: np.ndarray, right: np.ndarray, recipe: Recipe, shot: Shot) -> Reason | None:
@@ -479,7 +496,8 @@ def finish_shot(shot: Shot, chunks: Sequence[ChunkResult], recipe: Recipe) -> Sh
     checked = sum(c.checked for c in chunks)
     if not shot.frames:
         best = max((c.best_max_flow for c in chunks), default=0.0)
-        return _rejected(shot, [static_shot_reason(checked, best, recipe.frames)])
+        # An accepted shot has no reasons but those a manual accept overruled: they stay.
+        return _rejected(shot, [*shot.reasons, static_shot_reason(checked, best, recipe.frames)])
     shot.metrics["frames_kept"] = len(shot.frames)
     shot.metrics["frames_static"] = checked - len(shot.frames)
     return shot
