@@ -41,5 +41,27 @@ def shared() -> Path:
     return SHARED
 
 
+
+def sample_run_in(root: Path, video_name: str) -> tuple[Path, Path]:
+    """The embedded sample made as root/videos/video_name and run into root/out (one worker):
+    (videos, out)."""
+    code, output = run_cli("sample", str(root / "videos" / video_name))
+    assert code == 0, output
+    code, output = run_cli("run", str(root / "videos"), "--out", str(root / "out"),
+                           "--workers", "1")
+    assert code == 0, output
+    return root / "videos", root / "out"
+
+
+@pytest.fixture
+def run_copy(sample_run: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
+    """A copy of the module's `sample_run` output, for a test to change: (videos, out)."""
+    import shutil
+
+    videos, out = sample_run
+    shutil.copytree(out, tmp_path / "out")
+    return videos, tmp_path / "out"
+
+
 # wsvdcurate.train's datasets, made once per session (tests/train_data.py says how).
 from train_data import made_dataset, train_out  # noqa: E402, F401

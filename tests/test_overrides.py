@@ -5,31 +5,17 @@ zero-baseline shot rejected for disparity_range."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
-from conftest import manifests, run_cli
+from conftest import manifests, run_cli, sample_run_in
 
 from wsvdcurate.train.clips import manual_rejects
 
 
 @pytest.fixture(scope="module")
 def sample_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    root = tmp_path_factory.mktemp("overrides")
-    code, output = run_cli("sample", str(root / "videos" / "sample.mp4"))
-    assert code == 0, output
-    code, output = run_cli("run", str(root / "videos"), "--out", str(root / "out"),
-                           "--workers", "1")
-    assert code == 0, output
-    return root / "videos", root / "out"
-
-
-@pytest.fixture
-def run_copy(sample_run: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
-    videos, out = sample_run
-    shutil.copytree(out, tmp_path / "out")
-    return videos, tmp_path / "out"
+    return sample_run_in(tmp_path_factory.mktemp("overrides"), "sample.mp4")
 
 
 def _rerun(videos: Path, out: Path) -> dict:

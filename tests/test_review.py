@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 from browser import browser_page, nonblank
-from conftest import manifests, run_cli
+from conftest import manifests, run_cli, sample_run_in
 
 from wsvdcurate.review.page import read_manifests
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
@@ -25,20 +25,7 @@ NAME = "<img src=x onerror=alert(1)>.mp4"
 
 @pytest.fixture(scope="module")
 def sample_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    root = tmp_path_factory.mktemp("review")
-    code, output = run_cli("sample", str(root / "videos" / NAME))
-    assert code == 0, output
-    code, output = run_cli("run", str(root / "videos"), "--out", str(root / "out"),
-                           "--workers", "1")
-    assert code == 0, output
-    return root / "videos", root / "out"
-
-
-@pytest.fixture
-def run_copy(sample_run: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
-    videos, out = sample_run
-    shutil.copytree(out, tmp_path / "out")
-    return videos, tmp_path / "out"
+    return sample_run_in(tmp_path_factory.mktemp("review"), NAME)
 
 
 def test_the_static_page_shows_every_shot_and_runs_nothing_from_files(run_copy):
