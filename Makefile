@@ -11,7 +11,7 @@ WORKERS ?=
 $(BIN)/wsvdcurate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[train,test]'
+	$(BIN)/pip install -q -e '.[train,test,ray]'
 	touch $@
 
 install: $(BIN)/wsvdcurate

@@ -31,11 +31,11 @@ import av
 import cv2
 import numpy as np
 
+from .executors.local import threads_per_worker
 from .flow import create_backend
 from .manifest import read_manifest
 from .outputs import write_exr, write_image
 from .pipeline import ANALYSIS_SCALER, CHUNK_FRAMES, analyse_video, working_sizes
-from .pool import threads_per_worker
 from .recipe import Recipe, load_recipe
 from .sample import Pair, render_views, side_by_side
 from .stages.stereo_checks import compute_disparity

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 from collections import Counter
@@ -12,6 +11,7 @@ from typing import get_args
 
 import click
 
+from .executors import EXECUTORS, ExecutorError, ExecutorSpec
 from .ingest import discover
 from .manifest import ReasonCode, read_manifest, write_schema
 from .pipeline import CHUNK_FRAMES
@@ -22,7 +22,8 @@ RUN_EPILOG = f"""\b
 Exit status:
   {EXIT_OK}  every video was processed (accepted or rejected)
   {EXIT_FAILED}  at least one video failed (see its manifest's error, or `wsvdcurate inspect`)
-  {EXIT_USAGE}  bad arguments, a bad recipe, or --out in use by another run
+  {EXIT_USAGE}  bad arguments, a bad recipe, --out in use by another run, or a Ray cluster
+     that cannot run it (a node without the inputs or OUT, no cluster at --ray-address)
   130, 143  interrupted (Ctrl-C, SIGTERM): what finished is kept; run it again to resume
 """
 
@@ -54,9 +55,16 @@ def _interrupt(signum: int, _frame: object) -> None:
 @click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
               help="TOML recipe overriding the defaults (repeatable; later wins)")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
-              help="worker processes [default: cores]")
+              help="worker processes, or Ray tasks in flight [default: cores, the cluster's "
+              "CPUs / threads on Ray]")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="threads per worker (OpenCV, decoder, models) [default: cores / workers]")
+              help="threads per worker (OpenCV, decoder, models), the CPUs a Ray task asks "
+              "for [default: cores / workers; 1 on Ray]")
+@click.option("--executor", type=click.Choice(EXECUTORS), default="local", show_default=True,
+              help="what runs the work units: the local process pool, or Ray tasks")
+@click.option("--ray-address", default=None, metavar="HOST:PORT",
+              help="the Ray cluster's head (`ray start --head` prints it) [default: start a "
+              "local Ray instance for the run]")
 @click.option("--chunk-frames", type=click.IntRange(min=2), default=CHUNK_FRAMES,
               show_default=True, help="frames per work unit of an accepted shot (a long shot is "
               "shared out between the workers; the results do not depend on it)")
@@ -64,8 +72,11 @@ def _interrupt(signum: int, _frame: object) -> None:
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["debug", "info", "warning", "error"]))
 def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
-        threads: int | None, chunk_frames: int, force: bool, log_level: str) -> None:
+        threads: int | None, executor: str, ray_address: str | None, chunk_frames: int,
+        force: bool, log_level: str) -> None:
     """Process videos (files or folders, searched recursively) into OUT."""
+    if ray_address is not None and executor != "ray":
+        raise click.UsageError("--ray-address is for --executor ray")
     try:
         recipe = load_recipe(*recipes)
     except RecipeError as exc:
@@ -78,7 +89,8 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
         raise click.UsageError("no input videos found: pass video files or folders holding them")
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        summary = _run(out, recipe, workers, threads, chunk_frames, force, log_level, inputs)
+        summary = _run(out, recipe, workers, threads, chunk_frames, force, log_level, inputs,
+                       ExecutorSpec(executor, ray_address))
     finally:  # called as a library (the tests), the caller's handler comes back
         signal.signal(signal.SIGTERM, previous)
     counts = Counter(m.status for m in summary.manifests.values())
@@ -94,14 +106,14 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
 
 
 def _run(out: Path, recipe: Recipe, workers: int | None, threads: int | None, chunk_frames: int,
-         force: bool, log_level: str, inputs: list[Path]) -> RunSummary:
+         force: bool, log_level: str, inputs: list[Path], executor: ExecutorSpec) -> RunSummary:
     from .progress import Progress
 
     with Progress(log_level) as progress:
         try:
-            summary = Run(out, recipe, workers or os.cpu_count() or 1, force,
-                          progress.update, threads, chunk_frames).execute(inputs)
-        except RunLockedError as exc:
+            summary = Run(out, recipe, workers, force, progress.update, threads, chunk_frames,
+                          executor).execute(inputs)
+        except (RunLockedError, ExecutorError) as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(EXIT_USAGE)
         except RecipeError as exc:

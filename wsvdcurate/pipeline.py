@@ -255,6 +255,16 @@ def check_flow(cfg: FlowConfig) -> None:
         raise ValueError(f"flow backend {cfg.backend!r}: {exc}") from exc
 
 
+def flow_uses_gpu(recipe: Recipe) -> bool:
+    """Whether a flow of the recipe runs on a GPU: an ONNX model given an execution provider
+    other than the CPU's (`[flow.options] providers`)."""
+    for cfg in (recipe.flow, recipe.frames.temporal_flow):
+        providers = cfg.options.get("providers") or []
+        if cfg.backend.startswith("onnx:") and any(p != "CPUExecutionProvider" for p in providers):
+            return True
+    return False
+
+
 def flow_provenance(cfg: FlowConfig) -> dict[str, Any] | None:
     """The provenance of the backend for cfg if this worker has run it, else None."""
     backend = _BACKENDS.get(cfg.model_dump_json())

@@ -1,4 +1,4 @@
-"""Work units, the cache, and the run that schedules them (through `pool.Units`).
+"""Work units, the cache, and the run that schedules them (through an executor: `executors`).
 
 A video is one unit (probe, format, shots: one decode pass), then each of its shots is one, then
 each chunk of an accepted shot's frames.
@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from . import __version__
+from .executors import ExecutorSpec, Unit, open_executor
 from .ingest import Digest, content_digests
 from .manifest import (
     ErrorInfo,
@@ -49,11 +50,11 @@ from .pipeline import (
     disparity_scale,
     finish_shot,
     flow_provenance,
+    flow_uses_gpu,
     frame_chunks,
     process_chunk,
     start_shot,
 )
-from .pool import Unit, Units
 from .recipe import Recipe, RecipeError
 from .stages.letterbox import Bars
 from .stages.stereo_format import STEREO_LABELS
@@ -336,11 +337,12 @@ def _remove_temporaries(out: Path) -> None:
 
 
 class Run:
-    def __init__(self, out: Path, recipe: Recipe, workers: int, force: bool,
+    def __init__(self, out: Path, recipe: Recipe, workers: int | None, force: bool,
                  progress: Any | None = None, threads: int | None = None,
-                 chunk_frames: int = CHUNK_FRAMES) -> None:
+                 chunk_frames: int = CHUNK_FRAMES, executor: ExecutorSpec | None = None) -> None:
         self.out, self.recipe, self.workers, self.force = out, recipe, workers, force
         self.threads, self.chunk_frames = threads, chunk_frames
+        self.executor = executor or ExecutorSpec()
         self.keys = Keys.of(recipe)
         self.progress = progress
         self.summary = RunSummary()
@@ -357,7 +359,8 @@ class Run:
             _remove_temporaries(self.out)
             jobs = self._ingest(inputs)
             self._report("videos_total", len(jobs))
-            self._units = Units(self.workers, self.threads)
+            self._units = open_executor(self.executor, self.workers, self.threads, self.out,
+                                        gpu=flow_uses_gpu(self.recipe))
             interrupted = True
             try:
                 self._schedule(jobs)

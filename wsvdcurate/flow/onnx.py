@@ -4,13 +4,16 @@ The adapter reads the model signature instead of assuming one architecture, so e
 RAFT / NeuFlow / PWC-style models (two image inputs or one stacked 6-channel input, NCHW
 or NHWC, fixed or dynamic size, full- or low-resolution flow output) all work with at most
 a few options. Inputs that are not images (RAFT's refinement count `iters`, say) are fed the
-constants given in ``extra_inputs``.
+constants given in ``extra_inputs``. Of several flow-shaped outputs (a RAFT export lists every
+refinement's) the last is taken, and said so. ``providers`` hands onnxruntime its execution
+providers (CUDA, TensorRT, CPU), checked against those this onnxruntime has.
 Flow convention: ``flow(a, b)`` gives (u, v) with a(x, y) ~ b(x + u, y + v).
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +25,10 @@ import numpy as np
 if TYPE_CHECKING:  # onnxruntime itself is imported lazily in _open_session
     import onnxruntime as ort
 
-__all__ = ["FlowModelError", "OnnxFlow"]
+__all__ = ["CPU_PROVIDER", "FlowModelError", "OnnxFlow"]
+
+log = logging.getLogger("wsvdcurate")
+CPU_PROVIDER = "CPUExecutionProvider"
 
 _RANGES = ("0-1", "0-255", "-1-1")
 _LAYOUTS = ("nchw", "nhwc")
@@ -39,6 +45,7 @@ _DEFAULTS: dict[str, Any] = {
     "flow_scale": 1.0,
     "batch_size": 4,
     "extra_inputs": None,  # {input name: constant}, for inputs that are not images
+    "providers": None,  # onnxruntime execution providers, in order of preference [CPU]
 }
 _EXTRA_DTYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
                  "tensor(double)": np.float64, "tensor(int64)": np.int64,
@@ -66,6 +73,7 @@ class _Signature:
     size: tuple[int | None, int | None]  # fixed (H, W) per axis, None where dynamic
     batch: int | None  # fixed batch size, None where dynamic
     output_name: str
+    output_reason: str  # why that output is the flow, for the provenance
     extra: dict[str, np.ndarray]  # constants fed to the inputs that are not images
 
 
@@ -83,7 +91,7 @@ class OnnxFlow:
             )
         self.threads = int(threads)
         self.options = _check_options(options)
-        self._session = _open_session(self.path, self.threads)
+        self._session = _open_session(self.path, self.threads, self.options["providers"])
         self.signature = _read_signature(self._session, self.options)
         self.model_sha256 = _sha256(self.path)
 
@@ -112,6 +120,8 @@ class OnnxFlow:
             input_dtype=np.dtype(sig.dtype).name,
             model_size=None if sig.size == (None, None) else list(sig.size),
             output=sig.output_name,
+            output_reason=sig.output_reason,
+            providers=self._session.get_providers(),
             batch_size=self._chunk_size(),
             threads=self.threads,
         )
@@ -227,6 +237,13 @@ def _check_options(options: dict[str, Any]) -> dict[str, Any]:
     if not isinstance(extra, dict) or not all(isinstance(k, str) for k in extra):
         raise FlowModelError(f"extra_inputs must map input names to values, got {extra!r}")
     opts["extra_inputs"] = dict(extra) or None
+    providers = opts["providers"]
+    if providers is not None and (isinstance(providers, str) or not providers or not all(
+            isinstance(p, str) for p in providers)):
+        raise FlowModelError(f"providers must be a list of onnxruntime execution provider names "
+                             f"(e.g. ['CUDAExecutionProvider', '{CPU_PROVIDER}']), got "
+                             f"{providers!r}")
+    opts["providers"] = list(providers) if providers else None
     return opts
 
 
@@ -268,7 +285,8 @@ def _normalise(img: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
 # --------------------------------------------------------------------------- model signature
 
 
-def _open_session(path: Path, threads: int) -> ort.InferenceSession:
+def _open_session(path: Path, threads: int, providers: list[str] | None
+                  ) -> ort.InferenceSession:
     try:
         import onnxruntime as ort  # heavy import, only paid by users of this backend
     except ImportError as exc:
@@ -278,13 +296,32 @@ def _open_session(path: Path, threads: int) -> ort.InferenceSession:
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1  # the pipeline parallelises across clips, not inside ORT
+    providers = providers or [CPU_PROVIDER]
+    _check_providers(providers, ort.get_available_providers())
     try:
-        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(str(path), so, providers=providers)
     except Exception as exc:  # ORT raises its own exception types for corrupt/unsupported files
         raise FlowModelError(
             f"onnxruntime could not load {path}: {str(exc).strip()}; check that the file is a "
             "complete ONNX model (re-export or re-download it)"
         ) from exc
+    if providers[0] not in session.get_providers():  # onnxruntime falls back without a word
+        raise FlowModelError(
+            f"onnxruntime could not start {providers[0]} for {path.name} (it fell back to "
+            f"{session.get_providers()}): check the driver and CUDA/cuDNN versions that "
+            "onnxruntime-gpu needs, or put the provider that runs first in providers"
+        )
+    return session
+
+
+def _check_providers(wanted: list[str], available: list[str]) -> None:
+    missing = [p for p in wanted if p not in available]
+    if missing:
+        raise FlowModelError(
+            f"execution provider(s) {missing} are not available in this onnxruntime; it has "
+            f"{available}. CUDA and TensorRT need the onnxruntime-gpu package (in place of "
+            f"onnxruntime) and a GPU; or set providers = ['{CPU_PROVIDER}']"
+        )
 
 
 def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Signature:
@@ -309,6 +346,7 @@ def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Sig
     layout = _detect_layout(dims[0], channels, opts["input_layout"], inputs)
     dtype = _input_dtype(inputs)
     h_ax, w_ax = (2, 3) if layout == "nchw" else (1, 2)
+    output_name, output_reason = _pick_output(session.get_outputs(), opts["output"])
     return _Signature(
         input_names=tuple(i.name for i in inputs),
         stacked=stacked,
@@ -316,7 +354,8 @@ def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Sig
         dtype=dtype,
         size=(dims[0][h_ax], dims[0][w_ax]),
         batch=dims[0][0],
-        output_name=_pick_output(session.get_outputs(), opts["output"]),
+        output_name=output_name,
+        output_reason=output_reason,
         extra=extra,
     )
 
@@ -380,28 +419,42 @@ def _input_dtype(inputs: Sequence[ort.NodeArg]) -> type:
     return _DTYPES[types.pop()]
 
 
-def _pick_output(outputs: Sequence[ort.NodeArg], choice: str | int | None) -> str:
+def _pick_output(outputs: Sequence[ort.NodeArg], choice: str | int | None) -> tuple[str, str]:
+    """The flow output's name and why it is the one."""
     names = [o.name for o in outputs]
     if isinstance(choice, int | np.integer) and not isinstance(choice, bool):
         choice = int(choice)
         if not -len(names) <= choice < len(names):
             raise FlowModelError(f"output index {choice} out of range; model outputs: {names}")
-        return names[choice]
+        return names[choice], f"given: output={choice}"
     if isinstance(choice, str):
         if choice not in names:
             raise FlowModelError(f"model has no output {choice!r}; choose one of {names}")
-        return choice
+        return choice, f"given: output={choice!r}"
     if choice is not None:
         raise FlowModelError(f"output must be a name or an index, got {choice!r}")
-    for out in outputs:
-        dims = _dims(out.shape)
-        if len(dims) == 4 and 2 in (dims[1], dims[3]):
-            return out.name
+    flows = [o.name for o in outputs if _flow_shaped(o)]
+    if len(flows) == 1:
+        return flows[0], "the only flow-shaped output (N,2,H,W or N,H,W,2)"
+    if flows:
+        # RAFT-like exports list every refinement's flow, coarse to refined: the last is the
+        # one to use (the first is often the all-zero initial flow).
+        reason = (f"the last of {len(flows)} flow-shaped outputs {flows} (a refinement network "
+                  "lists its refinements in order, the refined one last); output=<name|index> "
+                  "chooses another")
+        log.info("ONNX flow model: using output %r, %s", flows[-1], reason)
+        return flows[-1], reason
     if len(names) == 1:
-        return names[0]  # shape unknown, but the only candidate; checked on the first run
+        # shape unknown, but the only candidate; checked on the first run
+        return names[0], "the model's only output (its shape is checked when it runs)"
     raise FlowModelError(
         f"cannot tell which output is the flow among {_describe(outputs)}; pass output=<name|index>"
     )
+
+
+def _flow_shaped(output: ort.NodeArg) -> bool:
+    dims = _dims(output.shape)
+    return len(dims) == 4 and 2 in (dims[1], dims[3])
 
 
 def _describe(args: Sequence[ort.NodeArg]) -> str:

@@ -1,6 +1,6 @@
-"""The crash-proof process pool that runs work units.
+"""The local executor: a crash-proof process pool on this machine.
 
-`Units` queues units (a function and its picklable arguments, for one job) and runs them in a
+`LocalPool` queues units (a function and its picklable arguments, for one job) and runs them in a
 spawn-based process pool, at most two per worker at a time. A worker that dies (the system's
 out-of-memory killer, a crash in a library) breaks the whole pool; the pool is then replaced and
 the units it held are rerun one at a time, so that only the unit that kills its worker again
@@ -14,7 +14,6 @@ import multiprocessing
 import os
 import signal
 import sys
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import (
     FIRST_COMPLETED,
@@ -24,21 +23,12 @@ from concurrent.futures import (
     ProcessPoolExecutor,
     wait,
 )
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-from .pipeline import set_worker_threads
-from .video import VideoError
+from ..pipeline import set_worker_threads
+from .base import Backlog, Job, Unit, internal_error, worker_crashed
 
 log = logging.getLogger("wsvdcurate")
-
-
-class Job(Protocol):
-    """What the pool needs of the job a unit belongs to."""
-
-    path: Path
-    error: VideoError | None
 
 
 # ---------------------------------------------------------------- executors
@@ -96,17 +86,7 @@ def make_executor(workers: int, threads: int | None = None) -> Executor:
 # ---------------------------------------------------------------- the pool, crash-proof
 
 
-@dataclass
-class Unit:
-    job: Job
-    kind: tuple  # the caller's key for what this unit is
-    fn: Callable[..., Any]
-    args: tuple
-    what: str = "a unit"  # for people: "the checks of shot 3"
-    alone: bool = False  # run alone, after a pool broke with it inside
-
-
-class Units:
+class LocalPool:
     """Work units through a process pool that survives its workers dying.
 
     A worker killed by the system (out of memory) or by a crash in a library breaks the whole
@@ -119,10 +99,9 @@ class Units:
     def __init__(self, workers: int, threads: int | None) -> None:
         self.workers, self.threads = workers, threads
         self.executor = make_executor(workers, threads)
-        self.ready: deque[Unit] = deque()
-        self.suspects: deque[Unit] = deque()  # were in a pool that broke: run alone
+        self.ready = Backlog()
+        self.suspects = Backlog()  # were in a pool that broke: run alone
         self.running: dict[Future, Unit] = {}
-        self._dropped: list[Job] = []
 
     @property
     def busy(self) -> bool:
@@ -132,12 +111,11 @@ class Units:
         return any(u.job is job for u in (*self.ready, *self.suspects, *self.running.values()))
 
     def add(self, unit: Unit) -> None:
-        self.ready.append(unit)
+        self.ready.add(unit)
 
     def dropped(self) -> list[Job]:
         """Jobs whose units were dropped (their video had failed) since the last call."""
-        jobs, self._dropped = self._dropped, []
-        return jobs
+        return self.ready.dropped() + self.suspects.dropped()
 
     def results(self, timeout: float | None = None) -> list[tuple[Unit, Any]]:
         """Submit what may go, wait for at least one unit (at most `timeout` seconds); (unit,
@@ -159,8 +137,7 @@ class Units:
                 broken.append(unit)
             elif exc is not None:  # a bug in a worker: fail this video, not the run
                 log.error("%s: unexpected error", unit.job.path, exc_info=exc)
-                out.append((unit, VideoError(
-                    "internal_error", f"{type(exc).__name__}: {exc} (please report)")))
+                out.append((unit, internal_error(exc)))
             else:
                 out.append((unit, future.result()))
         if broken:
@@ -172,30 +149,25 @@ class Units:
         if len(broken) == 1 and broken[0].alone:
             unit = broken[0]
             log.error("%s: a worker died running %s", unit.job.path, unit.what)
-            return [(unit, VideoError(
-                "worker_crashed",
-                f"the worker processing this video ({unit.what}) died: killed by the "
-                "system (out of memory?) or a crash in a library. The other videos went on; "
-                "run this one alone with --workers 1 to see the error",
-            ))]
+            return [(unit, worker_crashed(unit, "run this one alone with --workers 1 to see the "
+                                                "error"))]
         log.warning("a worker died; running the %d units it took down one at a time",
                     len(broken))
-        self.suspects.extend(broken)
+        for unit in broken:
+            self.suspects.add(unit)
         return []
 
     def _pump(self) -> None:
-        for queue in (self.suspects, self.ready):
-            for unit in [u for u in queue if u.job.error is not None]:
-                queue.remove(unit)  # its video has failed: no need to go on with it
-                self._dropped.append(unit.job)
+        self.suspects.prune()
+        self.ready.prune()
         if self.suspects:
             if not self.running:
-                unit = self.suspects.popleft()
+                unit = self.suspects.pop()
                 unit.alone = True
                 self._submit(unit)
             return
         while self.ready and len(self.running) < 2 * max(1, self.workers):
-            self._submit(self.ready.popleft())
+            self._submit(self.ready.pop())
 
     def _submit(self, unit: Unit) -> None:
         try:
