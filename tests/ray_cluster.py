@@ -1,0 +1,115 @@
+"""A real multi-node Ray cluster on this machine, for the `--executor ray` tests.
+
+Every node is a `ray start --block` process of its own (so it can be killed as a machine dies:
+its whole session at once), and all of them, and the runs driving them, live in one network
+namespace that has nothing but the loopback interface: they bind to 127.0.0.1 and there is no
+route to anything else, whatever Ray tries. A node can also be given its own mount namespace,
+with a folder hidden under an empty tmpfs: a node that cannot see the inputs.
+Token authentication is on, with the token in a file of the test's own (RAY_AUTH_TOKEN_PATH).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+PORT = 6379  # free: nothing else lives in the namespace
+ADDRESS = f"127.0.0.1:{PORT}"
+COUNT_NODES = (
+    "import sys, ray\n"
+    "ray.init(address=sys.argv[1], logging_level='ERROR', log_to_driver=False)\n"
+    "print('alive nodes:', sum(n['Alive'] for n in ray.nodes()))\n"
+)
+
+
+def sessions(sid: int) -> list[int]:
+    """Every process of the session `sid` (a node: its raylet, agents and task workers)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+class LoopbackCluster:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        token = root / "auth_token"
+        token.write_text(secrets.token_hex(32))
+        self.env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN_PATH=str(token),
+                        RAY_AUTH_MODE="token")
+        self.env.pop("RAY_ADDRESS", None)
+        self.holder = subprocess.Popen(
+            ["unshare", "--net", "--", "sh", "-c", "ip link set lo up && exec sleep infinity"],
+            start_new_session=True)
+        self.nodes: list[subprocess.Popen] = []
+        deadline = time.monotonic() + 10
+        while not self._loopback_up():
+            assert time.monotonic() < deadline, "the network namespace did not come up"
+            time.sleep(0.05)
+
+    def _loopback_up(self) -> bool:
+        probe = subprocess.run(self.enter(["ip", "-brief", "link", "show", "lo"]),
+                               capture_output=True, text=True)
+        return "UP" in probe.stdout or "UNKNOWN" in probe.stdout
+
+    def enter(self, command: list[str]) -> list[str]:
+        """`command` run inside the cluster's network namespace."""
+        return ["nsenter", f"--net=/proc/{self.holder.pid}/ns/net", "--", *command]
+
+    def start_node(self, head: bool = False, hide: Path | None = None) -> subprocess.Popen:
+        """A node with one CPU; `hide`: a folder this node sees empty."""
+        where = ["--head", "--port", str(PORT), "--include-dashboard=false"] if head else [
+            "--address", ADDRESS]
+        command = [str(BIN / "ray"), "start", *where, "--node-ip-address", "127.0.0.1",
+                   "--num-cpus", "1", "--block"]
+        if hide is not None:
+            command = ["unshare", "--mount", "--propagation", "private", "--", "sh", "-c",
+                       'mount -t tmpfs tmpfs "$0" && exec "$@"', str(hide), *command]
+        log = (self.root / f"node{len(self.nodes)}.log").open("w")
+        node = subprocess.Popen(self.enter(command), env=self.env, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+        self.nodes.append(node)
+        return node
+
+    def alive(self) -> int:
+        counted = subprocess.run(self.enter([sys.executable, "-c", COUNT_NODES, ADDRESS]),
+                                 env=self.env, capture_output=True, text=True, timeout=120)
+        counts = [line.split(":")[1] for line in counted.stdout.splitlines()
+                  if line.startswith("alive nodes:")]
+        return int(counts[-1]) if counts else 0
+
+    def wait_for(self, nodes: int, within_s: float = 90) -> None:
+        deadline = time.monotonic() + within_s
+        while self.alive() != nodes:
+            assert time.monotonic() < deadline, f"the cluster did not get to {nodes} nodes"
+            time.sleep(0.5)
+
+    def kill_node(self, node: subprocess.Popen) -> None:
+        """As a machine dies: every process of the node at once, no goodbye."""
+        for pid in sessions(node.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        node.wait()
+        self.nodes.remove(node)
+
+    def driver(self, *args: str) -> list[str]:
+        """A `wsvdcurate` command line run in the namespace."""
+        return self.enter([sys.executable, "-m", "wsvdcurate.cli", *args])
+
+    def stop(self) -> None:
+        for node in list(self.nodes):
+            self.kill_node(node)
+        self.holder.kill()
+        self.holder.wait()
