@@ -265,3 +265,28 @@ def add_iters_input(source: Path, path: Path) -> Path:
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
     return path
+
+
+def add_refinement_outputs(source: Path, path: Path) -> Path:
+    """The model at `source` as a RAFT export looks to a new user: its one (1,H,W,2) flow output
+    becomes three of the same shape, `flow_iter0` (all zero: the initial flow), `flow_iter1`
+    (half of it) and `flow_iter2` (the model's flow: the refined one, last)."""
+    model = onnx.load(str(source))
+    graph = model.graph
+    flow = graph.output[0]
+    dims = [d.dim_value for d in flow.type.tensor_type.shape.dim]
+    for node in graph.node:
+        node.output[:] = ["refined" if o == flow.name else o for o in node.output]
+    graph.initializer.extend([numpy_helper.from_array(np.array(0.0, np.float32), "times0"),
+                              numpy_helper.from_array(np.array(0.5, np.float32), "times1")])
+    graph.node.extend([
+        helper.make_node("Mul", ["refined", "times0"], ["flow_iter0"]),
+        helper.make_node("Mul", ["refined", "times1"], ["flow_iter1"]),
+        helper.make_node("Identity", ["refined"], ["flow_iter2"]),
+    ])
+    del graph.output[:]
+    graph.output.extend([helper.make_tensor_value_info(f"flow_iter{i}", TensorProto.FLOAT, dims)
+                         for i in range(3)])
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path

@@ -396,3 +396,46 @@ def test_extra_inputs_feed_a_raft_style_iters_input(model_dir, sad_matcher, sad_
     assert np.array_equal(flow_model.flow(left, right), sad_flow.flow(left, right))
     options = flow_model.provenance()["options"]
     assert options["extra_inputs"] == {"iters": [12]} and options["inputs"] == ["pair"]
+
+
+# --------------------------------------------------------------------------- outputs, providers
+
+
+def test_of_several_flow_outputs_the_last_is_taken_and_said(model_dir, sad_matcher, sad_flow,
+                                                            stereo, caplog):
+    """flow_iter0..2, all (1,H,W,2), as a RAFT export lists its refinements: the refined last
+    one is the flow (the first is all zero), the log and the provenance say which and why, and
+    output= still chooses."""
+    path = onnx_models.add_refinement_outputs(sad_matcher, model_dir / "sad_refinements.onnx")
+    left, right = stereo[0], stereo[1]
+    with caplog.at_level("INFO", logger="wsvdcurate"):
+        flow_model = OnnxFlow(path)
+    assert flow_model.signature.output_name == "flow_iter2"
+    assert np.array_equal(flow_model.flow(left, right), sad_flow.flow(left, right))
+    assert "using output 'flow_iter2', the last of 3 flow-shaped outputs" in caplog.text
+    options = flow_model.provenance()["options"]
+    assert options["output"] == "flow_iter2"
+    assert options["output_reason"].startswith("the last of 3 flow-shaped outputs ['flow_iter0'")
+    first = OnnxFlow(path, output="flow_iter0")
+    assert not first.flow(left, right).any()  # what taking the first would have given
+    assert first.provenance()["options"]["output_reason"] == "given: output='flow_iter0'"
+    assert sad_flow.provenance()["options"]["output_reason"].startswith("the only flow-shaped")
+
+
+def test_providers_go_to_onnxruntime(sad_matcher, sad_flow, stereo):
+    flow_model = OnnxFlow(sad_matcher, providers=["CPUExecutionProvider"])
+    assert flow_model.provenance()["options"]["providers"] == ["CPUExecutionProvider"]
+    left, right = stereo[0], stereo[1]
+    assert np.array_equal(flow_model.flow(left, right), sad_flow.flow(left, right))
+
+
+def test_an_unavailable_provider_is_refused_naming_those_there_are(sad_matcher):
+    import onnxruntime as ort
+
+    with pytest.raises(FlowModelError) as raised:
+        OnnxFlow(sad_matcher, providers=["CUDAExecutionProvider", "CPUExecutionProvider"])
+    message = str(raised.value)
+    assert "['CUDAExecutionProvider'] are not available" in message
+    assert str(ort.get_available_providers()) in message and "onnxruntime-gpu" in message
+    with pytest.raises(FlowModelError, match="providers must be a list"):
+        OnnxFlow(sad_matcher, providers="CPUExecutionProvider")

@@ -47,3 +47,34 @@ def test_onnx_backend_runs_the_pipeline_and_is_recorded(tmp_path):
     channels, attributes = read_exr(out / shot["frames"][0]["disparity"])
     assert attributes["wsvd:flow_backend"] == f"onnx:{model}"
     assert np.nanmedian(channels["disparity"][channels["valid"] > 0]) > 10
+
+
+def test_an_unavailable_provider_stops_the_run_before_any_video(tmp_path):
+    """On the CLI: exit 2 naming the providers there are, and nothing written."""
+    model = onnx_models.build_sad_matcher(tmp_path / "sad.onnx", height=120, width=160,
+                                          max_disp=16)
+    middlebury_sbs(tmp_path / "videos" / "pan.mp4", frames=4)
+    recipe = tmp_path / "gpu.toml"
+    recipe.write_text(f'[flow]\nbackend = "onnx:{model}"\n[flow.options]\n'
+                      'providers = ["TensorrtExecutionProvider", "CUDAExecutionProvider"]\n')
+    out = tmp_path / "out"
+    code, output = run_cli("run", str(tmp_path / "videos"), "--out", str(out), "--recipe",
+                           str(recipe))
+    assert code == 2, output
+    assert "[flow] cannot be used" in output and "are not available" in output
+    assert "CPUExecutionProvider" in output  # among those this onnxruntime has
+    assert not (out / "manifests").exists()
+
+
+def test_units_ask_for_a_gpu_only_where_a_flow_runs_on_one():
+    from wsvdcurate.recipe import Recipe
+
+    def recipe(backend: str, providers: list[str] | None) -> Recipe:
+        options = {"providers": providers} if providers else {}
+        return Recipe.model_validate({"flow": {"backend": backend, "options": options}})
+
+    assert pipeline.flow_uses_gpu(recipe("onnx:m.onnx", ["CUDAExecutionProvider",
+                                                        "CPUExecutionProvider"]))
+    assert not pipeline.flow_uses_gpu(recipe("onnx:m.onnx", ["CPUExecutionProvider"]))
+    assert not pipeline.flow_uses_gpu(recipe("onnx:m.onnx", None))
+    assert not pipeline.flow_uses_gpu(recipe("sgbm", None))
