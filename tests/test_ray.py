@@ -1,6 +1,6 @@
-"""`--executor ray` on a real two-node Ray cluster on this machine (tests/ray_cluster.py): the
-local pool's results, a node that dies mid-run, a unit that keeps killing its worker, a node that
-cannot see the inputs, Ctrl-C and a killed driver."""
+"""`--executor ray` on a real two-node Ray cluster on this machine (`executors.loopback_cluster`):
+the local pool's results, a node that dies mid-run, a unit that keeps killing its worker, a node
+that cannot see the inputs, Ctrl-C and a killed driver."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from conftest import manifests, run_cli
 from fixtures import cuts_video, middlebury_sbs, mono_video
-from ray_cluster import ADDRESS, LoopbackCluster, sessions
 
+from wsvdcurate.executors.loopback_cluster import ADDRESS, LoopbackCluster, sessions
 from wsvdcurate.outputs import read_exr
 
 pytest.importorskip("ray")

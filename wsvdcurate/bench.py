@@ -20,6 +20,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import Counter
@@ -32,6 +33,7 @@ import cv2
 import numpy as np
 
 from .executors.local import threads_per_worker
+from .executors.loopback_cluster import ADDRESS, LoopbackCluster
 from .flow import create_backend
 from .manifest import read_manifest
 from .outputs import write_exr, write_image
@@ -287,10 +289,11 @@ class TreeMemory(threading.Thread):
         return self.peak_kib / 1024
 
 
-def run_child(command: Sequence[str]) -> Child:
+def run_child(command: Sequence[str], env: dict[str, str] | None = None) -> Child:
     """Run a command: wall and CPU seconds (wait4), and the peak memory of its process tree."""
     start = time.perf_counter()
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)
     memory = TreeMemory(proc.pid)
     memory.start()
     assert proc.stdout is not None
@@ -305,15 +308,17 @@ def run_child(command: Sequence[str]) -> Child:
 
 
 def curate(paths: Sequence[Path], out: Path, workers: int, threads: int | None = None,
-           extra: Sequence[str] = ()) -> Child:
-    """`wsvdcurate run` with the default recipe, in a fresh process (fresh thread settings)."""
+           extra: Sequence[str] = (), cluster: LoopbackCluster | None = None) -> Child:
+    """`wsvdcurate run` with the default recipe, in a fresh process (fresh thread settings);
+    with `cluster`, its driver in the cluster's namespace."""
     shutil.rmtree(out, ignore_errors=True)
-    command = [_bin("wsvdcurate"), "run", *map(str, paths), "--out", str(out),
-               "--workers", str(workers), "--force", "--log-level", "warning"]
+    args = ["run", *map(str, paths), "--out", str(out), "--workers", str(workers), "--force",
+            "--log-level", "warning"]
     if threads is not None:
-        command += ["--threads", str(threads)]
-    command += list(extra)
-    child = run_child(command)
+        args += ["--threads", str(threads)]
+    args += list(extra)
+    command = cluster.driver(*args) if cluster else [_bin("wsvdcurate"), *args]
+    child = run_child(command, cluster.env if cluster else None)
     if child.returncode != 0:
         print(f"warning: {' '.join(command)} exited {child.returncode}:\n{child.output[-2000:]}")
     return child
@@ -585,6 +590,40 @@ def bench_workers(out: Path, scale: Scale) -> None:
           "seconds; each run includes process start, imports and one text-model load per worker.")
 
 
+def bench_ray(out: Path, scale: Scale) -> None:
+    """The same folder through Ray on a two-node cluster here (one CPU a node) and through the
+    local pool at the same CPU count: what the Ray executor costs."""
+    folder = worker_clips(out, scale)[0].parent
+    local = curate([folder], out / "runs" / "ray_local_pool", 2, threads=1)
+    try:
+        cluster = LoopbackCluster(Path(tempfile.mkdtemp(prefix="wsvd-bench-ray-")))
+    except OSError as exc:  # not root, or no unshare: no namespaces for a loopback cluster
+        print(f"\nray: skipped, no loopback cluster here ({exc})")
+        return
+    try:
+        started = time.perf_counter()
+        cluster.start_node(head=True)
+        time.sleep(1)
+        cluster.start_node()
+        cluster.wait_for(2)
+        up_s = time.perf_counter() - started
+        ray = curate([folder], out / "runs" / "ray_cluster", 2, threads=1, cluster=cluster,
+                     extra=["--executor", "ray", "--ray-address", ADDRESS])
+    finally:
+        cluster.stop()
+    overhead = ray.seconds / local.seconds - 1
+    table(f"Ray on a folder of {scale.worker_clips} clips x {scale.worker_s:g} s, 2 CPUs",
+          ["run", "seconds", "overhead", "target", "status", "result"], [
+              ("local pool, --workers 2 --threads 1", local.seconds, "", "", "",
+               kept_summary(out / "runs" / "ray_local_pool")),
+              ("Ray, 2 nodes x 1 CPU, --workers 2 --threads 1", ray.seconds, f"{overhead:+.1%}",
+               "<= +15%", verdict(overhead, 0.15, higher_is_better=False),
+               kept_summary(out / "runs" / "ray_cluster")),
+          ])
+    print(f"The cluster (two `ray start` on 127.0.0.1) was up in {up_s:.1f} s, not counted; the "
+          "Ray run counts its driver's connection to it, and the shared-storage check.")
+
+
 def bench_long_shot(out: Path, scale: Scale) -> None:
     """One long shot: its frames are work units (chunks), shared out between the workers."""
     chunk = CHUNK_FRAMES if scale is FULL else 48  # the default, or less for --quick
@@ -723,6 +762,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     bench_mono(out)
     bench_memory(out, scale)
     bench_workers(out, scale)
+    bench_ray(out, scale)
     bench_long_shot(out, scale)
     bench_accuracy(out, scale)
     print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")

@@ -1,4 +1,5 @@
-"""A real multi-node Ray cluster on this machine, for the `--executor ray` tests.
+"""A real multi-node Ray cluster on this machine, for the `--executor ray` tests and bench
+(root only: it needs network and mount namespaces).
 
 Every node is a `ray start --block` process of its own (so it can be killed as a machine dies:
 its whole session at once), and all of them, and the runs driving them, live in one network
@@ -44,6 +45,7 @@ def sessions(sid: int) -> list[int]:
 
 class LoopbackCluster:
     def __init__(self, root: Path) -> None:
+        """Nodes' logs and the token go to `root`; no node yet (`start_node`)."""
         self.root = root
         token = root / "auth_token"
         token.write_text(secrets.token_hex(32))
@@ -56,7 +58,8 @@ class LoopbackCluster:
         self.nodes: list[subprocess.Popen] = []
         deadline = time.monotonic() + 10
         while not self._loopback_up():
-            assert time.monotonic() < deadline, "the network namespace did not come up"
+            if self.holder.poll() is not None or time.monotonic() > deadline:
+                raise OSError("cannot make a network namespace (unshare --net needs root)")
             time.sleep(0.05)
 
     def _loopback_up(self) -> bool:
@@ -69,7 +72,7 @@ class LoopbackCluster:
         return ["nsenter", f"--net=/proc/{self.holder.pid}/ns/net", "--", *command]
 
     def start_node(self, head: bool = False, hide: Path | None = None) -> subprocess.Popen:
-        """A node with one CPU; `hide`: a folder this node sees empty."""
+        """A node with one CPU (the first: `head`); `hide`: a folder this node sees empty."""
         where = ["--head", "--port", str(PORT), "--include-dashboard=false"] if head else [
             "--address", ADDRESS]
         command = [str(BIN / "ray"), "start", *where, "--node-ip-address", "127.0.0.1",
@@ -84,6 +87,7 @@ class LoopbackCluster:
         return node
 
     def alive(self) -> int:
+        """Nodes the cluster counts as alive (0 while it cannot be reached)."""
         counted = subprocess.run(self.enter([sys.executable, "-c", COUNT_NODES, ADDRESS]),
                                  env=self.env, capture_output=True, text=True, timeout=120)
         counts = [line.split(":")[1] for line in counted.stdout.splitlines()
@@ -109,6 +113,7 @@ class LoopbackCluster:
         return self.enter([sys.executable, "-m", "wsvdcurate.cli", *args])
 
     def stop(self) -> None:
+        """Every node killed, and the namespace gone: nothing of the cluster is left."""
         for node in list(self.nodes):
             self.kill_node(node)
         self.holder.kill()
