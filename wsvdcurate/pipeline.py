@@ -16,6 +16,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from . import outputs
 from .flow import FlowBackend, create_backend
@@ -280,9 +281,12 @@ _WORKER = {"threads": 1}
 
 
 def set_worker_threads(threads: int) -> None:
-    """The threads this worker may use: OpenCV, the FFmpeg decoder, OpenImageIO and each model
-    (onnxruntime flow, text detector), so that N workers share the cores instead of fighting."""
+    """The threads this worker may use: OpenCV, the FFmpeg decoder, OpenImageIO, numpy's BLAS
+    and each model (onnxruntime flow, text detector), so that N workers share the cores instead
+    of fighting. (Uncapped, OpenBLAS runs a spinning thread per core in every worker: the sgbm
+    backend's misalignment fit made 2 workers 1.8x slower.)"""
     _WORKER["threads"] = max(1, threads)
+    threadpool_limits(_WORKER["threads"])
     cv2.setNumThreads(_WORKER["threads"])
     set_decode_threads(_WORKER["threads"])
     outputs.set_threads(_WORKER["threads"])
