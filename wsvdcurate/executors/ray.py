@@ -241,8 +241,13 @@ class RayExecutor:
     def close(self, kill: bool = False) -> None:
         """Cancel the tasks in flight (`kill`, on an interrupt: what they were doing is redone
         by the next run), then leave the cluster (a local instance stops with it)."""
-        if kill:
-            for ref in self.running:
+        if kill and self.running:
+            # Only the tasks still running: force-cancelling one whose reply is arriving trips
+            # a check in Ray's core worker (2.61: "Tried to complete task that was not
+            # pending"), which aborts the driver with exit 1 instead of the interrupt's 130.
+            refs = list(self.running)
+            _, pending = self.ray.wait(refs, num_returns=len(refs), timeout=0)
+            for ref in pending:
                 try:
                     self.ray.cancel(ref, force=True)
                 except Exception as exc:  # the cluster may be going down with the interrupt
