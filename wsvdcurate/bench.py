@@ -31,6 +31,7 @@ from pathlib import Path
 import av
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .executors.local import threads_per_worker
 from .executors.loopback_cluster import ADDRESS, LoopbackCluster
@@ -350,8 +351,10 @@ def _per_call_ms(fn: Callable[[], object], repeat: int) -> float:
     return (time.perf_counter() - start) / repeat * 1000
 
 
-def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, float]]:
-    """Milliseconds per frame of each step a kept frame goes through, on one thread."""
+def frame_costs(clip: Path, out: Path,
+                sample: int = 96) -> tuple[list[tuple[str, float]], float]:
+    """Milliseconds per frame of each step a kept frame goes through, on one thread, and of the
+    disparity step with DIS medium (the default before issue 9), measured beside it."""
     recipe = load_recipe()
     info = probe(clip)
     fmt = analyse_video(clip, info, recipe).format
@@ -359,6 +362,7 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
     small = scaled_size(info.width, info.height, 2 * recipe.shots.analysis_width)
     cv2.setNumThreads(1)
     set_decode_threads(1)
+    blas = threadpool_limits(1)  # the sgbm backend's fit uses numpy's BLAS
     try:
         start, frames = time.perf_counter(), []
         for _, frame in iter_frames(clip):
@@ -397,18 +401,16 @@ def frame_costs(clip: Path, out: Path, sample: int = 96) -> list[tuple[str, floa
             ("JPEG write (q95)", _per_call_ms(lambda: write_image(scratch / "f.jpg", left), 20)),
         ]
         shutil.rmtree(scratch, ignore_errors=True)
-        costs.append(("(not in total) disparity: DIS medium, the previous default", _per_call_ms(
-            lambda: compute_disparity(left, right, previous, 1.0), 10)))
-        return costs
+        return costs, _per_call_ms(lambda: compute_disparity(left, right, previous, 1.0), 10)
     finally:
+        blas.restore_original_limits()
         cv2.setNumThreads(os.cpu_count() or 1)
         set_decode_threads(0)
 
 
 def bench_costs(clip: Path, out: Path, decode_fps: float) -> float:
     """Where a kept frame's time goes, and the best frames/s this design allows; returns it."""
-    costs = frame_costs(clip, out)
-    (_, dis_ms), costs = costs[-1], costs[:-1]
+    costs, dis_ms = frame_costs(clip, out)
     total = sum(ms for _, ms in costs)
     cores = os.cpu_count() or 1
     table("cost of one kept frame, one thread (the shot unit decodes its frames again)",

@@ -243,10 +243,9 @@ def decode_size(task: ShotTask, recipe: Recipe) -> tuple[int, int]:
     equirectangular eyes, the panorama size that view samples at its own resolution."""
     if task.view is None:
         return working_sizes(task.probe, task.format, recipe.stereo_checks.working_width)[0]
-    layout = task.format.layout
-    eye = (round((layout.view_width or task.probe.width) * layout.squeeze_x),
-           round((layout.view_height or task.probe.height) * layout.squeeze_y))
-    width, height = panorama_size(task.format.projection, task.view, eye)
+    view_w, view_h = _display_view(task.probe, task.format)
+    width, height = panorama_size(task.format.projection, task.view,
+                                  (round(view_w), round(view_h)))
     return (2 * width, height) if task.format.label == "sbs" else (width, 2 * height)
 
 
@@ -254,13 +253,18 @@ def working_sizes(
     probe: Probe, fmt: Format, working_width: int
 ) -> tuple[tuple[int, int], int, int]:
     """Decode size of the whole frame, and the (width, height) of one un-squeezed view in it."""
-    layout = fmt.layout
-    view_w = (layout.view_width or probe.width) * layout.squeeze_x
-    view_h = (layout.view_height or probe.height) * layout.squeeze_y
+    view_w, view_h = _display_view(probe, fmt)
     width, height = scaled_size(int(view_w), int(view_h), working_width)
     if fmt.label == "sbs":
         return (2 * width, height), width, height
     return (width, 2 * height), width, height
+
+
+def _display_view(probe: Probe, fmt: Format) -> tuple[float, float]:
+    """One view's size in source pixels, un-squeezed to its display aspect."""
+    layout = fmt.layout
+    return ((layout.view_width or probe.width) * layout.squeeze_x,
+            (layout.view_height or probe.height) * layout.squeeze_y)
 
 
 def disparity_scale(probe: Probe, fmt: Format, working_width: int) -> DisparityScale:

@@ -11,9 +11,9 @@ same matcher serves both directions (left to right and right to left) without mi
 runs at `scale` of the view (0.625: 400 px of a 640 px view, a quarter of full resolution's
 cost; measured against ground truth, half resolution gave 0.2-0.4 px more error and
 three-quarters cost 1.6 times as much for 0.1-0.2 px less), and its result is brought back to
-the view's size. It has no vertical
-component, so v is measured afterwards by a small search along y at the matched position, where
-a real vertical misalignment shows and an unconstrained flow cannot invent one.
+the view's size. It has no vertical component, so v is measured afterwards by a small search
+along y at the matched position and fitted as the rig's misalignment, where a real vertical
+misalignment shows and an unconstrained flow cannot invent one.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from . import pixel_grid
 
 _MODES = {
     "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -90,11 +92,11 @@ class SgbmStereo:
     def _match(self, a: np.ndarray, b: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
         # SGBM leaves a border of numDisparities + minDisparity columns unset (and -minDisparity
         # on the right for a signed range): padding by those keeps every column searched whole.
+        # With minDisparity = -reach and numDisparities = 2 * reach, that is reach either side.
         matcher = _matcher(reach, self.block_size, self.smoothness, self.mode)
-        pad_left, pad_right = reach, reach
-        padded = [cv2.copyMakeBorder(x, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
+        padded = [cv2.copyMakeBorder(x, 0, 0, reach, reach, cv2.BORDER_REPLICATE)
                   for x in (a, b)]
-        raw = matcher.compute(*padded)[:, pad_left:pad_left + a.shape[1]]
+        raw = matcher.compute(*padded)[:, reach:reach + a.shape[1]]
         disparity = raw.astype(np.float32) / 16  # SGBM's fixed point: 4 fractional bits
         return disparity, disparity >= -reach
 
@@ -134,7 +136,7 @@ def fill_unknown(values: np.ndarray, known: np.ndarray, window: int = _FILL_WIND
     return filled
 
 
-_MIN_FIT_TEXTURE = 1e-4  # Shi-Tomasi minimum eigenvalue: where both components are pinned
+_MIN_VERTICAL_GRADIENT = 5e-3  # mean squared y-gradient over 7x7 (image in [0, 1])
 _FIT_ROUNDS = 3
 _FIT_INLIER_PX = 1.0
 _FIT_STEP = 2  # fit on every second pixel each way: a quarter of the points, the same field
@@ -151,9 +153,7 @@ def misalignment_field(measured: np.ndarray, gray: np.ndarray, search_px: int) -
     """
     h, w = measured.shape
     usable = _pins_vertical(gray) & (np.abs(measured) < search_px)
-    sub = np.zeros_like(usable)
-    sub[::_FIT_STEP, ::_FIT_STEP] = True
-    ys, xs = np.nonzero(usable & sub)
+    ys, xs = (i * _FIT_STEP for i in np.nonzero(usable[::_FIT_STEP, ::_FIT_STEP]))
     if len(xs) < 50:
         return np.zeros((h, w), np.float32)
     basis = _quadratic_basis(xs / w - 0.5, ys / h - 0.5)
@@ -165,7 +165,7 @@ def misalignment_field(measured: np.ndarray, gray: np.ndarray, search_px: int) -
         inliers = np.abs(basis @ coefficients - target) < _FIT_INLIER_PX
         if inliers.sum() < 50:
             break
-    grid_x, grid_y = _grid(h, w)
+    grid_x, grid_y = pixel_grid(h, w)
     field = _quadratic_basis(grid_x / w - 0.5, grid_y / h - 0.5) @ coefficients
     return field.reshape(h, w).astype(np.float32)
 
@@ -178,19 +178,12 @@ def _pins_vertical(gray: np.ndarray) -> np.ndarray:
     gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3)
     sxx = cv2.boxFilter(gx * gx, -1, (7, 7))
     syy = cv2.boxFilter(gy * gy, -1, (7, 7))
-    return (syy > _MIN_FIT_TEXTURE * 50) & (syy > 2 * sxx)
+    return (syy > _MIN_VERTICAL_GRADIENT) & (syy > 2 * sxx)
 
 
 def _quadratic_basis(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     x, y = np.ravel(x), np.ravel(y)
     return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=1)
-
-
-@lru_cache(maxsize=4)
-def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    xs.flags.writeable = ys.flags.writeable = False
-    return xs, ys
 
 
 def vertical_offset(gray_a: np.ndarray, gray_b: np.ndarray, u: np.ndarray, search_px: int,
@@ -201,7 +194,7 @@ def vertical_offset(gray_a: np.ndarray, gray_b: np.ndarray, u: np.ndarray, searc
     the vertical check measures only where the image has texture both ways."""
     if search_px <= 0:
         return np.zeros(u.shape, np.float32)
-    xs, ys = _grid(*gray_a.shape)
+    xs, ys = pixel_grid(*gray_a.shape)
     map_x = xs + u
     a = gray_a.astype(np.float32)
     b = gray_b.astype(np.float32)

@@ -23,9 +23,9 @@ from ..recipe import EquirectConfig, StereoFormatConfig
 
 # How each projection spans one eye's stored view: (longitude span, latitude span) in degrees.
 SPANS = {"equirect_360": (360.0, 180.0), "equirect_180": (180.0, 180.0)}
-_CONTAINER = {"equirectangular": "equirect_360", "half_equirectangular": "equirect_180"}
-# The display aspect (w/h) of one eye, as the container would declare it.
+# Each projection as a container's spherical metadata (FFmpeg's names) declares it.
 CONTAINER_NAME = {"equirect_360": "equirectangular", "equirect_180": "half_equirectangular"}
+_DECLARED = {name: projection for projection, name in CONTAINER_NAME.items()}
 
 
 def video_projection(path: Path, container: ContainerStereo | None,
@@ -37,8 +37,8 @@ def video_projection(path: Path, container: ContainerStereo | None,
             return projection, "file"
     if cfg.projection != "auto":
         return cfg.projection, "recipe"
-    if cfg.use_container and container is not None and container.projection in _CONTAINER:
-        return _CONTAINER[container.projection], "container"
+    if cfg.use_container and container is not None and container.projection in _DECLARED:
+        return _DECLARED[container.projection], "container"
     return "perspective", "default"
 
 

@@ -11,12 +11,11 @@ agree with each other and still drift vertically, as nothing there pins the vert
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cv2
 import numpy as np
 
-from ..flow import FlowBackend
+from ..flow import FlowBackend, pixel_grid
 from ..manifest import Reason
 from ..recipe import StereoChecksConfig
 
@@ -33,16 +32,9 @@ class Disparity:
     in_view: np.ndarray  # bool (H, W), the match x - d falls inside the right view
 
 
-@lru_cache(maxsize=4)
-def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    xs.flags.writeable = ys.flags.writeable = False
-    return xs, ys
-
-
 def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float) -> np.ndarray:
     """p is valid where |f_LR(p) + f_RL(p + f_LR(p))| < tolerance."""
-    xs, ys = _pixel_grid(*flow_lr.shape[:2])
+    xs, ys = pixel_grid(*flow_lr.shape[:2])
     back = cv2.remap(
         flow_rl, xs + flow_lr[..., 0], ys + flow_lr[..., 1], cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT, borderValue=(_OUT_OF_VIEW, _OUT_OF_VIEW),

@@ -73,15 +73,13 @@ def display_views(frame: np.ndarray, label: str,
     squeeze, and on large disparities the squeezed halves of half SBS matched a third fewer
     keypoints (FlyingThings as half SBS: 0.085 against 0.138)."""
     a, b = split_views(frame, label)
-    h, w = a.shape[:2]
-    if label == "sbs" and w / h < cfg.half_max_view_aspect:
-        size = (2 * w, h)
-    elif label == "top_bottom" and w / h > cfg.half_min_view_aspect_tb:
-        size = (w, 2 * h)
-    else:
+    layout = _aspect_layout(label, frame.shape[1], frame.shape[0], cfg)
+    if not layout.half:
         return a, b
-    return cv2.resize(a, size, interpolation=cv2.INTER_LINEAR), cv2.resize(
-        b, size, interpolation=cv2.INTER_LINEAR)
+    h, w = a.shape[:2]
+    size = (round(w * layout.squeeze_x), round(h * layout.squeeze_y))
+    return (cv2.resize(a, size, interpolation=cv2.INTER_LINEAR),
+            cv2.resize(b, size, interpolation=cv2.INTER_LINEAR))
 
 
 def anaglyph_score(image: np.ndarray, cfg: StereoFormatConfig) -> float:
