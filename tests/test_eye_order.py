@@ -64,12 +64,12 @@ def test_swapped_clip_gives_the_same_true_disparity(shared, tmp_path):
 
 
 @pytest.mark.parametrize(("name", "source"), [
-    ("aframe_stereo_component/MaryOculus.mp4", "default"),  # its README: left half is left
+    ("aframe_stereo_component/MaryOculus.mp4", "content"),  # its README: left half is left
     ("gvr_android_sdk/congo.mp4", "container"),  # declares top-bottom, top = left
 ])
 def test_real_clips_come_out_in_their_documented_order(shared, name, source):
-    """MaryOculus's 360 views have too few occlusion strips to vote; congo's vote is even and
-    its container decides. Both stay left first, as SOURCES.md documents."""
+    """MaryOculus's views vote clearly for left first (182 strips, score +0.90); congo's vote is
+    even and its container decides. Both stay left first, as SOURCES.md documents."""
     path = shared / name
     fmt = analyse_video(path, probe(path), Recipe()).format
     assert fmt.layout.right_first is False, fmt.eye_order

@@ -79,29 +79,14 @@ def test_large_and_signed_disparities_are_accepted_and_right(shared, tmp_path, n
                                                              window):
     """The default backend at the paper's thresholds: the shot passes every stereo check, and
     over the ground-truth pixels marked valid the mean error is at most 2 px, with at least 65 %
-    of them marked valid and the left-right fraction within 0.15 of the visible fraction
-    (FlyingThings aside: see the next test)."""
+    of them marked valid and the left-right fraction within 0.15 of the visible fraction."""
     backend = create_backend(Recipe().flow.backend)
     for frame in _score(name, tmp_path, offset, window, backend):
-        if name == "flyingthings":  # the bounds it misses are in the next test
-            assert frame["coverage"] >= 0.6 and frame["error"] <= 3.0, frame
-            continue
         assert frame["coverage"] >= 0.65, frame
         assert frame["error"] <= 2.0, frame
         assert frame["reasons"] == [], frame
         if frame["visible"] is not None:
             assert abs(frame["lr"] - frame["visible"]) <= 0.15, frame
-
-
-@pytest.mark.xfail(strict=True, reason="FlyingThings A-0032-0006: a large textureless box "
-                   "(a third of the view) gets consistent but wrong disparities: 2.4-2.7 px mean "
-                   "error, 63-67 % of the ground truth marked valid, and 66-68 % pass the "
-                   "left-right check where 86-88 % are visible")
-def test_flyingthings_meets_the_bounds(shared, tmp_path):
-    backend = create_backend(Recipe().flow.backend)
-    for frame in _score("flyingthings", tmp_path, 0.0, 0.85, backend):
-        assert frame["error"] <= 2.0 and frame["coverage"] >= 0.65, frame
-        assert abs(frame["lr"] - frame["visible"]) <= 0.15, frame
 
 
 @pytest.mark.parametrize("name", ["middlebury", "kitti", "flyingthings"])

@@ -362,7 +362,9 @@ def frame_costs(clip: Path, out: Path,
     small = scaled_size(info.width, info.height, 2 * recipe.shots.analysis_width)
     cv2.setNumThreads(1)
     set_decode_threads(1)
-    blas = threadpool_limits(1)  # the sgbm backend's fit uses numpy's BLAS
+    import scipy.linalg  # noqa: F401  (loaded before the cap, which reaches only loaded ones)
+
+    blas = threadpool_limits(1)  # the sgbm backend's fit and fill use numpy's and SciPy's BLAS
     try:
         start, frames = time.perf_counter(), []
         for _, frame in iter_frames(clip):

@@ -24,6 +24,18 @@ class FlowBackend(Protocol):
     def provenance(self) -> dict[str, Any]: ...
 
 
+def stereo_flows(backend: FlowBackend, left: np.ndarray,
+                 right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The left-to-right and right-to-left flows of a view pair. A stereo matcher that uses
+    each direction to vet the other (`stereo_flows` on the backend) computes them together;
+    any other backend runs both as one batch."""
+    together = getattr(backend, "stereo_flows", None)
+    if together is not None:
+        return together(left, right)
+    flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
+    return flow_lr, flow_rl
+
+
 @lru_cache(maxsize=4)
 def pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     """x and y of every pixel (float32, read-only): where a flow's (u, v) is added to sample."""

@@ -1,15 +1,29 @@
-"""Stereo matching for rectified view pairs: OpenCV's semi-global matcher, then a vertical search.
+"""Stereo matching for rectified view pairs: OpenCV's semi-global matcher, cross-checked, filled
+along surfaces and snapped to image edges, then a vertical search.
 
 The default disparity backend. DIS, a general optical flow, finds disparities up to about 8 % of
 the view width and fails beyond, or where the convergence plane lies inside the scene (signed
 disparities), even when started from the right answer. A stereo pair is a 1-D search: SGBM covers
-a signed range of +-`max_disparity` of the width in one pass, and its path aggregation carries
-disparity into weakly textured surfaces that a local flow leaves to drift.
+a signed range of +-`max_disparity` of the width in one pass. Its raw matches have two failures
+the left-right check cannot see, because both directions make them alike, and the steps after it
+remove them:
 
-`flow(a, b)` keeps the flow contract: a(x, y) ~ b(x + u, y + v). The range is symmetric, so the
-same matcher serves both directions (left to right and right to left) without mirroring. SGBM
-runs at `scale` of the view (0.625: 400 px of a 640 px view, a quarter of full resolution's
-cost; measured against ground truth, half resolution gave 0.2-0.4 px more error and
+- On textureless surfaces SGBM's paths carry disparity in streaks. Each direction's matches
+  count only where the other direction confirms them (`cross_checked`), weighted by the
+  horizontal texture under them (`match_support`); an edge-aware membrane through the trusted
+  ones fills the rest (`fill_weak`), so a slanted wall between two outlines comes out as that
+  wall.
+- At depth edges a matching window sides with the stronger texture, and a foreground's disparity
+  spills onto the background. Each pixel takes the disparity of whichever neighbour along its row
+  matches its own colour best (`reselect_at_edges`).
+
+Against ground truth at 640 px (FlyingThings3D, Middlebury, KITTI) these steps took the mean
+error on FlyingThings from 2.3-2.5 to 1.5-1.9 px and its left-right fraction from 0.66-0.70 to
+0.75-0.83, with Middlebury and KITTI no worse; see `tests/test_hard_stereo.py`.
+
+`flow(a, b)` keeps the flow contract: a(x, y) ~ b(x + u, y + v); `stereo_flows(left, right)`
+returns both directions at once. SGBM runs at `scale` of the view (0.625: 400 px of a 640 px
+view, a quarter of full resolution's cost; half resolution gave 0.2-0.4 px more error and
 three-quarters cost 1.6 times as much for 0.1-0.2 px less), and its result is brought back to
 the view's size. It has no vertical component, so v is measured afterwards by a small search
 along y at the matched position and fitted as the rig's misalignment, where a real vertical
@@ -24,6 +38,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from . import pixel_grid
 
@@ -32,7 +47,6 @@ _MODES = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
     "hh": cv2.STEREO_SGBM_MODE_HH,
 }
-_FILL_WINDOW = 31  # px at matching scale: the neighbourhood that fills pixels SGBM left unset
 
 
 class SgbmStereo:
@@ -49,6 +63,12 @@ class SgbmStereo:
         mode: str = "3way",
         vertical_search_px: int = 3,
         vertical_window: int = 7,
+        cross_check_px: float = 0.35,
+        support_texture: float = 1e-3,
+        support_floor: float = 0.05,
+        fill_smoothness: float = 0.25,
+        fill_scale: float = 0.25,
+        reselect_px: int = 8,
     ) -> None:
         if not 0 < max_disparity <= 0.5:
             raise ValueError(f"max_disparity {max_disparity} is a fraction of the view width: "
@@ -59,37 +79,71 @@ class SgbmStereo:
             raise ValueError(f"unknown SGBM mode {mode!r}: use one of {sorted(_MODES)}")
         if block_size < 1 or block_size % 2 == 0:
             raise ValueError(f"block_size {block_size} must be odd and positive")
+        if not 0 < fill_scale <= 1:
+            raise ValueError(f"fill_scale {fill_scale} must lie in (0, 1] (of the matching size)")
+        if not 0 <= support_floor <= 1:
+            raise ValueError(f"support_floor {support_floor} is a weight: use a value in [0, 1]")
         self.max_disparity, self.scale, self.block_size = max_disparity, scale, block_size
         self.smoothness, self.mode = tuple(smoothness), mode
         self.vertical_search_px, self.vertical_window = vertical_search_px, vertical_window
+        self.cross_check_px, self.support_texture = cross_check_px, support_texture
+        self.support_floor, self.fill_smoothness = support_floor, fill_smoothness
+        self.fill_scale, self.reselect_px = fill_scale, reselect_px
+
+    def stereo_flows(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both flows of a view pair, left to right and right to left, computed together: each
+        direction's matches count only where the other direction confirms them."""
+        if left.shape != right.shape:
+            raise ValueError(f"flow needs two images of one size, got {left.shape} and "
+                             f"{right.shape}")
+        gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) if x.ndim == 3 else x for x in (left, right)]
+        h, w = gray[0].shape
+        size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
+        small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
+                 for g in gray]
+        u = self.horizontal(small[0], small[1])
+        v = self.vertical(small[0], small[1], u)
+        reach = round(self.reselect_px * self.scale)
+        flows = []
+        for i in (0, 1):
+            flow = reselect_at_edges(small[i], small[1 - i], np.dstack([u[i], v[i]]), reach)
+            flow = cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
+            flow *= w / size[0]
+            flows.append(flow)
+        return flows[0], flows[1]
+
+    def horizontal(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """u of both directions at the images' size: SGBM's cross-checked matches, weighted by
+        their texture, with the rest filled along the surfaces they lie on."""
+        reach = max(8, int(np.ceil(self.max_disparity * left.shape[1] / 8)) * 8)
+        raw = [self._match(left, right, reach), self._match(right, left, reach)]
+        agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
+        u_lr, u_rl = (
+            -fill_weak(d, match_support(gray, ok, self.support_texture, self.support_floor),
+                       gray, self.fill_smoothness, self.fill_scale)
+            for d, ok, gray in zip(raw, agreed, (left, right), strict=True))
+        return u_lr, u_rl
+
+    def vertical(self, left: np.ndarray, right: np.ndarray,
+                 u: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """v of both directions: one rig has one misalignment, measured from the left view
+        and seen from the right one at each pixel's match, v_rl(x) = -v_lr(x + u_rl(x))."""
+        measured = vertical_offset(left, right, u[0], self.vertical_search_px,
+                                   self.vertical_window)
+        v_lr = misalignment_field(measured, left, self.vertical_search_px)
+        xs, ys = pixel_grid(*left.shape)
+        v_rl = -cv2.remap(v_lr, xs + u[1], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return v_lr, v_rl
 
     def flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        if a.shape != b.shape:
-            raise ValueError(f"flow needs two images of one size, got {a.shape} and {b.shape}")
-        gray_a = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) if a.ndim == 3 else a
-        gray_b = cv2.cvtColor(b, cv2.COLOR_RGB2GRAY) if b.ndim == 3 else b
-        h, w = gray_a.shape
-        size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
-        small_a, small_b = (cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h)
-                            else g for g in (gray_a, gray_b))
-        u = self.horizontal(small_a, small_b)
-        measured = vertical_offset(small_a, small_b, u, self.vertical_search_px,
-                                   self.vertical_window)
-        v = misalignment_field(measured, small_a, self.vertical_search_px)
-        flow = cv2.resize(np.dstack([u, v]), (w, h), interpolation=cv2.INTER_LINEAR)
-        flow *= w / size[0]
-        return flow
+        """a to b alone: both directions are matched all the same, as each vets the other."""
+        return self.stereo_flows(a, b)[0]
 
     def flow_many(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
         return [self.flow(a, b) for a, b in pairs]
 
-    def horizontal(self, gray_a: np.ndarray, gray_b: np.ndarray) -> np.ndarray:
-        """u (= -d of SGBM) at the images' size, float32."""
-        reach = max(8, int(np.ceil(self.max_disparity * gray_a.shape[1] / 8)) * 8)
-        disparity, known = self._match(gray_a, gray_b, reach)
-        return -fill_unknown(disparity, known)
-
-    def _match(self, a: np.ndarray, b: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
+    def _match(self, a: np.ndarray, b: np.ndarray, reach: int) -> np.ndarray:
+        """SGBM's disparity (= -u) at the images' size, float32, NaN where it found none."""
         # SGBM leaves a border of numDisparities + minDisparity columns unset (and -minDisparity
         # on the right for a signed range): padding by those keeps every column searched whole.
         # With minDisparity = -reach and numDisparities = 2 * reach, that is reach either side.
@@ -98,14 +152,18 @@ class SgbmStereo:
                   for x in (a, b)]
         raw = matcher.compute(*padded)[:, reach:reach + a.shape[1]]
         disparity = raw.astype(np.float32) / 16  # SGBM's fixed point: 4 fractional bits
-        return disparity, disparity >= -reach
+        disparity[disparity < -reach] = np.nan
+        return disparity
 
     def provenance(self) -> dict[str, Any]:
         return {"backend": self.BACKEND_NAME, "opencv": cv2.__version__, "options": {
             "max_disparity": self.max_disparity, "scale": self.scale,
             "block_size": self.block_size, "smoothness": list(self.smoothness),
             "mode": self.mode, "vertical_search_px": self.vertical_search_px,
-            "vertical_window": self.vertical_window,
+            "vertical_window": self.vertical_window, "cross_check_px": self.cross_check_px,
+            "support_texture": self.support_texture, "support_floor": self.support_floor,
+            "fill_smoothness": self.fill_smoothness, "fill_scale": self.fill_scale,
+            "reselect_px": self.reselect_px,
         }}
 
 
@@ -121,19 +179,130 @@ def _matcher(reach: int, block: int, smoothness: tuple[int, int], mode: str) -> 
     )
 
 
-def fill_unknown(values: np.ndarray, known: np.ndarray, window: int = _FILL_WINDOW) -> np.ndarray:
-    """Unknown pixels take the mean of the known ones around them (normalised box filter), or
-    the median of all where none is near, so that the flow is defined everywhere."""
-    if known.all():
-        return values
-    weight = known.astype(np.float32)
-    total = cv2.blur(np.where(known, values, 0).astype(np.float32), (window, window))
-    count = cv2.blur(weight, (window, window))
-    filled = np.where(known, values, total / np.maximum(count, 1e-6)).astype(np.float32)
-    isolated = count < 1e-6
-    if isolated.any():
-        filled[isolated] = float(np.median(values[known])) if known.any() else 0.0
-    return filled
+def cross_checked(d_ab: np.ndarray, d_ba: np.ndarray,
+                  tolerance_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where each direction's raw disparity is confirmed by the other: a pixel's match in the
+    other view points back to it within `tolerance_px`. Disparities here are SGBM's (x_b = x_a -
+    d), so a consistent pair has d_ba(x - d_ab) = -d_ab."""
+    xs, ys = pixel_grid(*d_ab.shape)
+    masks = []
+    for own, other in ((d_ab, d_ba), (d_ba, d_ab)):
+        back = cv2.remap(np.nan_to_num(other, nan=np.inf), xs - np.nan_to_num(own), ys,
+                         cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
+        with np.errstate(invalid="ignore"):
+            masks.append(np.abs(back + own) <= tolerance_px)
+    return masks[0], masks[1]
+
+
+_SUPPORT_WINDOW = 5
+
+
+def match_support(gray: np.ndarray, agreed: np.ndarray, texture: float,
+                  floor: float) -> np.ndarray:
+    """How far a cross-checked match is trusted, in [0, 1]: the squared ratio of the image's
+    horizontal gradient energy (5x5, image in [0, 1]) to `texture`, at least `floor`; 0 where the
+    directions disagree. A stereo match is constrained by horizontal gradient alone."""
+    image = gray.astype(np.float32) / 255
+    gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3)
+    energy = cv2.boxFilter(gx * gx, -1, (_SUPPORT_WINDOW, _SUPPORT_WINDOW))
+    weight = np.maximum(np.minimum(energy / texture, 1) ** 2, floor)
+    return np.where(agreed, weight, 0).astype(np.float32)
+
+
+_EDGE_CONTRAST = 8.0  # grey levels: neighbours this different are 1/e coupled in the fill
+_EDGE_LEAK = 1e-3     # the coupling left across the strongest edge, so no region floats free
+
+
+def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
+              smoothness: float, fill_scale: float) -> np.ndarray:
+    """The disparity with its weakly supported pixels replaced by an edge-aware membrane through
+    the supported ones: at `fill_scale` of the size, x minimises
+    sum support (x - d)^2 + smoothness sum coupling (x_i - x_j)^2 over 4-neighbours, coupled
+    strongly within a surface and weakly across an image edge.
+
+    On a textureless surface (a painted wall, the side of a box) SGBM's paths carry disparity in
+    streaks that the left-right check cannot tell from the truth: both directions streak alike.
+    The membrane replaces them with what the surface's supported outline implies, and a slanted
+    plane between two outlines comes out as that plane. Fully supported pixels keep their match;
+    the others blend it with the membrane by their support.
+    """
+    h, w = disparity.shape
+    coarse = (max(4, round(w * fill_scale)), max(4, round(h * fill_scale)))
+    weight = np.where(np.isfinite(disparity), support, 0).astype(np.float32)
+    known = np.nan_to_num(disparity)
+    total = cv2.resize(weight * known, coarse, interpolation=cv2.INTER_AREA)
+    count = cv2.resize(weight, coarse, interpolation=cv2.INTER_AREA)
+    guide = cv2.resize(gray, coarse, interpolation=cv2.INTER_AREA).astype(np.float64)
+    membrane = _solve_membrane(total.astype(np.float64), count.astype(np.float64), guide,
+                               smoothness)
+    if coarse != (w, h):
+        membrane = cv2.resize(membrane.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    return (weight * known + (1 - weight) * membrane).astype(np.float32)
+
+
+def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,
+                    smoothness: float) -> np.ndarray:
+    """x of (W + smoothness L) x = weighted, W = diag(weight) and L the coupled grid's
+    Laplacian: a banded SPD system (bandwidth the grid's height, unknowns ordered by column),
+    solved by LAPACK's banded Cholesky."""
+    h, w = weight.shape
+    # coupling to the neighbour above / to the left, 0 at the grid's border
+    up = np.zeros((w, h))
+    up[:, 1:] = _coupling(np.diff(guide, axis=0)).T
+    left = np.zeros((w, h))
+    left[1:, :] = _coupling(np.diff(guide, axis=1)).T
+    up, left = smoothness * up.ravel(), smoothness * left.ravel()
+    degree = up + left
+    degree[:-1] += up[1:]
+    degree[:-h] += left[h:]
+    bands = np.zeros((h + 1, h * w))  # upper form: bands[h - k, j] = A[j - k, j]
+    bands[0] = -left
+    bands[h - 1] = -up
+    bands[h] = weight.T.ravel() + degree + 1e-9  # a grid with no support at all stays solvable
+    x = solveh_banded(bands, weighted.T.ravel(), check_finite=False)
+    return x.reshape(w, h).T
+
+
+def _coupling(step: np.ndarray) -> np.ndarray:
+    return np.exp(-(step / _EDGE_CONTRAST) ** 2) + _EDGE_LEAK
+
+
+def reselect_at_edges(gray_a: np.ndarray, gray_b: np.ndarray, flow: np.ndarray,
+                      reach_px: int) -> np.ndarray:
+    """Each pixel takes the horizontal flow of whichever neighbour along its row, up to
+    `reach_px` either way (at 2, 4, 8, ... px), matches it best (3x3 absolute difference).
+
+    Matching windows that straddle a depth edge side with the stronger texture, so a
+    foreground's disparity spills a few pixels onto the background beside it (and the other way
+    round), where both directions agree and the left-right check keeps it. Offering each pixel
+    its neighbours' disparities, the one that fits its own colour wins: the edge snaps back."""
+    if reach_px < 2:
+        return flow
+    xs, ys = pixel_grid(*gray_a.shape)
+    a, b = gray_a.astype(np.float32), gray_b.astype(np.float32)
+    u, v = flow[..., 0], flow[..., 1]
+    map_y = ys + v
+    best_u = u.copy()
+    best_cost = _window_cost(a, b, xs + u, map_y)
+    shifted, better = np.empty_like(u), np.empty(u.shape, bool)
+    step = 2
+    while step <= reach_px:
+        for k in (-step, step):
+            if k > 0:
+                shifted[:, :-k], shifted[:, -k:] = u[:, k:], u[:, -1:]
+            else:
+                shifted[:, -k:], shifted[:, :-k] = u[:, :k], u[:, :1]
+            cost = _window_cost(a, b, xs + shifted, map_y)
+            np.less(cost, best_cost, out=better)
+            np.copyto(best_u, shifted, where=better)
+            np.minimum(cost, best_cost, out=best_cost)
+        step *= 2
+    return np.dstack([best_u, v])
+
+
+def _window_cost(a: np.ndarray, b: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    warped = cv2.remap(b, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return cv2.boxFilter(cv2.absdiff(a, warped), -1, (3, 3))
 
 
 _MIN_VERTICAL_GRADIENT = 5e-3  # mean squared y-gradient over 7x7 (image in [0, 1])

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..flow import FlowBackend, pixel_grid
+from ..flow import FlowBackend, pixel_grid, stereo_flows
 from ..manifest import Reason
 from ..recipe import StereoChecksConfig
 
@@ -47,7 +47,7 @@ def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float)
 def compute_disparity(
     left: np.ndarray, right: np.ndarray, backend: FlowBackend, tolerance_px: float
 ) -> Disparity:
-    flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
+    flow_lr, flow_rl = stereo_flows(backend, left, right)
     valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
     match_x = np.arange(left.shape[1], dtype=np.float32)[None, :] + flow_lr[..., 0]
     in_view = (match_x >= 0) & (match_x <= left.shape[1] - 1)
