@@ -704,10 +704,11 @@ def accuracy_pair(out: Path, offset: float, frames: int) -> list[tuple[str, tupl
     views = list(render_views(Pair.middlebury(), (640, 360), frames, offset_px=offset))
     path = out / "clips" / f"accuracy_offset_{offset:+g}.mp4"
     encode(path, (side_by_side(v.left, v.right, half=False) for v in views), fps=FPS)
-    backends = {"SGBM 0.625x + vertical fit + LR check (default)": create_backend("sgbm"),
-                "DIS medium + LR check (the default before)": create_backend("dis",
-                                                                             preset="medium"),
-                "DIS fast + LR check (cheaper)": create_backend("dis", preset="fast")}
+    backends = {
+        "sgbm (SGBM 0.625x, cross-checked, filled, edges) + LR check": create_backend("sgbm"),
+        "DIS medium + LR check (the default before)": create_backend("dis", preset="medium"),
+        "DIS fast + LR check (cheaper)": create_backend("dis", preset="fast"),
+    }
     results: list[tuple[str, tuple]] = []
     for (_, rgb), view in zip(decode_frames(path, (1280, 360)), views, strict=True):
         left, right = split_views(rgb, "sbs")
