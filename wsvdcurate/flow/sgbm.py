@@ -39,8 +39,14 @@ from typing import Any
 import cv2
 import numpy as np
 from scipy.linalg import solveh_banded
+from threadpoolctl import ThreadpoolController
 
 from . import pixel_grid
+
+# The fill's banded solve and the misalignment fit are small: OpenBLAS's threads only spin on
+# them (a pair took 145 ms with 2 BLAS threads on 2 cores, 63 ms with one), so the backend runs
+# them on one, whatever the process allows elsewhere.
+_BLAS = ThreadpoolController()
 
 _MODES = {
     "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -98,8 +104,9 @@ class SgbmStereo:
         size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
         small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
                  for g in gray]
-        u = self.horizontal(small[0], small[1])
-        v = self.vertical(small[0], small[1], u)
+        with _BLAS.limit(limits=1, user_api="blas"):
+            u = self.horizontal(small[0], small[1])
+            v = self.vertical(small[0], small[1], u)
         reach = round(self.reselect_px * self.scale)
         flows = []
         for i in (0, 1):
