@@ -68,7 +68,7 @@ def test_swapped_clip_gives_the_same_true_disparity(shared, tmp_path):
     ("gvr_android_sdk/congo.mp4", "container"),  # declares top-bottom, top = left
 ])
 def test_real_clips_come_out_in_their_documented_order(shared, name, source):
-    """MaryOculus's views vote clearly for left first (182 strips, score +0.90); congo's vote is
+    """MaryOculus's views vote clearly for left first (155 strips, score +0.97); congo's vote is
     even and its container decides. Both stay left first, as SOURCES.md documents."""
     path = shared / name
     fmt = analyse_video(path, probe(path), Recipe()).format
