@@ -15,11 +15,11 @@ remove them:
   wall.
 - At depth edges a matching window sides with the stronger texture, and a foreground's disparity
   spills onto the background. Each pixel takes the disparity of whichever neighbour along its row
-  matches its own colour best (`reselect_at_edges`).
+  matches it best (grey levels, 3x3) (`reselect_at_edges`).
 
 Against ground truth at 640 px (FlyingThings3D, Middlebury, KITTI) these steps took the mean
-error on FlyingThings from 2.3-2.5 to 1.5-1.9 px and its left-right fraction from 0.66-0.70 to
-0.75-0.83, with Middlebury and KITTI no worse; see `tests/test_hard_stereo.py`.
+error on FlyingThings from 2.3-2.5 to 1.2-1.6 px and its left-right fraction from 0.66-0.70 to
+0.71-0.83, and Middlebury's and KITTI's error down a little; see `tests/test_hard_stereo.py`.
 
 `flow(a, b)` keeps the flow contract: a(x, y) ~ b(x + u, y + v); `stereo_flows(left, right)`
 returns both directions at once. SGBM runs at `scale` of the view (0.625: 400 px of a 640 px
@@ -279,7 +279,7 @@ def reselect_at_edges(gray_a: np.ndarray, gray_b: np.ndarray, flow: np.ndarray,
     Matching windows that straddle a depth edge side with the stronger texture, so a
     foreground's disparity spills a few pixels onto the background beside it (and the other way
     round), where both directions agree and the left-right check keeps it. Offering each pixel
-    its neighbours' disparities, the one that fits its own colour wins: the edge snaps back."""
+    its neighbours' disparities, the one that fits its own grey levels wins: the edge snaps back."""
     if reach_px < 2:
         return flow
     xs, ys = pixel_grid(*gray_a.shape)
