@@ -362,9 +362,7 @@ def frame_costs(clip: Path, out: Path,
     small = scaled_size(info.width, info.height, 2 * recipe.shots.analysis_width)
     cv2.setNumThreads(1)
     set_decode_threads(1)
-    import scipy.linalg  # noqa: F401  (loaded before the cap, which reaches only loaded ones)
-
-    blas = threadpool_limits(1)  # the sgbm backend's fit and fill use numpy's and SciPy's BLAS
+    blas = threadpool_limits(1)  # numpy's BLAS; the sgbm backend caps its own at one thread
     try:
         start, frames = time.perf_counter(), []
         for _, frame in iter_frames(clip):

@@ -288,11 +288,7 @@ def set_worker_threads(threads: int) -> None:
     """The threads this worker may use: OpenCV, the FFmpeg decoder, OpenImageIO, numpy's BLAS
     and each model (onnxruntime flow, text detector), so that N workers share the cores instead
     of fighting. (Uncapped, OpenBLAS runs a spinning thread per core in every worker: the sgbm
-    backend's misalignment fit made 2 workers 1.8x slower.) The cap reaches only the libraries
-    already loaded, so SciPy's LAPACK, which brings its own OpenBLAS for the sgbm fill, is loaded
-    first."""
-    import scipy.linalg  # noqa: F401
-
+    backend's misalignment fit made 2 workers 1.8x slower.)"""
     _WORKER["threads"] = max(1, threads)
     threadpool_limits(_WORKER["threads"])
     cv2.setNumThreads(_WORKER["threads"])
