@@ -42,6 +42,16 @@ def _visible(pair_visible: np.ndarray, pair: Pair, offset: float, window: float)
                                                window=window, offset_px=offset)]
 
 
+def _visible_fraction(visible: np.ndarray, truth: np.ndarray) -> float:
+    """The fraction of the left view's pixels the right view sees, among those whose true match
+    lies inside it: on the footing of the left-right fraction, which leaves out the pixels whose
+    match falls outside the other view (a window cut from the image makes a strip of them that
+    the full image's mask calls visible)."""
+    match_x = np.arange(truth.shape[1])[None, :] - truth
+    in_view = (match_x >= 0) & (match_x <= truth.shape[1] - 1)
+    return float((visible & in_view).sum() / in_view.sum())
+
+
 def _score(name, tmp_path, offset, window, backend):
     pair, visible = stereo_gt_pair(name)
     views, decoded = _clip(tmp_path, pair, offset, window)
@@ -59,7 +69,7 @@ def _score(name, tmp_path, offset, window, backend):
             "error": float(np.abs(disp.disparity - truth)[scored].mean()),
             "coverage": float(scored.sum() / known.sum()),
             "lr": metrics["lr_fraction"],
-            "visible": float(masks[i].mean()) if masks is not None else None,
+            "visible": _visible_fraction(masks[i], truth) if masks is not None else None,
             "reasons": [r.code for r in stereo_reasons(metrics, cfg)],
             "range": (float(np.nanmin(truth)), float(np.nanmax(truth))),
         })
@@ -79,26 +89,18 @@ def test_large_and_signed_disparities_are_accepted_and_right(shared, tmp_path, n
                                                              window):
     """The default backend at the paper's thresholds: the shot passes every stereo check, and
     over the ground-truth pixels marked valid the mean error is at most 2 px, with at least 65 %
-    of them marked valid and the left-right fraction within 0.15 of the visible fraction
-    (FlyingThings' left-right fraction aside: see the next test)."""
+    of them marked valid and the left-right fraction within 0.15 of the visible fraction.
+
+    FlyingThings' box runs off the top and right of the view: with its top filled by the
+    membrane alone, frame 7 read 0.71-0.72 against 0.88-0.89 visible; with the plane its outline
+    implies, 0.81-0.82, and the error fell from 1.2-1.6 px to 0.9-1.0."""
     backend = create_backend(Recipe().flow.backend)
     for frame in _score(name, tmp_path, offset, window, backend):
         assert frame["coverage"] >= 0.65, frame
         assert frame["error"] <= 2.0, frame
         assert frame["reasons"] == [], frame
-        if frame["visible"] is not None and name != "flyingthings":
+        if frame["visible"] is not None:
             assert abs(frame["lr"] - frame["visible"]) <= 0.15, frame
-
-
-@pytest.mark.xfail(strict=True, reason="FlyingThings A-0032-0006, frame 7: 71-72 % pass the "
-                   "left-right check where 88 % are visible (0.16-0.18 short). The big box runs "
-                   "off the top of the view, and each view extrapolates its far corner from a "
-                   "different outline; the check rightly drops what they disagree on, 3-8 px off")
-@pytest.mark.parametrize("offset", [0.0, 50.0])
-def test_flyingthings_left_right_fraction_is_near_the_visible_one(shared, tmp_path, offset):
-    backend = create_backend(Recipe().flow.backend)
-    for frame in _score("flyingthings", tmp_path, offset, 0.85, backend):
-        assert abs(frame["lr"] - frame["visible"]) <= 0.15, frame
 
 
 @pytest.mark.parametrize("name", ["middlebury", "kitti", "flyingthings"])
@@ -164,11 +166,18 @@ def _slanted_wall(flat: tuple[slice, slice]) -> tuple[np.ndarray, np.ndarray, np
     return left, right, truth
 
 
-def test_a_textureless_slanted_wall_comes_out_as_the_wall(tmp_path):
-    """A flat grey rectangle, 200 x 140 px, on a slanted plane, through H.264: the default
-    backend's disparity there is the plane (mean error at most 0.5 px over the 95 % or more of
-    it marked valid; 0.38 px here), where SGBM's cross-checked matches alone are 1.3 px off."""
-    flat = (slice(110, 250), slice(220, 420))
+@pytest.mark.parametrize(("flat", "scored", "bound"), [
+    # 200 x 140 px inside the view: 0.08 px (0.38 with the membrane alone, 1.3 for the
+    # cross-checked matches)
+    ((slice(110, 250), slice(220, 420)), (slice(120, 240), slice(230, 410)), 0.2),
+    # cut by the view's top-right corner, no outline on two sides: 0.25 px (1.6 with the
+    # membrane alone, which flattens towards the open sides)
+    ((slice(0, 190), slice(400, 900)), (slice(0, 180), slice(410, 640)), 0.5),
+], ids=["inside", "cut-by-the-corner"])
+def test_a_textureless_slanted_wall_comes_out_as_the_wall(tmp_path, flat, scored, bound):
+    """A flat grey patch on a slanted plane, through H.264: the default backend's disparity
+    there is the plane (95 % or more of it marked valid, mean error within `bound`), whether the
+    patch's outline closes around it or the view cuts it off."""
     left, right, truth = _slanted_wall(flat)
     clip = encode(tmp_path / "wall.mp4", [side_by_side(left, right, half=False)] * 3)
     _, decoded = next(iter(decode_frames(clip, (2 * VIEW[0], VIEW[1]), 1)))
@@ -176,7 +185,42 @@ def test_a_textureless_slanted_wall_comes_out_as_the_wall(tmp_path):
     backend = create_backend(Recipe().flow.backend)
     disp = compute_disparity(left, right, backend, Recipe().stereo_checks.lr_tolerance_px)
     inside = np.zeros(truth.shape, bool)
-    inside[flat[0].start + 10:flat[0].stop - 10, flat[1].start + 10:flat[1].stop - 10] = True
+    inside[scored] = True
     error = np.abs(disp.disparity - truth)[inside & disp.valid]
     assert disp.valid[inside].mean() >= 0.95, disp.valid[inside].mean()
-    assert error.mean() <= 0.5, error.mean()
+    assert error.mean() <= bound, error.mean()
+
+
+def _flat_square(disparity_of) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A 200 x 120 grid with a flat 80 x 60 square in it; matches everywhere else, fully
+    trusted, with the disparity `disparity_of(x, y)`. Returns the disparity, the support, a
+    grey image and the square's mask."""
+    ys, xs = np.mgrid[0:120, 0:200].astype(np.float32)
+    square = (xs >= 60) & (xs < 140) & (ys >= 30) & (ys < 90)
+    support = np.where(square, 0.0, 1.0).astype(np.float32)
+    return (disparity_of(xs, ys).astype(np.float32), support, np.full((120, 200), 128, np.uint8),
+            square)
+
+
+@pytest.mark.parametrize(("case", "disparity_of", "planar"), [
+    ("one plane", lambda x, y: 10 + 0.1 * x - 0.05 * y, True),
+    ("four surfaces", lambda x, y: 10 + 10 * (x > 100) + 20 * (y > 60), False),
+    ("a line of matches", lambda x, y: np.where(y < 40, 10 + 0.1 * x, np.nan), False),
+])
+def test_a_flat_surface_takes_a_plane_only_where_its_outline_agrees_on_one(case, disparity_of,
+                                                                           planar):
+    """The plane step replaces a flat surface's fill only where the matches around it agree on
+    one plane (at least half within 0.5 px) spread across it; a surface seen between four
+    others at different depths, or with matches along one side only (a line, which leaves the
+    plane's tilt free), keeps the membrane's fill."""
+    from wsvdcurate.flow.sgbm import fit_flat_surfaces
+
+    disparity, support, gray, square = _flat_square(disparity_of)
+    support[~np.isfinite(disparity)] = 0
+    fill = np.full(disparity.shape, -1.0, np.float32)
+    fit_flat_surfaces(fill, np.nan_to_num(disparity), support, gray, 0.01)
+    if planar:
+        ys, xs = np.nonzero(square)
+        assert np.abs(fill[square] - disparity_of(xs, ys)).max() < 0.01, case
+    else:
+        assert (fill[square] == -1).all(), case

@@ -12,14 +12,17 @@ remove them:
   count only where the other direction confirms them (`cross_checked`), weighted by the
   horizontal texture under them (`match_support`); an edge-aware membrane through the trusted
   ones fills the rest (`fill_weak`), so a slanted wall between two outlines comes out as that
-  wall.
+  wall. A large textureless surface whose outline's matches agree on one plane takes that plane
+  (`fit_flat_surfaces`): the membrane flattens where the view cuts a surface off, and the two
+  views, cut differently, then disagree.
 - At depth edges a matching window sides with the stronger texture, and a foreground's disparity
   spills onto the background. Each pixel takes the disparity of whichever neighbour along its row
   matches it best (grey levels, 3x3) (`reselect_at_edges`).
 
 Against ground truth at 640 px (FlyingThings3D, Middlebury, KITTI) these steps took the mean
-error on FlyingThings from 2.3-2.5 to 1.2-1.6 px and its left-right fraction from 0.66-0.70 to
-0.71-0.83, and Middlebury's and KITTI's error down a little; see `tests/test_hard_stereo.py`.
+error on FlyingThings from 2.3-2.5 to 0.9-1.0 px and its left-right fraction from 0.66-0.70 to
+0.81-0.83 (0.88-0.89 visible), and Middlebury's and KITTI's error down a little; see
+`tests/test_hard_stereo.py`.
 
 `flow(a, b)` keeps the flow contract: a(x, y) ~ b(x + u, y + v); `stereo_flows(left, right)`
 returns both directions at once. SGBM runs at `scale` of the view (0.625: 400 px of a 640 px
@@ -73,6 +76,7 @@ class SgbmStereo:
         support_texture: float = 1e-3,
         fill_smoothness: float = 0.25,
         fill_scale: float = 0.25,
+        plane_min_area: float = 0.01,
         reselect_px: int = 8,
     ) -> None:
         if not 0 < max_disparity <= 0.5:
@@ -86,12 +90,16 @@ class SgbmStereo:
             raise ValueError(f"block_size {block_size} must be odd and positive")
         if not 0 < fill_scale <= 1:
             raise ValueError(f"fill_scale {fill_scale} must lie in (0, 1] (of the matching size)")
+        if not 0 <= plane_min_area < 1:
+            raise ValueError(f"plane_min_area {plane_min_area} is a fraction of the view: use a "
+                             "value in [0, 1), 0 to fill every surface with the membrane alone")
         self.max_disparity, self.scale, self.block_size = max_disparity, scale, block_size
         self.smoothness, self.mode = tuple(smoothness), mode
         self.vertical_search_px, self.vertical_window = vertical_search_px, vertical_window
         self.cross_check_px, self.support_texture = cross_check_px, support_texture
         self.fill_smoothness = fill_smoothness
         self.fill_scale, self.reselect_px = fill_scale, reselect_px
+        self.plane_min_area = plane_min_area
 
     def stereo_flows(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both flows of a view pair, left to right and right to left, computed together: each
@@ -124,7 +132,7 @@ class SgbmStereo:
         agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
         u_lr, u_rl = (
             -fill_weak(d, match_support(gray, ok, self.support_texture), gray,
-                       self.fill_smoothness, self.fill_scale)
+                       self.fill_smoothness, self.fill_scale, self.plane_min_area)
             for d, ok, gray in zip(raw, agreed, (left, right), strict=True))
         return u_lr, u_rl
 
@@ -166,7 +174,8 @@ class SgbmStereo:
             "mode": self.mode, "vertical_search_px": self.vertical_search_px,
             "vertical_window": self.vertical_window, "cross_check_px": self.cross_check_px,
             "support_texture": self.support_texture, "fill_smoothness": self.fill_smoothness,
-            "fill_scale": self.fill_scale, "reselect_px": self.reselect_px,
+            "fill_scale": self.fill_scale, "plane_min_area": self.plane_min_area,
+            "reselect_px": self.reselect_px,
         }}
 
 
@@ -218,7 +227,7 @@ _EDGE_LEAK = 1e-3     # the coupling left across the strongest edge, so no regio
 
 
 def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
-              smoothness: float, fill_scale: float) -> np.ndarray:
+              smoothness: float, fill_scale: float, plane_min_area: float = 0.0) -> np.ndarray:
     """The disparity with its weakly supported pixels replaced by an edge-aware membrane through
     the supported ones: at `fill_scale` of the size, x minimises
     sum support (x - d)^2 + smoothness sum coupling (x_i - x_j)^2 over 4-neighbours, coupled
@@ -227,8 +236,11 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
     On a textureless surface (a painted wall, the side of a box) SGBM's paths carry disparity in
     streaks that the left-right check cannot tell from the truth: both directions streak alike.
     The membrane replaces them with what the surface's supported outline implies, and a slanted
-    plane between two outlines comes out as that plane. Fully supported pixels keep their match;
-    the others blend it with the membrane by their support.
+    plane between two outlines comes out as that plane. Where a surface's outline is only partly
+    in view, the membrane flattens towards the open side; textureless surfaces of at least
+    `plane_min_area` of the image take the plane their outline's matches agree on instead
+    (`fit_flat_surfaces`). Fully supported pixels keep their match; the others blend it with the
+    fill by their support.
     """
     h, w = disparity.shape
     coarse = (max(4, round(w * fill_scale)), max(4, round(h * fill_scale)))
@@ -239,9 +251,99 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
     guide = cv2.resize(gray, coarse, interpolation=cv2.INTER_AREA).astype(np.float64)
     membrane = _solve_membrane(total.astype(np.float64), count.astype(np.float64), guide,
                                smoothness)
+    membrane = membrane.astype(np.float32)
     if coarse != (w, h):
-        membrane = cv2.resize(membrane.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+        membrane = cv2.resize(membrane, (w, h), interpolation=cv2.INTER_LINEAR)
+    if plane_min_area > 0:
+        fit_flat_surfaces(membrane, known, weight, gray, plane_min_area)
     return (weight * known + (1 - weight) * membrane).astype(np.float32)
+
+
+_FLAT_SUPPORT = 0.1     # a flat pixel: its match is trusted at most this much ...
+_FLAT_GRADIENT = 6.0    # ... and its grey level changes by at most this much a pixel
+_ANCHOR_SUPPORT = 0.5   # the matches a surface's plane is fitted to
+_ANCHOR_RING = 4        # px around the flat surface where they are looked for
+_PLANE_INLIER_PX = 0.5  # at the matching scale
+_PLANE_MIN_INLIERS = 40
+_PLANE_MIN_AGREEMENT = 0.5  # of the outline's matches within _PLANE_INLIER_PX of the plane
+_PLANE_MIN_SPREAD = 0.05    # their spread across the surface (std over its extent): no lines
+_PLANE_HYPOTHESES = 100
+_PLANE_SCORED = 256      # matches each hypothesis is scored on
+_PLANE_REFINE_ROUNDS = 10
+
+
+def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarray,
+                      gray: np.ndarray, min_area: float) -> None:
+    """Overwrite `fill`, in place, with a plane on each large textureless surface whose outline's
+    trusted matches agree on one.
+
+    A flat surface (little support, little grey-level change) bigger than `min_area` of the
+    image is a connected region; the matches around it (within 4 px) are its outline's. A plane
+    through them (RANSAC, then iteratively reweighted least squares with Cauchy weights, so
+    that the matches of the surfaces beside it count for little) is taken where at least half of
+    them lie within 0.5 px of it and they spread across the surface, not along one line.
+
+    The membrane is a plane only where the outline closes around the surface. A surface that
+    runs off the view, like the top of a box cut by the image's corner, has no outline on that
+    side, and the membrane flattens towards it: on FlyingThings3D's box that left the far corner
+    3-5 px short in the left view and 1.5 px in the right, and the left-right check dropped it.
+    The plane continues the surface, in both views alike.
+    """
+    h, w = disparity.shape
+    edge = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3),
+                         cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)) / 8
+    flat = ((support <= _FLAT_SUPPORT) & (edge <= _FLAT_GRADIENT)).astype(np.uint8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(flat, connectivity=4)
+    anchors = support > _ANCHOR_SUPPORT
+    ring = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _ANCHOR_RING + 1,) * 2)
+    rng = np.random.default_rng(0)  # the same planes on every run
+    large = np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area * h * w)[0] + 1  # 0: not flat
+    for k in large:
+        x0, y0, bw, bh = stats[k, :4]
+        pad = _ANCHOR_RING + 1
+        box = (slice(max(0, y0 - pad), min(h, y0 + bh + pad)),
+               slice(max(0, x0 - pad), min(w, x0 + bw + pad)))
+        surface = labels[box] == k
+        around = cv2.dilate(surface.view(np.uint8), ring).astype(bool) & anchors[box]
+        ys, xs = np.nonzero(around)
+        if len(xs) < _PLANE_MIN_INLIERS:
+            continue
+        xs, ys = xs + box[1].start, ys + box[0].start
+        plane = _robust_plane(xs.astype(np.float64), ys.astype(np.float64),
+                              disparity[ys, xs].astype(np.float64), rng)
+        inliers = np.abs(plane[0] * xs + plane[1] * ys + plane[2] - disparity[ys, xs]) \
+            < _PLANE_INLIER_PX
+        if inliers.sum() < _PLANE_MIN_INLIERS or inliers.mean() < _PLANE_MIN_AGREEMENT:
+            continue
+        spread = np.sqrt(max(np.linalg.eigvalsh(np.cov(xs[inliers], ys[inliers]))[0], 0))
+        if spread < _PLANE_MIN_SPREAD * max(bw, bh):
+            continue
+        sy, sx = np.nonzero(surface)
+        sy, sx = sy + box[0].start, sx + box[1].start
+        fill[sy, sx] = plane[0] * sx + plane[1] * sy + plane[2]
+
+
+def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
+                  rng: np.random.Generator) -> np.ndarray:
+    """(a, b, c) of d = a x + b y + c: the RANSAC hypothesis most matches agree with (scored on
+    an even subsample), refined over all of them by Cauchy-weighted least squares, which settles
+    on the dominant plane whichever nearby hypothesis won."""
+    step = max(1, len(d) // _PLANE_SCORED)
+    sx, sy, sd = xs[::step], ys[::step], d[::step]
+    picks = rng.integers(0, len(sd), size=(_PLANE_HYPOTHESES, 3))
+    systems = np.stack([sx[picks], sy[picks], np.ones(picks.shape)], axis=-1)
+    solvable = np.abs(np.linalg.det(systems)) > 1e-3
+    if not solvable.any():
+        return np.array([0.0, 0.0, float(np.median(d))])
+    hypotheses = np.linalg.solve(systems[solvable], sd[picks][solvable][..., None])[..., 0]
+    residual = np.abs(hypotheses @ np.stack([sx, sy, np.ones_like(sx)]) - sd)
+    plane = hypotheses[np.argmax((residual < _PLANE_INLIER_PX).sum(axis=1))]
+    design = np.stack([xs, ys, np.ones_like(xs)], axis=1)
+    for _ in range(_PLANE_REFINE_ROUNDS):
+        weight = 1 / (1 + ((design @ plane - d) / _PLANE_INLIER_PX) ** 2)
+        weighted = design * weight[:, None]
+        plane = np.linalg.solve(weighted.T @ design + 1e-9 * np.eye(3), weighted.T @ d)
+    return plane
 
 
 def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,
