@@ -218,9 +218,39 @@ def test_a_flat_surface_takes_a_plane_only_where_its_outline_agrees_on_one(case,
     disparity, support, gray, square = _flat_square(disparity_of)
     support[~np.isfinite(disparity)] = 0
     fill = np.full(disparity.shape, -1.0, np.float32)
-    fit_flat_surfaces(fill, np.nan_to_num(disparity), support, gray, 0.01)
+    fit_flat_surfaces(fill, np.nan_to_num(disparity), support, gray, gray, 0.01)
     if planar:
         ys, xs = np.nonzero(square)
         assert np.abs(fill[square] - disparity_of(xs, ys)).max() < 0.01, case
     else:
         assert (fill[square] == -1).all(), case
+
+
+def _panel_before_a_wall() -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """A flat blue 180 x 160 px panel 12 px in front of a textured wall (skimage's 'astronaut'
+    at 2 px), as testRoom1's 360 clip has one: the left and right views, the wall's disparity
+    and the panel's inside (10 px in from its edges)."""
+    import skimage.data
+
+    w, h = VIEW
+    wall = cv2.resize(skimage.data.astronaut(), (w + 64, h), interpolation=cv2.INTER_AREA)
+    x0, x1, y0, y1, wall_d, panel_d = 240, 420, 90, 250, 2, 14
+    left, right = wall[:, 32:32 + w].copy(), wall[:, 32 + wall_d:32 + wall_d + w].copy()
+    left[y0:y1, x0:x1] = right[y0:y1, x0 - panel_d:x1 - panel_d] = (40, 50, 120)
+    inside = np.zeros((h, w), bool)
+    inside[y0 + 10:y1 - 10, x0 + 10:x1 - 10] = True
+    return left, right, wall_d, inside
+
+
+def test_a_flat_panel_before_a_wall_is_not_given_the_walls_plane(tmp_path):
+    """The matches around a flat panel are mostly the wall's, and a plane through the most of
+    them is the wall's: without the check that the plane lines the panel's edges up with the
+    other view, 94 % of the panel came out valid at the wall's disparity, 12 px off."""
+    left, right, wall_d, inside = _panel_before_a_wall()
+    clip = encode(tmp_path / "panel.mp4", [side_by_side(left, right, half=False)] * 3)
+    _, decoded = next(iter(decode_frames(clip, (2 * VIEW[0], VIEW[1]), 1)))
+    disp = compute_disparity(decoded[:, : VIEW[0]], decoded[:, VIEW[0]:],
+                             create_backend(Recipe().flow.backend),
+                             Recipe().stereo_checks.lr_tolerance_px)
+    as_the_wall = disp.valid & (np.abs(disp.disparity - wall_d) < 2)
+    assert as_the_wall[inside].mean() <= 0.05, as_the_wall[inside].mean()

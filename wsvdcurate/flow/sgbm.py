@@ -132,8 +132,8 @@ class SgbmStereo:
         agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
         u_lr, u_rl = (
             -fill_weak(d, match_support(gray, ok, self.support_texture), gray,
-                       self.fill_smoothness, self.fill_scale, self.plane_min_area)
-            for d, ok, gray in zip(raw, agreed, (left, right), strict=True))
+                       self.fill_smoothness, self.fill_scale, self.plane_min_area, other)
+            for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
         return u_lr, u_rl
 
     def vertical(self, left: np.ndarray, right: np.ndarray,
@@ -227,7 +227,8 @@ _EDGE_LEAK = 1e-3     # the coupling left across the strongest edge, so no regio
 
 
 def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
-              smoothness: float, fill_scale: float, plane_min_area: float = 0.0) -> np.ndarray:
+              smoothness: float, fill_scale: float, plane_min_area: float = 0.0,
+              other: np.ndarray | None = None) -> np.ndarray:
     """The disparity with its weakly supported pixels replaced by an edge-aware membrane through
     the supported ones: at `fill_scale` of the size, x minimises
     sum support (x - d)^2 + smoothness sum coupling (x_i - x_j)^2 over 4-neighbours, coupled
@@ -254,8 +255,8 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
     membrane = membrane.astype(np.float32)
     if coarse != (w, h):
         membrane = cv2.resize(membrane, (w, h), interpolation=cv2.INTER_LINEAR)
-    if plane_min_area > 0:
-        fit_flat_surfaces(membrane, known, weight, gray, plane_min_area)
+    if plane_min_area > 0 and other is not None:
+        fit_flat_surfaces(membrane, known, weight, gray, other, plane_min_area)
     return (weight * known + (1 - weight) * membrane).astype(np.float32)
 
 
@@ -270,10 +271,15 @@ _PLANE_MIN_SPREAD = 0.05    # their spread across the surface (std over its exte
 _PLANE_HYPOTHESES = 100
 _PLANE_SCORED = 256      # matches each hypothesis is scored on
 _PLANE_REFINE_ROUNDS = 10
+_OUTLINE_BAND = 4        # px: the surface's own pixels this close to its outline ...
+_OUTLINE_COST_RATIO = 1.3  # ... must match the other view under the plane about as well as
+_OUTLINE_COST_SLACK = 0.5  # under the membrane (mean grey-level difference)
+_BAND_KERNEL = np.ones((2 * _OUTLINE_BAND + 1,) * 2, np.uint8)
+_PLANE_PRECHECK = 0.3    # of the subsample, for the best hypothesis before refinement
 
 
 def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarray,
-                      gray: np.ndarray, min_area: float) -> None:
+                      gray: np.ndarray, other: np.ndarray, min_area: float) -> None:
     """Overwrite `fill`, in place, with a plane on each large textureless surface whose outline's
     trusted matches agree on one.
 
@@ -281,7 +287,9 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
     image is a connected region; the matches around it (within 4 px) are its outline's. A plane
     through them (RANSAC, then iteratively reweighted least squares with Cauchy weights, so
     that the matches of the surfaces beside it count for little) is taken where at least half of
-    them lie within 0.5 px of it and they spread across the surface, not along one line.
+    them lie within 0.5 px of it and they spread across the surface, not along one line, and
+    where it lines the surface's outline up with `other`, the other view, about as well as the
+    membrane does (`_explains_outline`).
 
     The membrane is a plane only where the outline closes around the surface. A surface that
     runs off the view, like the top of a box cut by the image's corner, has no outline on that
@@ -311,6 +319,8 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
         xs, ys = xs + box[1].start, ys + box[0].start
         plane = _robust_plane(xs.astype(np.float64), ys.astype(np.float64),
                               disparity[ys, xs].astype(np.float64), rng)
+        if plane is None:
+            continue
         inliers = np.abs(plane[0] * xs + plane[1] * ys + plane[2] - disparity[ys, xs]) \
             < _PLANE_INLIER_PX
         if inliers.sum() < _PLANE_MIN_INLIERS or inliers.mean() < _PLANE_MIN_AGREEMENT:
@@ -318,31 +328,71 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
         spread = np.sqrt(max(np.linalg.eigvalsh(np.cov(xs[inliers], ys[inliers]))[0], 0))
         if spread < _PLANE_MIN_SPREAD * max(bw, bh):
             continue
+        if not _explains_outline(plane, fill, surface, box, gray, other):
+            continue
         sy, sx = np.nonzero(surface)
         sy, sx = sy + box[0].start, sx + box[1].start
         fill[sy, sx] = plane[0] * sx + plane[1] * sy + plane[2]
 
 
+def _explains_outline(plane: np.ndarray, fill: np.ndarray, surface: np.ndarray,
+                      box: tuple[slice, slice], gray: np.ndarray, other: np.ndarray) -> bool:
+    """Whether the plane matches the surface's pixels along its outline (within 4 px) with the
+    other view about as well as the membrane's fill does: no worse than 1.3 times its mean
+    grey-level difference, plus half a level.
+
+    A textureless surface's matches are on its outline, and the outline's matches around it
+    can belong to what lies behind it: a flat panel in front of a textured wall has a few
+    matches on its left and right edges at its own disparity and many on the wall, and a plane
+    through the most of them is the wall's (testRoom1's blue panel, 10 px in front of the wall,
+    came out at the wall's 0-1 px). Only the panel's own disparity lines its edges up in the
+    other view."""
+    inner = surface & ~cv2.erode(surface.view(np.uint8), _BAND_KERNEL,
+                                 borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    ys, xs = np.nonzero(inner)
+    ys, xs = ys + box[0].start, xs + box[1].start
+    own = gray[ys, xs].astype(np.float32)
+
+    def cost(disparity: np.ndarray) -> float:
+        seen = cv2.remap(other, (xs - disparity).astype(np.float32)[None],
+                         ys.astype(np.float32)[None], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)[0]
+        return float(np.abs(own - seen).mean())
+
+    planar = cost(plane[0] * xs + plane[1] * ys + plane[2])
+    return planar <= _OUTLINE_COST_RATIO * cost(fill[ys, xs]) + _OUTLINE_COST_SLACK
+
+
 def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
-                  rng: np.random.Generator) -> np.ndarray:
+                  rng: np.random.Generator) -> np.ndarray | None:
     """(a, b, c) of d = a x + b y + c: the RANSAC hypothesis most matches agree with (scored on
     an even subsample), refined over all of them by Cauchy-weighted least squares, which settles
-    on the dominant plane whichever nearby hypothesis won."""
+    on the dominant plane whichever nearby hypothesis won. None where no hypothesis has even
+    `_PLANE_PRECHECK` of the subsample with it: the refinement could not bring that to the
+    agreement a plane needs."""
     step = max(1, len(d) // _PLANE_SCORED)
     sx, sy, sd = xs[::step], ys[::step], d[::step]
     picks = rng.integers(0, len(sd), size=(_PLANE_HYPOTHESES, 3))
     systems = np.stack([sx[picks], sy[picks], np.ones(picks.shape)], axis=-1)
     solvable = np.abs(np.linalg.det(systems)) > 1e-3
     if not solvable.any():
-        return np.array([0.0, 0.0, float(np.median(d))])
+        return None
     hypotheses = np.linalg.solve(systems[solvable], sd[picks][solvable][..., None])[..., 0]
     residual = np.abs(hypotheses @ np.stack([sx, sy, np.ones_like(sx)]) - sd)
-    plane = hypotheses[np.argmax((residual < _PLANE_INLIER_PX).sum(axis=1))]
+    agreeing = (residual < _PLANE_INLIER_PX).sum(axis=1)
+    if agreeing.max() < _PLANE_PRECHECK * len(sd):
+        return None
+    plane = hypotheses[np.argmax(agreeing)]
     design = np.stack([xs, ys, np.ones_like(xs)], axis=1)
+    extent = np.array([np.ptp(xs), np.ptp(ys), 1.0])
     for _ in range(_PLANE_REFINE_ROUNDS):
         weight = 1 / (1 + ((design @ plane - d) / _PLANE_INLIER_PX) ** 2)
         weighted = design * weight[:, None]
-        plane = np.linalg.solve(weighted.T @ design + 1e-9 * np.eye(3), weighted.T @ d)
+        refined = np.linalg.solve(weighted.T @ design + 1e-9 * np.eye(3), weighted.T @ d)
+        settled = np.abs((refined - plane) * extent).sum() < 1e-3  # px across the outline
+        plane = refined
+        if settled:
+            break
     return plane
 
 
