@@ -271,6 +271,8 @@ _PLANE_MIN_SPREAD = 0.05    # their spread across the surface (std over its exte
 _PLANE_HYPOTHESES = 100
 _PLANE_SCORED = 256      # matches each hypothesis is scored on
 _PLANE_REFINE_ROUNDS = 10
+_PLANE_REFINED = 1024    # matches the refinement weighs (an even subsample)
+_PLANE_SETTLED_PX = 1e-2  # the refinement stops once the plane moves less across the outline
 _OUTLINE_BAND = 4        # px: the surface's own pixels this close to its outline ...
 _OUTLINE_COST_RATIO = 1.3  # ... must match the other view under the plane about as well as
 _OUTLINE_COST_SLACK = 0.5  # under the membrane (mean grey-level difference)
@@ -383,13 +385,15 @@ def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
     if agreeing.max() < _PLANE_PRECHECK * len(sd):
         return None
     plane = hypotheses[np.argmax(agreeing)]
-    design = np.stack([xs, ys, np.ones_like(xs)], axis=1)
+    step = max(1, len(d) // _PLANE_REFINED)
+    design = np.stack([xs[::step], ys[::step], np.ones_like(xs[::step])], axis=1)
+    target = d[::step]
     extent = np.array([np.ptp(xs), np.ptp(ys), 1.0])
     for _ in range(_PLANE_REFINE_ROUNDS):
-        weight = 1 / (1 + ((design @ plane - d) / _PLANE_INLIER_PX) ** 2)
+        weight = 1 / (1 + ((design @ plane - target) / _PLANE_INLIER_PX) ** 2)
         weighted = design * weight[:, None]
-        refined = np.linalg.solve(weighted.T @ design + 1e-9 * np.eye(3), weighted.T @ d)
-        settled = np.abs((refined - plane) * extent).sum() < 1e-3  # px across the outline
+        refined = np.linalg.solve(weighted.T @ design + 1e-9 * np.eye(3), weighted.T @ target)
+        settled = np.abs((refined - plane) * extent).sum() < _PLANE_SETTLED_PX
         plane = refined
         if settled:
             break
