@@ -93,7 +93,7 @@ def test_large_and_signed_disparities_are_accepted_and_right(shared, tmp_path, n
 
     FlyingThings' box runs off the top and right of the view: with its top filled by the
     membrane alone, frame 7 read 0.71-0.72 against 0.88-0.89 visible; with the plane its outline
-    implies, 0.81-0.82, and the error fell from 1.2-1.6 px to 0.9-1.0."""
+    implies, 0.80-0.82, and the error fell from 1.2-1.6 px to 0.9-1.0."""
     backend = create_backend(Recipe().flow.backend)
     for frame in _score(name, tmp_path, offset, window, backend):
         assert frame["coverage"] >= 0.65, frame
@@ -254,3 +254,31 @@ def test_a_flat_panel_before_a_wall_is_not_given_the_walls_plane(tmp_path):
                              Recipe().stereo_checks.lr_tolerance_px)
     as_the_wall = disp.valid & (np.abs(disp.disparity - wall_d) < 2)
     assert as_the_wall[inside].mean() <= 0.05, as_the_wall[inside].mean()
+
+
+def test_random_planar_scenes_with_flat_surfaces(tmp_path):
+    """16 random piecewise-planar scenes (`planar_scenes.py`: flat and textured polygons on
+    planes of their own before a textured wall, some cut by the view), through H.264, with
+    exact ground truth: over the visible pixels marked valid the mean error is at most 0.85 px,
+    at most 5 % of the valid pixels are more than 3 px off, and at least 88 % of the visible
+    pixels are marked valid (0.78 px, 4.4 % and 91 % here; with the membrane alone, no plane
+    step: 0.88 px, 5.1 % and 92 %)."""
+    from planar_scenes import SIZE, random_surfaces, render
+
+    backend = create_backend(Recipe().flow.backend)
+    errors, wrong, coverage = [], [], []
+    for seed in range(16):
+        scene = render(random_surfaces(seed))
+        clip = encode(tmp_path / f"scene{seed}.mp4",
+                      [side_by_side(scene.left, scene.right, half=False)] * 3)
+        _, decoded = next(iter(decode_frames(clip, (2 * SIZE[0], SIZE[1]), 1)))
+        disp = compute_disparity(decoded[:, : SIZE[0]], decoded[:, SIZE[0]:], backend,
+                                 Recipe().stereo_checks.lr_tolerance_px)
+        error = np.abs(disp.disparity - scene.disparity)
+        scored = disp.valid & scene.visible
+        errors.append(error[scored].mean())
+        wrong.append((error[disp.valid] > 3).mean())
+        coverage.append(scored.sum() / scene.visible.sum())
+    assert np.mean(errors) <= 0.85, errors
+    assert np.mean(wrong) <= 0.05, wrong
+    assert np.mean(coverage) >= 0.88, coverage

@@ -21,7 +21,7 @@ remove them:
 
 Against ground truth at 640 px (FlyingThings3D, Middlebury, KITTI) these steps took the mean
 error on FlyingThings from 2.3-2.5 to 0.9-1.0 px and its left-right fraction from 0.66-0.70 to
-0.81-0.83 (0.88-0.89 visible), and Middlebury's and KITTI's error down a little; see
+0.80-0.82 (0.88-0.89 visible), and Middlebury's and KITTI's error down a little; see
 `tests/test_hard_stereo.py`.
 
 `flow(a, b)` keeps the flow contract: a(x, y) ~ b(x + u, y + v); `stereo_flows(left, right)`
@@ -273,9 +273,10 @@ _PLANE_SCORED = 256      # matches each hypothesis is scored on
 _PLANE_REFINE_ROUNDS = 10
 _PLANE_REFINED = 1024    # matches the refinement weighs (an even subsample)
 _PLANE_SETTLED_PX = 1e-2  # the refinement stops once the plane moves less across the outline
-_OUTLINE_BAND = 4        # px: the surface's own pixels this close to its outline ...
-_OUTLINE_COST_RATIO = 1.3  # ... must match the other view under the plane about as well as
-_OUTLINE_COST_SLACK = 0.5  # under the membrane (mean grey-level difference)
+_OUTLINE_BAND = 4        # px: the surface's own pixels this close to its outline must match
+_OUTLINE_COST_MAX = 3.0  # the other view under the plane within this (mean grey levels) ...
+_OUTLINE_COST_RATIO = 1.3  # ... and about as well as under the membrane
+_OUTLINE_COST_SLACK = 0.5
 _BAND_KERNEL = np.ones((2 * _OUTLINE_BAND + 1,) * 2, np.uint8)
 _PLANE_PRECHECK = 0.3    # of the subsample, for the best hypothesis before refinement
 
@@ -339,30 +340,36 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
 
 def _explains_outline(plane: np.ndarray, fill: np.ndarray, surface: np.ndarray,
                       box: tuple[slice, slice], gray: np.ndarray, other: np.ndarray) -> bool:
-    """Whether the plane matches the surface's pixels along its outline (within 4 px) with the
-    other view about as well as the membrane's fill does: no worse than 1.3 times its mean
-    grey-level difference, plus half a level.
+    """Whether the plane lines the surface's outline up with the other view: its own pixels
+    within 4 px of the outline match the other view under the plane within 3 grey levels on
+    average, and no worse than 1.3 times the membrane's fill does, plus half a level.
 
-    A textureless surface's matches are on its outline, and the outline's matches around it
-    can belong to what lies behind it: a flat panel in front of a textured wall has a few
-    matches on its left and right edges at its own disparity and many on the wall, and a plane
-    through the most of them is the wall's (testRoom1's blue panel, 10 px in front of the wall,
-    came out at the wall's 0-1 px). Only the panel's own disparity lines its edges up in the
-    other view."""
+    A textureless surface's matches are on its outline, and the matches around it can belong
+    to what lies behind it: a flat panel in front of a textured wall has a few matches on its
+    left and right edges at its own disparity and many on the wall, and a plane through the
+    most of them is the wall's (testRoom1's blue panel, 10 px in front of the wall, came out at
+    the wall's 0-1 px). Only the panel's own disparity lines its edges up in the other view.
+    A right plane matches its outline to within a grey level or so; the bound is absolute as
+    well as relative because the membrane can be as wrong as the plane (a flat patch 46 px in
+    front of a brick wall: 4.8 levels under the wall's plane, 9.2 under the membrane)."""
     inner = surface & ~cv2.erode(surface.view(np.uint8), _BAND_KERNEL,
                                  borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
     ys, xs = np.nonzero(inner)
     ys, xs = ys + box[0].start, xs + box[1].start
     own = gray[ys, xs].astype(np.float32)
+    row = other.astype(np.float32)
+    last = other.shape[1] - 1
 
     def cost(disparity: np.ndarray) -> float:
-        seen = cv2.remap(other, (xs - disparity).astype(np.float32)[None],
-                         ys.astype(np.float32)[None], cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)[0]
-        return float(np.abs(own - seen).mean())
+        # linear along the row (a stereo match moves along it), the border replicated
+        x = np.clip(xs - disparity, 0, last)
+        x0 = np.minimum(x.astype(np.intp), last - 1)
+        t = (x - x0).astype(np.float32)
+        return float(np.abs(own - (row[ys, x0] * (1 - t) + row[ys, x0 + 1] * t)).mean())
 
     planar = cost(plane[0] * xs + plane[1] * ys + plane[2])
-    return planar <= _OUTLINE_COST_RATIO * cost(fill[ys, xs]) + _OUTLINE_COST_SLACK
+    return planar <= min(_OUTLINE_COST_MAX,
+                         _OUTLINE_COST_RATIO * cost(fill[ys, xs]) + _OUTLINE_COST_SLACK)
 
 
 def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
