@@ -291,8 +291,8 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
     through them (RANSAC, then iteratively reweighted least squares with Cauchy weights, so
     that the matches of the surfaces beside it count for little) is taken where at least half of
     them lie within 0.5 px of it and they spread across the surface, not along one line, and
-    where it lines the surface's outline up with `other`, the other view, about as well as the
-    membrane does (`_explains_outline`).
+    where it lines the surface's outline up with `other`, the other view: within 3 grey levels,
+    and about as well as the membrane does (`_explains_outline`).
 
     The membrane is a plane only where the outline closes around the surface. A surface that
     runs off the view, like the top of a box cut by the image's corner, has no outline on that
@@ -375,9 +375,9 @@ def _explains_outline(plane: np.ndarray, fill: np.ndarray, surface: np.ndarray,
 def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
                   rng: np.random.Generator) -> np.ndarray | None:
     """(a, b, c) of d = a x + b y + c: the RANSAC hypothesis most matches agree with (scored on
-    an even subsample), refined over all of them by Cauchy-weighted least squares, which settles
-    on the dominant plane whichever nearby hypothesis won. None where no hypothesis has even
-    `_PLANE_PRECHECK` of the subsample with it: the refinement could not bring that to the
+    an even subsample), refined over up to 1024 of them by Cauchy-weighted least squares, which
+    settles on the dominant plane whichever nearby hypothesis won. None where no hypothesis has
+    even `_PLANE_PRECHECK` of the subsample with it: the refinement could not bring that to the
     agreement a plane needs."""
     step = max(1, len(d) // _PLANE_SCORED)
     sx, sy, sd = xs[::step], ys[::step], d[::step]
