@@ -131,8 +131,8 @@ class SgbmStereo:
         raw = [self._match(left, right, reach), self._match(right, left, reach)]
         agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
         u_lr, u_rl = (
-            -fill_weak(d, match_support(gray, ok, self.support_texture), gray,
-                       self.fill_smoothness, self.fill_scale, self.plane_min_area, other)
+            -fill_weak(d, match_support(gray, ok, self.support_texture), gray, other,
+                       self.fill_smoothness, self.fill_scale, self.plane_min_area)
             for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
         return u_lr, u_rl
 
@@ -226,9 +226,8 @@ _EDGE_CONTRAST = 8.0  # grey levels: neighbours this different are 1/e coupled i
 _EDGE_LEAK = 1e-3     # the coupling left across the strongest edge, so no region floats free
 
 
-def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
-              smoothness: float, fill_scale: float, plane_min_area: float = 0.0,
-              other: np.ndarray | None = None) -> np.ndarray:
+def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, other: np.ndarray,
+              smoothness: float, fill_scale: float, plane_min_area: float) -> np.ndarray:
     """The disparity with its weakly supported pixels replaced by an edge-aware membrane through
     the supported ones: at `fill_scale` of the size, x minimises
     sum support (x - d)^2 + smoothness sum coupling (x_i - x_j)^2 over 4-neighbours, coupled
@@ -239,9 +238,9 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
     The membrane replaces them with what the surface's supported outline implies, and a slanted
     plane between two outlines comes out as that plane. Where a surface's outline is only partly
     in view, the membrane flattens towards the open side; textureless surfaces of at least
-    `plane_min_area` of the image take the plane their outline's matches agree on instead
-    (`fit_flat_surfaces`). Fully supported pixels keep their match; the others blend it with the
-    fill by their support.
+    `plane_min_area` of the image take the plane their outline's matches agree on instead, where
+    it lines them up with `other`, the other view (`fit_flat_surfaces`). Fully supported pixels
+    keep their match; the others blend it with the fill by their support.
     """
     h, w = disparity.shape
     coarse = (max(4, round(w * fill_scale)), max(4, round(h * fill_scale)))
@@ -255,7 +254,7 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray,
     membrane = membrane.astype(np.float32)
     if coarse != (w, h):
         membrane = cv2.resize(membrane, (w, h), interpolation=cv2.INTER_LINEAR)
-    if plane_min_area > 0 and other is not None:
+    if plane_min_area > 0:
         fit_flat_surfaces(membrane, known, weight, gray, other, plane_min_area)
     return (weight * known + (1 - weight) * membrane).astype(np.float32)
 
@@ -270,6 +269,7 @@ _PLANE_MIN_AGREEMENT = 0.5  # of the outline's matches within _PLANE_INLIER_PX o
 _PLANE_MIN_SPREAD = 0.05    # their spread across the surface (std over its extent): no lines
 _PLANE_HYPOTHESES = 100
 _PLANE_SCORED = 256      # matches each hypothesis is scored on
+_PLANE_PRECHECK = 0.3    # of them, for the best hypothesis before refinement
 _PLANE_REFINE_ROUNDS = 10
 _PLANE_REFINED = 1024    # matches the refinement weighs (an even subsample)
 _PLANE_SETTLED_PX = 1e-2  # the refinement stops once the plane moves less across the outline
@@ -278,7 +278,6 @@ _OUTLINE_COST_MAX = 3.0  # the other view under the plane within this (mean grey
 _OUTLINE_COST_RATIO = 1.3  # ... and about as well as under the membrane
 _OUTLINE_COST_SLACK = 0.5
 _BAND_KERNEL = np.ones((2 * _OUTLINE_BAND + 1,) * 2, np.uint8)
-_PLANE_PRECHECK = 0.3    # of the subsample, for the best hypothesis before refinement
 
 
 def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarray,
@@ -320,12 +319,11 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
         if len(xs) < _PLANE_MIN_INLIERS:
             continue
         xs, ys = xs + box[1].start, ys + box[0].start
-        plane = _robust_plane(xs.astype(np.float64), ys.astype(np.float64),
-                              disparity[ys, xs].astype(np.float64), rng)
+        d = disparity[ys, xs].astype(np.float64)
+        plane = _robust_plane(xs.astype(np.float64), ys.astype(np.float64), d, rng)
         if plane is None:
             continue
-        inliers = np.abs(plane[0] * xs + plane[1] * ys + plane[2] - disparity[ys, xs]) \
-            < _PLANE_INLIER_PX
+        inliers = np.abs(plane[0] * xs + plane[1] * ys + plane[2] - d) < _PLANE_INLIER_PX
         if inliers.sum() < _PLANE_MIN_INLIERS or inliers.mean() < _PLANE_MIN_AGREEMENT:
             continue
         spread = np.sqrt(max(np.linalg.eigvalsh(np.cov(xs[inliers], ys[inliers]))[0], 0))
