@@ -137,6 +137,14 @@ def test_vertical_check_measures_misalignment(shared, name, offset, window, shif
     assert shifted["vertical_fraction"] > cfg.max_vertical_fraction, shifted
 
 
+def _through_h264(path, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A still view pair as a few frames of full-SBS H.264, decoded back: the views a run sees."""
+    h, w = left.shape[:2]
+    clip = encode(path, [side_by_side(left, right, half=False)] * 3)
+    _, decoded = next(iter(decode_frames(clip, (2 * w, h), 1)))
+    return decoded[:, :w], decoded[:, w:]
+
+
 def _slanted_wall(flat: tuple[slice, slice]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A scene that is one slanted plane, disparity 20 + 0.05 (x - 320) + 0.03 (y - 180) px at
     the right view's x: real texture (skimage's 'astronaut', greyed) everywhere but in `flat`,
@@ -179,9 +187,7 @@ def test_a_textureless_slanted_wall_comes_out_as_the_wall(tmp_path, flat, scored
     there is the plane (95 % or more of it marked valid, mean error within `bound`), whether the
     patch's outline closes around it or the view cuts it off."""
     left, right, truth = _slanted_wall(flat)
-    clip = encode(tmp_path / "wall.mp4", [side_by_side(left, right, half=False)] * 3)
-    _, decoded = next(iter(decode_frames(clip, (2 * VIEW[0], VIEW[1]), 1)))
-    left, right = decoded[:, : VIEW[0]], decoded[:, VIEW[0]:]
+    left, right = _through_h264(tmp_path / "wall.mp4", left, right)
     backend = create_backend(Recipe().flow.backend)
     disp = compute_disparity(left, right, backend, Recipe().stereo_checks.lr_tolerance_px)
     inside = np.zeros(truth.shape, bool)
@@ -247,10 +253,8 @@ def test_a_flat_panel_before_a_wall_is_not_given_the_walls_plane(tmp_path):
     them is the wall's: without the check that the plane lines the panel's edges up with the
     other view, 94 % of the panel came out valid at the wall's disparity, 12 px off."""
     left, right, wall_d, inside = _panel_before_a_wall()
-    clip = encode(tmp_path / "panel.mp4", [side_by_side(left, right, half=False)] * 3)
-    _, decoded = next(iter(decode_frames(clip, (2 * VIEW[0], VIEW[1]), 1)))
-    disp = compute_disparity(decoded[:, : VIEW[0]], decoded[:, VIEW[0]:],
-                             create_backend(Recipe().flow.backend),
+    left, right = _through_h264(tmp_path / "panel.mp4", left, right)
+    disp = compute_disparity(left, right, create_backend(Recipe().flow.backend),
                              Recipe().stereo_checks.lr_tolerance_px)
     as_the_wall = disp.valid & (np.abs(disp.disparity - wall_d) < 2)
     assert as_the_wall[inside].mean() <= 0.05, as_the_wall[inside].mean()
@@ -263,17 +267,14 @@ def test_random_planar_scenes_with_flat_surfaces(tmp_path):
     at most 5 % of the valid pixels are more than 3 px off, and at least 88 % of the visible
     pixels are marked valid (0.78 px, 4.4 % and 91 % here; with the membrane alone, no plane
     step: 0.88 px, 5.1 % and 92 %)."""
-    from planar_scenes import SIZE, random_surfaces, render
+    from planar_scenes import random_surfaces, render
 
     backend = create_backend(Recipe().flow.backend)
     errors, wrong, coverage = [], [], []
     for seed in range(16):
         scene = render(random_surfaces(seed))
-        clip = encode(tmp_path / f"scene{seed}.mp4",
-                      [side_by_side(scene.left, scene.right, half=False)] * 3)
-        _, decoded = next(iter(decode_frames(clip, (2 * SIZE[0], SIZE[1]), 1)))
-        disp = compute_disparity(decoded[:, : SIZE[0]], decoded[:, SIZE[0]:], backend,
-                                 Recipe().stereo_checks.lr_tolerance_px)
+        left, right = _through_h264(tmp_path / f"scene{seed}.mp4", scene.left, scene.right)
+        disp = compute_disparity(left, right, backend, Recipe().stereo_checks.lr_tolerance_px)
         error = np.abs(disp.disparity - scene.disparity)
         scored = disp.valid & scene.visible
         errors.append(error[scored].mean())
