@@ -1,4 +1,5 @@
-"""The command line: run, inspect, review, override, frames, export, recipe show, sample, schema."""
+"""The command line: fetch, run, inspect, review, override, frames, export, recipe show, sample,
+schema."""
 
 from __future__ import annotations
 
@@ -13,6 +14,17 @@ from typing import get_args
 import click
 
 from .executors import EXECUTORS, ExecutorError, ExecutorSpec
+from .fetch import (
+    RECORDS_FILE,
+    RETRYABLE,
+    FetchOptions,
+    FetchSummary,
+    SourceError,
+    SourceRecord,
+    expand,
+    is_list_file,
+)
+from .fetch import fetch as fetch_sources
 from .ingest import discover
 from .manifest import ReasonCode, read_manifest, write_schema
 from .overrides import OverridesError, read_overrides
@@ -38,6 +50,111 @@ def main() -> None:
 
 FAILURES_SHOWN = 20  # at the end of a run; inspect lists them all
 
+FETCH_EPILOG = """\b
+Examples:
+  wsvdcurate fetch dQw4w9WgXcQ https://vimeo.com/76979871 --to videos/
+  wsvdcurate fetch wsvd_list.csv --to videos/ --jobs 4 --rate 4M
+\b
+A list is plain text (a URL or id a line, optionally with start and end), CSV/TSV with a header,
+or JSON Lines, with a `url` or `id` column and optional `start`/`end` (seconds or HH:MM:SS.mmm):
+only that clip is downloaded where the site allows it. DIR/sources.jsonl says what became of each
+source; run the same command again to resume. A site's terms of use apply to what you fetch.
+\b
+Exit status:
+  0  every source was fetched, or failed in a way a rerun will not change (removed, 403, ...)
+  1  some failed in a way a rerun may fix (timeout, network, truncated): run it again
+  2  bad arguments
+  130, 143  interrupted: run it again to complete
+"""
+
+
+def _bandwidth(value: str | None) -> float | None:
+    if value is None:
+        return None
+    from yt_dlp.utils import parse_bytes
+
+    rate = parse_bytes(value)
+    if not rate:
+        raise click.BadParameter(f"{value!r} is not a rate: give bytes a second, e.g. 500K or 4M")
+    return float(rate)
+
+
+@main.command(epilog=FETCH_EPILOG)
+@click.argument("sources", nargs=-1, required=True)
+@click.option("--to", "folder", required=True, type=click.Path(path_type=Path),
+              help="folder for the videos and sources.jsonl")
+@click.option("--jobs", type=click.IntRange(min=1), default=2, show_default=True,
+              help="downloads at once")
+@click.option("--rate", default=None, metavar="BYTES/S",
+              help="bandwidth cap for all downloads together, e.g. 4M [default: none]")
+@click.option("--max-height", type=click.IntRange(min=1), default=1080, show_default=True,
+              help="the tallest video format taken (the best single file up to it)")
+@click.option("--retries", type=click.IntRange(min=0), default=5, show_default=True,
+              help="retries of a failed transfer, 1 s apart and doubling")
+@click.option("--timeout", "timeout_s", type=click.FloatRange(min=0.1), default=30.0,
+              show_default=True, help="seconds without an answer before a transfer fails")
+@click.option("--retry-unavailable", is_flag=True,
+              help="try again the sources a site said are gone or forbidden")
+@click.option("--log-level", default="info", show_default=True,
+              type=click.Choice(["debug", "info", "warning", "error"]))
+def fetch(sources: tuple[str, ...], folder: Path, jobs: int, rate: str | None, max_height: int,
+          retries: int, timeout_s: float, retry_unavailable: bool, log_level: str) -> None:
+    """Download videos from the web (URLs, YouTube ids, or lists of them) into DIR with yt-dlp,
+    recording what became of each in DIR/sources.jsonl."""
+    rate_bytes = _bandwidth(rate)
+    options = FetchOptions(max_height=max_height, retries=retries, timeout_s=timeout_s,
+                           rate_bytes_s=rate_bytes / jobs if rate_bytes else None)
+    _logging(log_level)
+    summary = _fetch(list(sources), folder, options, jobs, retry_unavailable)
+    sys.exit(EXIT_FAILED if summary.retryable else EXIT_OK)
+
+
+def _logging(level: str) -> None:
+    import logging
+
+    logger = logging.getLogger("wsvdcurate")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+        logger.addHandler(handler)
+    logger.setLevel(level.upper())
+
+
+def _fetch(sources: list[str], folder: Path, options: FetchOptions, jobs: int,
+           retry_unavailable: bool) -> FetchSummary:
+    """Fetch with a line per source as it ends and a summary; exits 2 or 130/143 itself."""
+    try:
+        wanted = expand(sources)
+    except SourceError as exc:
+        raise click.UsageError(str(exc)) from exc
+
+    def report(record: SourceRecord, reused: bool) -> None:
+        name = record.file or record.url or record.source
+        where = f" ({record.where})" if record.where and record.status != "ok" else ""
+        detail = "already fetched" if reused and record.status == "ok" else (
+            record.title or "" if record.status == "ok" else record.error or "")
+        if reused and record.status != "ok":
+            detail += " [kept from an earlier fetch; --retry-unavailable tries again]"
+        click.echo(f"{record.status:<13} {name}{where}: {detail}",
+                   err=record.status in RETRYABLE)
+
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        summary = fetch_sources(wanted, folder, options, jobs, retry_unavailable, report)
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
+        click.echo(f"interrupted: finished sources are in {folder / RECORDS_FILE}; partial "
+                   "downloads resume when you run the same command again", err=True)
+        sys.exit(128 + signum)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    counts = ", ".join(f"{n} {s}" for s, n in sorted(summary.counts.items()))
+    click.echo(f"{len(summary.records)} sources: {counts}; recorded in {folder / RECORDS_FILE}")
+    if summary.retryable:
+        click.echo(f"{len(summary.retryable)} may succeed on a rerun: run the same command "
+                   "again", err=True)
+    return summary
+
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM, handled as Ctrl-C is: the run stops at once and keeps what finished."""
@@ -52,7 +169,7 @@ def _interrupt(signum: int, _frame: object) -> None:
 
 
 @main.command(epilog=RUN_EPILOG)
-@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("paths", nargs=-1, required=True)
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="output folder")
 @click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
               help="TOML recipe overriding the defaults (repeatable; later wins)")
@@ -73,20 +190,27 @@ def _interrupt(signum: int, _frame: object) -> None:
 @click.option("--force", is_flag=True, help="redo videos already done with this recipe")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["debug", "info", "warning", "error"]))
-def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
+def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
         threads: int | None, executor: str, ray_address: str | None, chunk_frames: int,
         force: bool, log_level: str) -> None:
-    """Process videos (files or folders, searched recursively) into OUT."""
+    """Process videos (files or folders, searched recursively) into OUT. Source lists and URLs
+    (as `wsvdcurate fetch` takes them) are fetched into OUT/videos first."""
     if ray_address is not None and executor != "ray":
         raise click.UsageError("--ray-address is for --executor ray")
     try:
         recipe = load_recipe(*recipes)
     except RecipeError as exc:
         raise click.UsageError(str(exc)) from exc
-    missing = [p for p in paths if not p.exists()]
-    for path in missing:
+    web = [p for p in paths if is_list_file(Path(p)) or "://" in p]
+    local = [Path(p) for p in paths if p not in web]
+    for path in (p for p in local if not p.exists()):
         click.echo(f"warning: {path} does not exist (skipped)", err=True)
-    inputs = discover((p for p in paths if p.exists()), exclude=out)
+    fetched = None
+    if web:
+        _logging(log_level)
+        fetched = _fetch(web, out / "videos", FetchOptions(), 2, False)
+    inputs = discover((p for p in local if p.exists()), exclude=out)
+    inputs += fetched.files(out / "videos") if fetched else []
     if not inputs:
         raise click.UsageError("no input videos found: pass video files or folders holding them")
     previous = signal.signal(signal.SIGTERM, _interrupt)
@@ -104,6 +228,10 @@ def run(paths: tuple[Path, ...], out: Path, recipes: tuple[Path, ...], workers: 
     if len(failed) > FAILURES_SHOWN:
         click.echo(f"... and {len(failed) - FAILURES_SHOWN} more failed", err=True)
     click.echo(f"inspect them with: wsvdcurate inspect {out}")
+    if fetched is not None and fetched.retryable:
+        click.echo(f"{len(fetched.retryable)} sources are not fetched yet (see "
+                   f"{out / 'videos' / RECORDS_FILE}): run the same command again", err=True)
+        sys.exit(max(summary.exit_code, EXIT_FAILED))
     sys.exit(summary.exit_code)
 
 

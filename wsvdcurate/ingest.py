@@ -26,7 +26,8 @@ HASH_THREADS = 4
 
 def discover(paths: Iterable[Path], exclude: Path | None = None) -> list[Path]:
     """Files given directly, and in folders (recursively) every file that probes as a video,
-    except under `exclude` (the output folder, when it sits among the inputs)."""
+    except hidden ones, those in hidden folders (a fetch's `.partial/` downloads) and those under
+    `exclude` (the output folder, when it sits among the inputs)."""
     skip = exclude.resolve() if exclude is not None else None
     found: list[Path] = []
     for path in paths:
@@ -34,7 +35,8 @@ def discover(paths: Iterable[Path], exclude: Path | None = None) -> list[Path]:
             for child in sorted(p for p in path.rglob("*") if p.is_file()):
                 if skip is not None and child.resolve().is_relative_to(skip):
                     continue
-                if not child.name.startswith(".") and _looks_like_video(child):
+                hidden = any(part.startswith(".") for part in child.relative_to(path).parts)
+                if not hidden and _looks_like_video(child):
                     found.append(child)
         else:
             found.append(path)

@@ -64,6 +64,23 @@ class ErrorInfo(_Model):
     message: str
 
 
+class SourceInfo(_Model):
+    """Where a fetched video came from (`wsvdcurate fetch`: its line of sources.jsonl)."""
+
+    url: str = Field(description="the video's page (or the URL fetched)")
+    id: str | None = Field(None, description="the site's video id")
+    extractor: str | None = Field(None, description="yt-dlp's name for the site")
+    title: str | None = None
+    uploader: str | None = None
+    license: str | None = Field(None, description="as the site states it; its terms apply")
+    upload_date: str | None = Field(None, description="YYYYMMDD")
+    start: float | None = Field(None, description="clip range asked for, seconds")
+    end: float | None = None
+    clip_start_s: float | None = Field(
+        None, description="where the file starts in the source video, seconds (a clip is cut "
+        "at the key frame at or before `start`): source time = this + the frame's time")
+
+
 class VideoInfo(_Model):
     path: str = Field(description="the input path as given on the command line")
     id: str = Field(description="content id: the first 16 hex digits of sha256")
@@ -77,6 +94,9 @@ class VideoInfo(_Model):
     codec: str | None = None
     duplicates: list[str] = Field(
         default_factory=list, description="other input paths with the same content"
+    )
+    source: SourceInfo | None = Field(
+        None, description="where it was fetched from, when a sources.jsonl beside it says"
     )
 
 

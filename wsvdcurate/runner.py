@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 
 from . import __version__
 from .executors import ExecutorSpec, Unit, open_executor
+from .fetch.records import SourceLookup
 from .fold import (
     effective_format,
     fold_overrides,
@@ -403,8 +404,11 @@ class Run:
         by_sha: dict[str, VideoJob] = {}
         jobs: list[VideoJob] = []
         digests = content_digests(inputs, self.out, reuse=not self.force)
+        sources = SourceLookup()  # a fetched video's line of the sources.jsonl beside it
         for path in inputs:
             job = self._new_job(path, digests[path])
+            if job.error is None:
+                job.info.source = sources.of(path, job.info.sha256)
             first = by_sha.get(job.info.sha256)
             if first is not None and job.error is None:
                 first.info.duplicates.append(str(path))

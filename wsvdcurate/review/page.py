@@ -18,6 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from ..inspect import source_line
 from ..manifest import Manifest, Shot, atomic_write_text, read_manifest
 from ..overrides import read_overrides
 from .thumbs import ShotThumbs, colormap_stops
@@ -81,6 +82,8 @@ def video_data(out: Path, m: Manifest) -> dict[str, Any]:
     fmt = m.format
     return {
         "id": m.video.id, "path": m.video.path, "status": m.status,
+        "source": source_line(m.video.source) if m.video.source else None,
+        "source_url": m.video.source.url if m.video.source else None,
         "format": fmt.label if fmt else None,
         "right_first": fmt.layout.right_first if fmt else None,
         "reasons": [_reason(r) for r in m.reasons],

@@ -130,6 +130,12 @@
       handBadge(video, null, video.o));
     const card = el("section", { class: "video", "data-video": video.id }, head,
       el("div", { text: `id ${video.id} · ${video.shots.length} shots` }));
+    if (video.source) {
+      const link = /^https?:\/\//.test(video.source_url || "")
+        ? el("a", { href: video.source_url, rel: "noopener noreferrer", text: video.source_url }) : null;
+      card.append(el("div", { class: "source" }, el("span", { text: "source: " }), link,
+        el("span", { text: link ? video.source.slice(video.source_url.length) : video.source })));
+    }
     if (video.error) card.append(el("div", { text: `error: ${video.error}` }));
     if (video.reasons.length) card.append(reasonList(video.reasons));
     card.append(...[controls(video, null, [["swap_eyes", "eyes swapped"], ["not_stereo", "not stereo"], [null, "clear"]])].filter(Boolean));

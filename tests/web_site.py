@@ -1,0 +1,177 @@
+"""A video site of the tests' own, on 127.0.0.1: what `wsvdcurate fetch` meets on the web.
+
+Routes serve bytes with HTTP range support (as real sites and CDNs do), fail with a status, stall
+or drop the connection halfway; every request is logged with its Range header and the bytes sent,
+so a test can tell a resumed or partial download from a whole one. Nothing here reaches any other
+address: the server binds 127.0.0.1 and the tests fetch only its URLs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import av
+import numpy as np
+
+
+BLOCK = 16 * 1024
+
+
+@dataclass
+class Route:
+    body: bytes = b""
+    content_type: str = "video/mp4"
+    status: int = 200
+    stall_s: float = 0.0        # sleep after the headers, before the body
+    drop_after: int | None = None  # close the connection after this many body bytes
+    pace_s: float = 0.0         # pause after each block: what a client abandons stays unsent
+
+
+@dataclass
+class Request:
+    path: str
+    range: str | None
+    sent: int
+
+
+@dataclass
+class VideoSite:
+    routes: dict[str, Route] = field(default_factory=dict)
+    requests: list[Request] = field(default_factory=list)
+    server: ThreadingHTTPServer | None = None
+
+    @property
+    def base(self) -> str:
+        assert self.server is not None
+        return f"http://127.0.0.1:{self.server.server_address[1]}"
+
+    def url(self, path: str) -> str:
+        return self.base + path
+
+    def bytes_sent(self, path: str) -> int:
+        return sum(r.sent for r in self.requests if r.path == path)
+
+    def start(self) -> VideoSite:
+        site = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, *args: object) -> None:  # quiet
+                pass
+
+            def do_HEAD(self) -> None:
+                self._answer(head=True)
+
+            def do_GET(self) -> None:
+                self._answer(head=False)
+
+            def _answer(self, head: bool) -> None:
+                route = site.routes.get(self.path.split("?")[0])
+                if route is None:
+                    route = Route(b"<html><body>Not Found</body></html>", "text/html", 404)
+                if route.status != 200:
+                    sent = self._send(route.status, route.content_type, route.body, head)
+                    site.requests.append(Request(self.path, None, sent))
+                    return
+                body, status, extra = route.body, 200, {"Accept-Ranges": "bytes"}
+                asked = self.headers.get("Range")
+                if asked and asked.startswith("bytes="):
+                    first, _, last = asked[6:].partition("-")
+                    start = int(first or 0)
+                    stop = min(int(last) + 1 if last else len(body), len(body))
+                    extra["Content-Range"] = f"bytes {start}-{stop - 1}/{len(body)}"
+                    body, status = body[start:stop], 206
+                sent = self._send(status, route.content_type, body, head, extra, route)
+                site.requests.append(Request(self.path, asked, sent))
+
+            def _send(self, status: int, content_type: str, body: bytes, head: bool,
+                      extra: dict[str, str] | None = None, route: Route | None = None) -> int:
+                self.send_response(status)
+                self.send_header("Content-Type", content_type)
+                self.send_header("Content-Length", str(len(body)))
+                for k, v in (extra or {}).items():
+                    self.send_header(k, v)
+                self.end_headers()
+                if head:
+                    return 0
+                if route is not None and route.stall_s:
+                    time.sleep(route.stall_s)
+                if route is not None and route.drop_after is not None:
+                    self.wfile.write(body[:route.drop_after])
+                    self.wfile.flush()
+                    self.close_connection = True
+                    with contextlib.suppress(OSError):
+                        self.connection.shutdown(2)
+                    return min(len(body), route.drop_after)
+                return self._write(body, route.pace_s if route is not None else 0.0)
+
+            def _write(self, body: bytes, pace_s: float) -> int:
+                """The body in blocks; the bytes the client took before it hung up."""
+                sent = 0
+                try:
+                    for at in range(0, len(body), BLOCK):
+                        self.wfile.write(body[at:at + BLOCK])
+                        sent += len(body[at:at + BLOCK])
+                        if pace_s:
+                            time.sleep(pace_s)
+                except (BrokenPipeError, ConnectionResetError):
+                    self.close_connection = True
+                return sent
+
+        class Server(ThreadingHTTPServer):
+            daemon_threads = True
+
+            def handle_error(self, request: object, client_address: object) -> None:
+                pass  # a client that hangs up mid-answer is what some routes are for
+
+        self.server = Server(("127.0.0.1", 0), Handler)
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+        return self
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.shutdown()
+            self.server.server_close()
+
+
+def moving_clip(path: Path, seconds: float, fps: int = 24, size: tuple[int, int] = (320, 180),
+                container: str = "mp4", gop: int = 24, options: dict[str, str] | None = None
+                ) -> Path:
+    """A clip of bars moving a few pixels a frame, a key frame every `gop` frames, encoded with
+    libx264; an MP4 has its index first (`faststart`), as web video does."""
+    width, height = size
+    options = options or ({"movflags": "faststart"} if container == "mp4" else {})
+    with av.open(str(path), "w", format=container, options=options) as out:
+        stream = out.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        stream.options = {"g": str(gop), "keyint_min": str(gop), "preset": "veryfast"}
+        x = np.arange(width)
+        for i in range(round(seconds * fps)):
+            row = (((x + 3 * i) // 16) % 2 * 200 + 30).astype(np.uint8)
+            image = np.repeat(np.repeat(row[None, :, None], height, 0), 3, 2)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    return path
+
+
+def hls_routes(folder: Path, seconds: float, segment_s: float = 2.0, prefix: str = "/hls"
+               ) -> dict[str, Route]:
+    """An HLS stream written by FFmpeg's own HLS muxer: `playlist.m3u8` and its MPEG-TS
+    segments of `segment_s` seconds, each starting with a key frame."""
+    folder.mkdir(parents=True, exist_ok=True)
+    moving_clip(folder / "playlist.m3u8", seconds, container="hls",
+                gop=round(24 * segment_s),
+                options={"hls_time": f"{segment_s:g}", "hls_list_size": "0"})
+    routes = {f"{prefix}/{p.name}": Route(p.read_bytes(), "video/mp2t") for p in
+              folder.glob("*.ts")}
+    routes[f"{prefix}/playlist.m3u8"] = Route((folder / "playlist.m3u8").read_bytes(),
+                                              "application/vnd.apple.mpegurl")
+    return routes

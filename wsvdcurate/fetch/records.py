@@ -1,0 +1,185 @@
+"""DIR/sources.jsonl: what became of every source, one JSON line each.
+
+It is rewritten whole, atomically, each time a source ends, so a killed fetch leaves the lines of
+what had ended and nothing half-written. A rerun reads it to skip what is done (a file checked
+against its recorded size and sha256) and what will not change (a removed video), and `wsvdcurate
+run` reads it to name each video's source in its manifest.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from ..manifest import SourceInfo, atomic_write_text
+from .sources import source_key
+
+log = logging.getLogger("wsvdcurate")
+RECORDS_FILE = "sources.jsonl"
+
+FetchStatus = Literal["ok", "unavailable", "forbidden", "not_video", "invalid", "refused",
+                      "timeout", "network_error", "server_error", "truncated", "error"]
+# A rerun will not change these (without --retry-unavailable for the first three)...
+REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video"}
+PERMANENT = {"ok", "invalid", "refused", *REMOTE_PERMANENT}
+# ... and may fix these: exit status 1 while any is left.
+RETRYABLE = {"timeout", "network_error", "server_error", "truncated", "error"}
+
+STATUS_MEANING = {
+    "ok": "fetched: `file` is complete (its bytes and sha256 are recorded)",
+    "unavailable": "removed, private or not found (HTTP 404/410): not retried",
+    "forbidden": "refused by the site (HTTP 403, geo- or age-restricted): not retried",
+    "not_video": "the page holds no video yt-dlp can find: not retried",
+    "invalid": "a list entry that is not an http(s) URL or a video id, or a bad clip range",
+    "refused": "a scheme other than http(s) (file://, ftp://, ...): never fetched",
+    "timeout": "the server stopped answering: a rerun tries again",
+    "network_error": "the connection failed: a rerun tries again",
+    "server_error": "the server failed (HTTP 5xx): a rerun tries again",
+    "truncated": "the transfer ended early and could not be resumed now: a rerun resumes it",
+    "error": "anything else (the message says what): a rerun tries again",
+}
+
+
+class ChosenFormat(BaseModel):
+    """The format yt-dlp chose: one file with video, no re-encoding."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format_id: str | None = None
+    ext: str | None = None
+    width: int | None = None
+    height: int | None = None
+    fps: float | None = None
+    vcodec: str | None = None
+    acodec: str | None = None
+    protocol: str | None = None
+    note: str | None = Field(None, description="yt-dlp's description of the format")
+
+
+class SourceRecord(BaseModel):
+    """One line of sources.jsonl."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    source: str = Field(description="the URL or id as given")
+    where: str = Field("", description="list file and line it came from; empty: command line")
+    url: str = Field("", description="what was asked of yt-dlp")
+    status: FetchStatus
+    error: str | None = Field(None, description="the site's, the server's or our message")
+    id: str | None = Field(None, description="the site's video id")
+    extractor: str | None = None
+    webpage_url: str | None = None
+    file: str | None = Field(None, description="the fetched file, relative to DIR")
+    sha256: str | None = None
+    bytes: int | None = None
+    duration_s: float | None = None
+    title: str | None = None
+    uploader: str | None = None
+    upload_date: str | None = Field(None, description="YYYYMMDD, as the site gives it")
+    license: str | None = None
+    format: ChosenFormat | None = None
+    start: float | None = Field(None, description="clip range asked for, seconds")
+    end: float | None = None
+    clip_start_s: float | None = Field(
+        None, description="where the fetched clip starts in the source video, seconds: the "
+        "key frame at or before `start` (the clip is cut without re-encoding)")
+    section: Literal["remote", "local"] | None = Field(
+        None, description="remote: only the clip's range was downloaded; local: the whole "
+        "video was, then cut (a format that cannot be read from a point)")
+    fetched_at: str = Field(description="when it ended, ISO 8601 UTC")
+    attempts: int = Field(1, description="fetches of this source so far, reruns included")
+
+    @property
+    def key(self) -> str:
+        return source_key(self.url or self.source, self.start, self.end)
+
+    def source_info(self) -> SourceInfo:
+        return SourceInfo(url=self.webpage_url or self.url, id=self.id, extractor=self.extractor,
+                          title=self.title, uploader=self.uploader, license=self.license,
+                          upload_date=self.upload_date, start=self.start, end=self.end,
+                          clip_start_s=self.clip_start_s)
+
+
+class RecordStore:
+    """sources.jsonl in memory, by source key; every `put` rewrites the file atomically."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / RECORDS_FILE
+        self.records: dict[str, SourceRecord] = dict(
+            (r.key, r) for r in read_records(self.path))
+        self._lock = threading.Lock()
+
+    def get(self, key: str) -> SourceRecord | None:
+        return self.records.get(key)
+
+    def put(self, record: SourceRecord) -> None:
+        with self._lock:
+            self.records[record.key] = record
+            atomic_write_text(self.path, "".join(
+                r.model_dump_json(exclude_none=True) + "\n" for r in self.records.values()))
+
+
+def read_records(path: Path) -> list[SourceRecord]:
+    """The records of a sources.jsonl; a line that does not parse is skipped with a warning."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        return []
+    records = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            records.append(SourceRecord.model_validate(json.loads(line)))
+        except (ValueError, ValidationError) as exc:
+            log.warning("%s line %d is not a source record (skipped): %s", path, number,
+                        str(exc).splitlines()[0])
+    return records
+
+
+def now_utc() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def is_complete(record: SourceRecord, folder: Path) -> bool:
+    """An `ok` record whose file is still there with its recorded size and sha256."""
+    if record.status != "ok" or not record.file:
+        return False
+    path = folder / record.file
+    try:
+        return path.stat().st_size == record.bytes and file_sha256(path) == record.sha256
+    except OSError:
+        return False
+
+
+class SourceLookup:
+    """For `wsvdcurate run`: the source of a fetched video, from the sources.jsonl beside it."""
+
+    def __init__(self) -> None:
+        self._folders: dict[Path, dict[str, SourceRecord]] = {}
+
+    def of(self, video: Path, sha256: str) -> SourceInfo | None:
+        folder = video.resolve().parent
+        if folder not in self._folders:
+            self._folders[folder] = {r.file: r for r in read_records(folder / RECORDS_FILE)
+                                     if r.status == "ok" and r.file}
+        record = self._folders[folder].get(video.name)
+        # A file replaced since it was fetched is not that source any more.
+        if record is None or record.sha256 != sha256:
+            return None
+        return record.source_info()
