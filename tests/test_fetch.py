@@ -17,7 +17,7 @@ import av
 import numpy as np
 import pytest
 from conftest import manifests, run_cli
-from web_site import Route, VideoSite, hls_routes, moving_clip
+from web_site import Route, VideoSite, hls_master_routes, hls_routes, moving_clip
 
 from wsvdcurate.fetch import read_list
 from wsvdcurate.fetch.download import file_stem
@@ -63,6 +63,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> VideoSite:
         "/videos/drop.mp4": Route(short, drop_after=len(short) // 2),
         "/videos/slow.mp4": Route(noisy_clip(media / "slow.mp4", 4.0).read_bytes()),
         **hls_routes(media / "hls", 6.0),
+        **hls_master_routes(media / "multi", 2.0, [180, 360]),
     }
     server = VideoSite(routes).start()
     yield server
@@ -201,6 +202,21 @@ def test_clip_ranges_download_only_their_section(site: VideoSite, tmp_path: Path
             end - record["clip_start_s"] + 0.1)
     whole = len(site.routes["/videos/long.mp4"].body)
     assert site.bytes_sent("/videos/long.mp4") - before < 0.5 * whole
+
+
+@pytest.mark.parametrize(("max_height", "chosen"), [(None, 360), ("200", 180), ("100", 180)])
+def test_the_format_is_the_tallest_single_file_up_to_max_height(
+        site: VideoSite, tmp_path: Path, max_height: str | None, chosen: int) -> None:
+    folder = tmp_path / "videos"
+    cap = ["--max-height", max_height] if max_height else []
+    code, output = fetch(site.url("/multi/master.m3u8"), "--to", str(folder), *cap)
+    assert code == 0, output
+    record = records(folder)["multi/master.m3u8"]
+    assert record["format"]["height"] == chosen and record["format"]["protocol"].startswith(
+        "m3u8")
+    with av.open(str(folder / record["file"])) as container:
+        assert container.streams.video[0].height == chosen
+        assert not container.streams.audio
 
 
 def test_bad_arguments_exit_2_and_say_what_to_pass(tmp_path: Path) -> None:

@@ -18,7 +18,6 @@ from pathlib import Path
 import av
 import numpy as np
 
-
 BLOCK = 16 * 1024
 
 
@@ -162,16 +161,32 @@ def moving_clip(path: Path, seconds: float, fps: int = 24, size: tuple[int, int]
     return path
 
 
-def hls_routes(folder: Path, seconds: float, segment_s: float = 2.0, prefix: str = "/hls"
-               ) -> dict[str, Route]:
+def hls_routes(folder: Path, seconds: float, segment_s: float = 2.0, prefix: str = "/hls",
+               size: tuple[int, int] = (320, 180)) -> dict[str, Route]:
     """An HLS stream written by FFmpeg's own HLS muxer: `playlist.m3u8` and its MPEG-TS
     segments of `segment_s` seconds, each starting with a key frame."""
     folder.mkdir(parents=True, exist_ok=True)
-    moving_clip(folder / "playlist.m3u8", seconds, container="hls",
+    moving_clip(folder / "playlist.m3u8", seconds, size=size, container="hls",
                 gop=round(24 * segment_s),
                 options={"hls_time": f"{segment_s:g}", "hls_list_size": "0"})
     routes = {f"{prefix}/{p.name}": Route(p.read_bytes(), "video/mp2t") for p in
               folder.glob("*.ts")}
     routes[f"{prefix}/playlist.m3u8"] = Route((folder / "playlist.m3u8").read_bytes(),
                                               "application/vnd.apple.mpegurl")
+    return routes
+
+
+def hls_master_routes(folder: Path, seconds: float, heights: list[int], prefix: str = "/multi"
+                      ) -> dict[str, Route]:
+    """A master playlist offering the stream at several heights (16:9), as sites serve it."""
+    routes: dict[str, Route] = {}
+    lines = ["#EXTM3U"]
+    for height in heights:
+        width = height * 16 // 9 // 2 * 2
+        routes |= hls_routes(folder / f"{height}p", seconds, prefix=f"{prefix}/{height}p",
+                             size=(width, height))
+        lines += [f"#EXT-X-STREAM-INF:BANDWIDTH={height * 2000},RESOLUTION={width}x{height}",
+                  f"{height}p/playlist.m3u8"]
+    routes[f"{prefix}/master.m3u8"] = Route(("\n".join(lines) + "\n").encode(),
+                                            "application/vnd.apple.mpegurl")
     return routes
