@@ -16,6 +16,7 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
+from browser import browser_page
 from conftest import manifests, run_cli
 from web_site import Route, VideoSite, hls_master_routes, hls_routes, moving_clip
 
@@ -308,9 +309,6 @@ def test_run_on_a_list_fetches_then_names_each_source(site: VideoSite, tmp_path:
     assert code == 0 and f"source: {site.url('/videos/stereo.mp4')}" in shown
     code, output = run_cli("review", str(out))
     assert code == 0, output
-    page = (out / "review" / "index.html").read_text()
-    assert site.url("/videos/stereo.mp4") in page
-
     # The fetch folder is a folder of videos like any other: its partial files are not taken.
     (out / "videos" / ".partial" / "half.mp4.part").write_bytes(b"\0" * 100)
     code, output = run_cli("run", str(out / "videos"), "--out", str(tmp_path / "again"),
@@ -318,3 +316,10 @@ def test_run_on_a_list_fetches_then_names_each_source(site: VideoSite, tmp_path:
     assert code == 0, output
     (again,) = manifests(tmp_path / "again").values()
     assert again["video"]["source"] == source
+
+    with browser_page() as (page, problems):
+        page.goto((out / "review" / "index.html").as_uri())
+        link = page.locator("section.video .source a")
+        assert link.get_attribute("href") == site.url("/videos/stereo.mp4")
+        assert '"stereo"' in page.locator("section.video .source").text_content()
+        assert problems == []

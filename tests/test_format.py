@@ -166,7 +166,8 @@ def test_declared_right_first_packing_gives_true_disparity(tmp_path):
     tagged, untagged = found["tagged.mkv"], found["untagged.mkv"]
     assert tagged["format"]["source"] == "container"
     assert tagged["format"]["container"] == {"packing": "sbs", "right_first": True,
-                                             "projection": None}
+                                             "projection": None, "baseline_mm": None,
+                                             "hfov_deg": None}
     assert tagged["format"]["layout"]["right_first"] is True
     assert tagged["format"]["eye_order"]["source"] == "container"
     assert untagged["format"]["source"] == "content" and untagged["format"]["container"] is None

@@ -133,7 +133,9 @@ def render_video(m: Manifest, entries: list[Override] | None = None) -> str:
             declared = ", ".join(filter(None, [
                 f"packing {c.packing}" if c.packing else "",
                 "right view first" if c.right_first else "",
-                f"projection {c.projection}" if c.projection else ""]))
+                f"projection {c.projection}" if c.projection else "",
+                f"baseline {c.baseline_mm:g} mm" if c.baseline_mm is not None else "",
+                f"field of view {c.hfov_deg:g}°" if c.hfov_deg is not None else ""]))
             decided = "it decided the label" if fmt.source == "container" else "not used"
             lines.append(f"container declares: {declared} ({decided})")
     if fmt is not None and fmt.projection != "perspective":

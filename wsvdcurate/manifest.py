@@ -26,7 +26,7 @@ ReasonCode = Literal[
     "static",
     "manual",
 ]
-FormatLabel = Literal["sbs", "top_bottom", "anaglyph", "mono"]
+FormatLabel = Literal["sbs", "top_bottom", "multiview", "anaglyph", "mono"]
 VideoStatus = Literal["ok", "rejected", "failed"]
 ShotStatus = Literal["accepted", "rejected"]
 
@@ -98,6 +98,10 @@ class VideoInfo(_Model):
     source: SourceInfo | None = Field(
         None, description="where it was fetched from, when a sources.jsonl beside it says"
     )
+    warnings: list[str] = Field(
+        default_factory=list, description="what had to be assumed about the file (a raw "
+        "stream's frame rate), and what to do about it"
+    )
 
 
 class Layout(_Model):
@@ -118,12 +122,19 @@ class ContainerStereo(_Model):
     st3d/sv3d boxes, Matroska StereoMode, the H.264/HEVC frame-packing SEI)."""
 
     packing: str | None = Field(
-        None, description="sbs, top_bottom, 2d, frame_sequence, ... as declared; null: none"
+        None, description="sbs, top_bottom, 2d, frame_sequence, ... as declared; multiview: "
+        "both eyes coded in one stream (MV-HEVC); h264_mvc: H.264 MVC; null: none"
     )
-    right_first: bool = Field(False, description="declared with the right view first")
+    right_first: bool = Field(False, description="declared with the right view first (for "
+                              "multiview: the base view is the right eye)")
     projection: str | None = Field(
         None, description="equirectangular, half_equirectangular, fisheye, ...; null: none"
     )
+    baseline_mm: float | None = Field(
+        None, description="the rig's baseline, as the stream gives it (MV-HEVC); null: not given")
+    hfov_deg: float | None = Field(
+        None, description="each eye's horizontal field of view, degrees (MV-HEVC); null: not "
+        "given. With the baseline, depth = f x B / d, f = working width / 2 / tan(hfov / 2)")
 
 
 class EyeOrder(_Model):

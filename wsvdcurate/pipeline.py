@@ -8,6 +8,7 @@ the video once, at a small size (`analyse_video`); a shot's checks run on its mi
 
 from __future__ import annotations
 
+import math
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -51,8 +52,15 @@ from .stages.stereo_checks import (
     stereo_reasons,
     texture_strength,
 )
-from .stages.stereo_format import STEREO_LABELS, declared_label, detect_format, layout_for
+from .stages.stereo_format import (
+    PACKED_LABELS,
+    STEREO_LABELS,
+    declared_label,
+    detect_format,
+    layout_for,
+)
 from .video import (
+    SIDE_BY_SIDE,
     Probe,
     VideoError,
     container_stereo,
@@ -108,7 +116,7 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
                                            progress)
         count += decoded
     else:
-        labels = [declared] if declared else STEREO_LABELS  # a declared layout is the one
+        labels = [declared] if declared else PACKED_LABELS  # a declared layout is the one
         splitters, samples, count = _decode_pass(path, probe, recipe, labels, sample_at,
                                                  sample_size, progress)
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
@@ -246,7 +254,7 @@ def decode_size(task: ShotTask, recipe: Recipe) -> tuple[int, int]:
     view_w, view_h = _display_view(task.probe, task.format)
     width, height = panorama_size(task.format.projection, task.view,
                                   (round(view_w), round(view_h)))
-    return (2 * width, height) if task.format.label == "sbs" else (width, 2 * height)
+    return (2 * width, height) if task.format.label in SIDE_BY_SIDE else (width, 2 * height)
 
 
 def working_sizes(
@@ -255,7 +263,7 @@ def working_sizes(
     """Decode size of the whole frame, and the (width, height) of one un-squeezed view in it."""
     view_w, view_h = _display_view(probe, fmt)
     width, height = scaled_size(int(view_w), int(view_h), working_width)
-    if fmt.label == "sbs":
+    if fmt.label in SIDE_BY_SIDE:
         return (2 * width, height), width, height
     return (width, 2 * height), width, height
 
@@ -549,6 +557,22 @@ class _TemporalFlow:
         return motion, robust_max_flow(motion, self.cfg.max_flow_percentile) * self.scale
 
 
+def rig_attributes(fmt: Format, working_width: int) -> dict[str, float]:
+    """The baseline and field of view a multiview stream gives, with the focal length in working
+    pixels they imply, so that depth = focal_px x baseline_mm / disparity (in mm)."""
+    container = fmt.container
+    if container is None or container.packing != "multiview":
+        return {}
+    attributes: dict[str, float] = {}
+    if container.baseline_mm is not None:
+        attributes["wsvd:baseline_mm"] = container.baseline_mm
+    if container.hfov_deg is not None:
+        attributes["wsvd:hfov_deg"] = container.hfov_deg
+        attributes["wsvd:focal_px"] = working_width / 2 / math.tan(
+            math.radians(container.hfov_deg) / 2)
+    return attributes
+
+
 def _write_frame(
     task: ShotTask, recipe: Recipe, backend: FlowBackend, shot_dir: Path, frame_number: int,
     left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float,
@@ -565,6 +589,7 @@ def _write_frame(
         scale = disparity_scale(task.probe, task.format, recipe.stereo_checks.working_width)
         attributes["wsvd:disparity_stored_px_per_px"] = scale.stored_px_per_px
         attributes["wsvd:disparity_display_px_per_px"] = scale.display_px_per_px
+        attributes |= rig_attributes(task.format, scale.working_width)
     else:  # a pinhole view: disparity converts to depth with its focal length
         attributes.update({
             "wsvd:projection": task.format.projection, "wsvd:view_yaw_deg": task.view.yaw_deg,

@@ -641,7 +641,7 @@ class Run:
             p = job.probe
             info = info.model_copy(update={
                 "width": p.width, "height": p.height, "fps": p.fps, "frame_count": p.frame_count,
-                "duration": p.duration, "codec": p.codec,
+                "duration": p.duration, "codec": p.codec, "warnings": list(p.warnings),
             })
         manifest = Manifest(
             tool_version=__version__, video=info, status="ok",
@@ -788,6 +788,13 @@ def _format_reason(code: str, fmt: Format, recipe: Recipe) -> Reason:
                       message=f"no left/right views: best stereo match score {best:.3f} < "
                       f"{cfg.min_stereo_score:g} (the halves do not match point to point)")
     packing = unsupported_packing(fmt)
+    if packing == "h264_mvc":
+        return Reason(code="unsupported_format", stage="stereo_format", value=None,
+                      threshold=None,
+                      message="the stream is H.264 MVC (Annex H, as on 3D Blu-ray: subset SPS "
+                      "and coded slice extension NAL units); only its base view, one eye, can be "
+                      "decoded here: convert it to MV-HEVC or side-by-side with a tool that "
+                      "decodes MVC (e.g. FRIMDecode, or edge264) and run that")
     if packing is not None:
         return Reason(code="unsupported_format", stage="stereo_format", value=None,
                       threshold=None,

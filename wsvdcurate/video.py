@@ -19,8 +19,11 @@ from .manifest import ContainerStereo
 
 VIDEO_EXTENSIONS = frozenset(
     [".mp4", ".m4v", ".mov", ".mkv", ".webm", ".avi", ".ts", ".mts", ".m2ts", ".flv", ".wmv",
-     ".mpg", ".mpeg", ".3gp", ".ogv"]
+     ".mpg", ".mpeg", ".3gp", ".ogv",
+     ".264", ".h264", ".avc", ".265", ".h265", ".hevc"]  # raw elementary streams
 )
+# Demuxers of elementary streams without a container: no timestamps, no frame count.
+RAW_STREAM_DEMUXERS = frozenset(["h264", "hevc", "mpegvideo", "m4v", "vvc"])
 
 
 _DECODE = {"threads": 0}  # FFmpeg decoder threads; 0 lets FFmpeg pick (one per core)
@@ -47,12 +50,13 @@ class VideoError(Exception):
 
 @dataclass(frozen=True)
 class Probe:
-    width: int
+    width: int          # of a decoded frame: for multiview-coded stereo, both eyes side by side
     height: int
     fps: float
-    frame_count: int
+    frame_count: int    # coded frames (access units): one per frame number
     duration: float
     codec: str
+    warnings: tuple[str, ...] = ()  # what was assumed (a raw stream's frame rate)
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -127,15 +131,41 @@ def _probe(container: av.container.InputContainer, path: Path) -> Probe:
             "no_frame_rate",
             f"cannot obtain the frame rate or size of {path}: re-mux it (e.g. to MP4)",
         )
-    fps = float(rate)
+    fps, warnings = float(rate), []
+    raw = container.format.name in RAW_STREAM_DEMUXERS
+    if raw and stream.codec_context.framerate:
+        fps = float(stream.codec_context.framerate)  # the stream's own timing (H.264 VUI, ...)
+    elif raw:
+        # FFmpeg's raw demuxers assume 25 frames/s when the stream's headers give no timing.
+        warnings.append(f"the raw {stream.codec_context.name} stream gives no frame rate: "
+                        f"{fps:g} frames/s assumed; re-mux it with its real rate for true times")
     duration = _duration(container, stream)
     frames = stream.frames or round(duration * fps)
+    if frames <= 0 and raw:  # no container index: count the coded frames
+        frames = _count_packets(container, stream)
+        duration = frames / fps
     if frames <= 0:
-        raise VideoError("no_frames", f"{path} has no video frames: it is probably truncated")
-    return Probe(
-        stream.codec_context.width, stream.codec_context.height, fps, frames, duration,
-        stream.codec_context.name,
-    )
+        raise VideoError("no_frames", _no_frames_message(path, container, stream))
+    width = stream.codec_context.width
+    if stream.codec_context.name in MULTIVIEW_CODECS and _first_views(path) is not None:
+        width *= 2  # both eyes, packed side by side (see _pack_views)
+    return Probe(width, stream.codec_context.height, fps, frames, duration,
+                 stream.codec_context.name, tuple(warnings))
+
+
+def _count_packets(container: av.container.InputContainer, stream: av.VideoStream) -> int:
+    try:
+        return sum(1 for packet in container.demux(stream) if packet.size)
+    except av.error.FFmpegError:
+        return 0
+
+
+def _no_frames_message(path: Path, container: av.container.InputContainer,
+                       stream: av.VideoStream) -> str:
+    what = (f"a {container.format.name} container with a {stream.codec_context.name} stream of "
+            f"{stream.codec_context.width}x{stream.codec_context.height}")
+    return (f"{path} has no video frames to decode ({what}, but no coded frame in it): it is "
+            "probably truncated; download it again")
 
 
 # FFmpeg's enum AVStereo3DType and AVSphericalProjection (libavutil/stereo3d.h, spherical.h);
@@ -149,14 +179,154 @@ _PROJECTIONS = ("equirectangular", "cubemap", "equirectangular_tile", "half_equi
 
 def container_stereo(path: Path) -> ContainerStereo | None:
     """The stereo packing and spherical projection the file declares, or None if it declares
-    neither. FFmpeg attaches them to every decoded frame, so the first frame tells."""
+    neither. FFmpeg attaches them to every decoded frame, so the first frame tells; a stream
+    that codes both eyes (MV-HEVC) is `multiview`, one of H.264 MVC `h264_mvc`."""
+    views = _first_views(path)
     try:
         with _open(path) as container:
+            stream = container.streams.video[0]
+            if stream.codec_context.name == "h264" and is_h264_mvc(container, stream):
+                return ContainerStereo(packing="h264_mvc")
+        with _open(path) as container:
             for frame in container.decode(container.streams.video[0]):
-                return frame_container_stereo(frame)
+                declared = frame_container_stereo(frame)
+                if views is None:
+                    return declared
+                base, _ = views
+                return ContainerStereo(
+                    packing="multiview", right_first=base.eye == _VIEW_RIGHT,
+                    projection=declared.projection if declared else None,
+                    baseline_mm=base.baseline_um / 1000 if base.baseline_um else None,
+                    hfov_deg=base.hfov_deg)
     except (av.error.FFmpegError, IndexError):
         pass  # no frame to read it from: the decode pass reports what is wrong with the file
     return None
+
+
+# -- multiview-coded stereo (MV-HEVC: iPhone and Vision Pro spatial video) ----------------------
+# Both eyes are in one coded stream. FFmpeg decodes the second view only when the decoder's
+# `view_ids` option asks for it (-1: all) before the first decode; an access unit then gives two
+# frames with the same pts, base view first, each naming its eye in its STEREO3D side data
+# (which eye the base view is differs from file to file). They are packed here side by side at
+# full width, base view first, into one frame: every stage then reads a multiview video as a
+# full-width side-by-side one (label "multiview"), and a frame number counts access units.
+MULTIVIEW_CODECS = frozenset(["hevc"])
+_VIEW_LEFT, _VIEW_RIGHT = 1, 2  # enum AVStereo3DView
+# AVStereo3D: type, flags, view, primary_eye, baseline (um), horizontal disparity adjustment
+# (num, den), horizontal field of view (num, den, degrees); FFmpeg 7.1 and later.
+_STEREO3D_INTS = 9
+_PLANAR_FORMATS = frozenset(["yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p",
+                             "yuvj444p", "gray", "yuv420p10le", "yuv422p10le", "yuv444p10le",
+                             "yuv420p12le", "gray10le"])
+
+
+@dataclass(frozen=True)
+class EyeView:
+    """What a decoded view's STEREO3D side data says of it."""
+
+    eye: int                  # _VIEW_LEFT or _VIEW_RIGHT
+    baseline_um: int          # 0: not given
+    hfov_deg: float | None
+
+
+def _eye_view(frame: av.VideoFrame) -> EyeView | None:
+    values = _side_ints(frame.side_data, SideDataType.STEREO3D, _STEREO3D_INTS)
+    if values is None or values[2] not in (_VIEW_LEFT, _VIEW_RIGHT):
+        return None
+    hfov = values[7] / values[8] if values[8] > 0 and values[7] > 0 else None
+    return EyeView(values[2], values[4] & 0xFFFFFFFF, hfov)
+
+
+def _first_views(path: Path) -> tuple[EyeView, EyeView] | None:
+    """The base and second view of the first access unit, if the stream codes two eyes."""
+    try:
+        with _open(path) as container:
+            stream = _video_stream(container, 1)
+            if stream.codec_context.name not in MULTIVIEW_CODECS:
+                return None
+            first = None
+            for frame in container.decode(stream):
+                view = _eye_view(frame)
+                if view is None:
+                    return None
+                if first is None:
+                    first = (frame.pts, view)
+                    continue
+                return (first[1], view) if frame.pts == first[0] and view.eye != first[
+                    1].eye else None
+    except (av.error.FFmpegError, VideoError):
+        pass
+    return None
+
+
+def _decoded(container: av.container.InputContainer, stream: av.VideoStream
+             ) -> Iterator[av.VideoFrame]:
+    """The stream's frames, the two views of a multiview access unit packed into one."""
+    base = None
+    for frame in container.decode(stream):
+        if _eye_view(frame) is None:
+            yield frame
+        elif base is None or base.pts != frame.pts:
+            base = frame  # a base view (a lone view before it, of a damaged unit, is dropped)
+        else:
+            yield _pack_views(base, frame)
+            base = None
+
+
+def _pack_views(first: av.VideoFrame, second: av.VideoFrame) -> av.VideoFrame:
+    """Two views side by side in one frame, plane by plane (no colour conversion, so that the
+    frame scales as a side-by-side file's would)."""
+    name = first.format.name
+    if name in _PLANAR_FORMATS and (second.format.name, second.width, second.height) == (
+            name, first.width, first.height):
+        packed = av.VideoFrame(2 * first.width, first.height, name)
+        sample = 2 if "10" in name or "12" in name else 1
+        for out, a, b in zip(packed.planes, first.planes, second.planes, strict=True):
+            row = a.width * sample
+            rows = np.frombuffer(out, np.uint8).reshape(out.height, out.line_size)
+            rows[:, :row] = np.frombuffer(a, np.uint8).reshape(a.height, a.line_size)[:, :row]
+            rows[:, row:2 * row] = np.frombuffer(b, np.uint8).reshape(b.height,
+                                                                       b.line_size)[:, :row]
+    else:
+        packed = av.VideoFrame.from_ndarray(np.hstack(
+            [first.to_ndarray(format="rgb24"), second.to_ndarray(format="rgb24")]), "rgb24")
+    packed.pts, packed.time_base = first.pts, first.time_base
+    return packed
+
+
+# -- H.264 MVC (Annex H, 3D Blu-ray): FFmpeg decodes its base view only ------------------------
+_MVC_NAL_TYPES = frozenset([15, 20])  # subset sequence parameter set, coded slice extension
+_MVC_SCAN_PACKETS = 30
+
+
+def is_h264_mvc(container: av.container.InputContainer, stream: av.VideoStream) -> bool:
+    """Whether the first packets of an H.264 stream carry MVC's second-view NAL units."""
+    extradata = stream.codec_context.extradata or b""
+    length_size = (extradata[4] & 3) + 1 if extradata[:1] == b"\x01" and len(extradata) > 4 \
+        else None  # avcC (MP4, Matroska): length-prefixed NAL units, else Annex B start codes
+    try:
+        for count, packet in enumerate(container.demux(stream)):
+            if count >= _MVC_SCAN_PACKETS:
+                break
+            if _MVC_NAL_TYPES & set(_nal_types(bytes(packet), length_size)):
+                return True
+    except av.error.FFmpegError:
+        pass
+    return False
+
+
+def _nal_types(data: bytes, length_size: int | None) -> Iterator[int]:
+    if length_size is None:
+        at = data.find(b"\x00\x00\x01")
+        while at != -1 and at + 3 < len(data):
+            yield data[at + 3] & 0x1F
+            at = data.find(b"\x00\x00\x01", at + 3)
+        return
+    at = 0
+    while at + length_size < len(data):
+        size = int.from_bytes(data[at:at + length_size], "big")
+        yield data[at + length_size] & 0x1F
+        at += length_size + size
 
 
 def frame_container_stereo(frame: av.VideoFrame) -> ContainerStereo | None:
@@ -250,7 +420,7 @@ def _decode_from(
                 continue
             index = -1
             try:
-                for frame in container.decode(stream):
+                for frame in _decoded(container, stream):
                     if origin is None:
                         origin = frame.pts  # decoding from the start: this frame is frame 0
                     index = _frame_index(frame, origin, stream.time_base, rate, index)
@@ -270,6 +440,8 @@ def _video_stream(container: av.container.InputContainer, threads: int
     stream.thread_type = "AUTO"
     if threads:
         stream.codec_context.thread_count = threads
+    if stream.codec_context.name in MULTIVIEW_CODECS:
+        stream.codec_context.options = {"view_ids": "-1"}  # both eyes of MV-HEVC, if coded
     return stream
 
 
@@ -282,7 +454,7 @@ def _first_pts(container: av.container.InputContainer, stream: av.video.stream.V
     only way to know; it costs one frame per seek.
     """
     try:
-        for frame in container.decode(stream):
+        for frame in _decoded(container, stream):
             return frame.pts
     except av.error.FFmpegError:
         pass  # a damaged start: the decode after the seek says what is wrong
@@ -333,13 +505,16 @@ def scaled_size(width: int, height: int, target_width: int) -> tuple[int, int]:
     return max(2, 2 * round(width * scale / 2)), max(2, 2 * round(height * scale / 2))
 
 
+SIDE_BY_SIDE = ("sbs", "multiview")  # labels whose frames hold the views left and right
+
+
 def split_views(
     frame: np.ndarray, label: str, right_first: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """Left and right views of a stereo frame: left (or top) is the left view unless
     `right_first`."""
     h, w = frame.shape[:2]
-    if label == "sbs":
+    if label in SIDE_BY_SIDE:
         first, second = frame[:, : w // 2], frame[:, w // 2 : 2 * (w // 2)]
     elif label == "top_bottom":
         first, second = frame[: h // 2], frame[h // 2 : 2 * (h // 2)]

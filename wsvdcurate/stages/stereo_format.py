@@ -26,9 +26,12 @@ from scipy.spatial import cKDTree
 
 from ..manifest import ContainerStereo, Format, Layout
 from ..recipe import StereoFormatConfig
-from ..video import split_views
+from ..video import SIDE_BY_SIDE, split_views
 
-STEREO_LABELS = ("sbs", "top_bottom")
+PACKED_LABELS = ("sbs", "top_bottom")  # the layouts that the frames' content can tell
+# A multiview stream (MV-HEVC) codes both eyes; decoded, they are packed side by side at full
+# width (video.py), so it is stereo by construction and never a content guess.
+STEREO_LABELS = (*PACKED_LABELS, "multiview")
 _ORB_FEATURES = 1500
 _MIN_MATCHES = 8
 _NEIGHBOURS = 5
@@ -123,7 +126,7 @@ def layout_for(
     aspect = _PROJECTION_ASPECT.get(container.projection or "") if container else None
     right_first = bool(container and container.packing == label and container.right_first)
     if label in STEREO_LABELS and aspect is not None:
-        view_w, view_h = (width // 2, height) if label == "sbs" else (width, height // 2)
+        view_w, view_h = (width // 2, height) if label in SIDE_BY_SIDE else (width, height // 2)
         stored = view_w / view_h
         squeeze_x, squeeze_y = max(1.0, aspect / stored), max(1.0, stored / aspect)
         return Layout(half=max(squeeze_x, squeeze_y) > 1.01, squeeze_x=round(squeeze_x, 4),
@@ -145,12 +148,17 @@ def _aspect_layout(label: str, width: int, height: int, cfg: StereoFormatConfig)
         half = view_w / view_h > cfg.half_min_view_aspect_tb
         return Layout(half=half, squeeze_y=2.0 if half else 1.0, view_width=view_w,
                       view_height=view_h)
+    if label == "multiview":  # two coded views, each whole
+        return Layout(half=False, view_width=width // 2, view_height=height)
     return Layout(view_width=width, view_height=height)
 
 
 def declared_label(container: ContainerStereo | None, cfg: StereoFormatConfig) -> str | None:
-    """The stereo label the container declares, if the recipe trusts it."""
-    if cfg.use_container and container is not None and container.packing in STEREO_LABELS:
+    """The stereo label the container declares, if the recipe trusts it; two coded views are
+    stereo whatever the recipe says of containers (only their eye order is metadata)."""
+    if container is not None and container.packing == "multiview":
+        return "multiview"
+    if cfg.use_container and container is not None and container.packing in PACKED_LABELS:
         return container.packing
     return None
 
@@ -163,12 +171,12 @@ def detect_format(
     from what its container declares."""
     per_label: dict[str, list[float]] = {"sbs": [], "top_bottom": [], "anaglyph": []}
     for frame in samples:
-        for label in STEREO_LABELS:
+        for label in PACKED_LABELS:
             per_label[label].append(coherent_match_fraction(*display_views(frame, label, cfg),
                                                             cfg))
         per_label["anaglyph"].append(anaglyph_score(frame, cfg))
     scores = {k: float(np.median(v)) if v else 0.0 for k, v in per_label.items()}
-    stereo = max(STEREO_LABELS, key=lambda k: scores[k])
+    stereo = max(PACKED_LABELS, key=lambda k: scores[k])
     if scores[stereo] >= cfg.min_stereo_score:
         label = stereo
         confidence = _confidence(scores[stereo], cfg.min_stereo_score)
@@ -186,6 +194,8 @@ def detect_format(
     declared = declared_label(container, cfg)
     if declared is not None:
         label, confidence = declared, 1.0
+    elif container is not None and container.packing == "h264_mvc":
+        label, confidence = "mono", 1.0  # only its base view decodes: one view, whatever it shows
     return Format(
         label=label, confidence=round(confidence, 4),
         scores={k: round(v, 4) for k, v in scores.items()},
