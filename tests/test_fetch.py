@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import get_args
 
 import av
 import numpy as np
@@ -22,8 +23,15 @@ from web_site import Route, VideoSite, hls_master_routes, hls_routes, moving_cli
 
 from wsvdcurate.fetch import read_list
 from wsvdcurate.fetch.download import file_stem
-from wsvdcurate.fetch.records import file_sha256, read_records
+from wsvdcurate.fetch.records import (
+    PERMANENT,
+    RETRYABLE,
+    STATUS_MEANING,
+    FetchStatus,
+    read_records,
+)
 from wsvdcurate.fetch.sources import Source, parse_time
+from wsvdcurate.video import sha256_file
 
 HTML = b"<html><head><title>About us</title></head><body><p>No video here.</p></body></html>"
 
@@ -117,7 +125,7 @@ def test_every_source_ends_with_a_status_and_a_rerun_keeps_what_is_done(
     direct = got["videos/short.mp4"]
     path = folder / direct["file"]
     assert path.parent == folder and path.read_bytes() == site.routes["/videos/short.mp4"].body
-    assert direct["sha256"] == file_sha256(path) and direct["bytes"] == path.stat().st_size
+    assert direct["sha256"] == sha256_file(path) and direct["bytes"] == path.stat().st_size
     assert direct["format"]["protocol"] == "http" and direct["title"] == "short"
     for key in ("source", "url", "status", "file", "sha256", "bytes", "duration_s", "title",
                 "fetched_at"):
@@ -228,6 +236,14 @@ def test_bad_arguments_exit_2_and_say_what_to_pass(tmp_path: Path) -> None:
         code, output = run_cli("fetch", argument, "--to", str(tmp_path / "v"))
         assert code == 2 and said in output, output
     assert not (tmp_path / "v").exists()
+
+
+def test_every_status_is_documented_and_either_permanent_or_retryable() -> None:
+    statuses = set(get_args(FetchStatus))
+    assert statuses == PERMANENT | RETRYABLE and not PERMANENT & RETRYABLE
+    assert set(STATUS_MEANING) == statuses
+    documented = (Path(__file__).parents[1] / "docs" / "fetch.md").read_text()
+    assert all(f"| `{status}` |" in documented for status in statuses)
 
 
 def test_lists_of_released_datasets_are_read() -> None:

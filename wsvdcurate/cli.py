@@ -17,6 +17,7 @@ from .executors import EXECUTORS, ExecutorError, ExecutorSpec
 from .fetch import (
     RECORDS_FILE,
     RETRYABLE,
+    STATUS_MEANING,
     FetchOptions,
     FetchSummary,
     SourceError,
@@ -150,6 +151,8 @@ def _fetch(sources: list[str], folder: Path, options: FetchOptions, jobs: int,
         signal.signal(signal.SIGTERM, previous)
     counts = ", ".join(f"{n} {s}" for s, n in sorted(summary.counts.items()))
     click.echo(f"{len(summary.records)} sources: {counts}; recorded in {folder / RECORDS_FILE}")
+    for status in sorted(set(summary.counts) - {"ok"}):
+        click.echo(f"  {status}: {STATUS_MEANING[status]}")
     if summary.retryable:
         click.echo(f"{len(summary.retryable)} may succeed on a rerun: run the same command "
                    "again", err=True)

@@ -23,8 +23,9 @@ from typing import Any
 
 import av
 
+from ..video import sha256_file
 from .clips import ClipCancelled, Cut, cut_clip
-from .records import ChosenFormat, FetchStatus, SourceRecord, file_sha256, now_utc
+from .records import ChosenFormat, FetchStatus, SourceRecord, now_utc
 from .sources import Source
 
 log = logging.getLogger("wsvdcurate")
@@ -215,7 +216,7 @@ def _finished(record: SourceRecord, fetched: Fetched, folder: Path) -> SourceRec
     return record.model_copy(update={
         "section": fetched.section, "clip_start_s": fetched.clip_start_s,
         "status": "ok", "error": None, "file": path.relative_to(folder).as_posix(),
-        "sha256": file_sha256(path), "bytes": path.stat().st_size,
+        "sha256": sha256_file(path), "bytes": path.stat().st_size,
         "duration_s": duration if duration is not None else record.duration_s,
         "fetched_at": now_utc(),
     })

@@ -8,7 +8,6 @@ run` reads it to name each video's source in its manifest.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import threading
@@ -19,6 +18,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..manifest import SourceInfo, atomic_write_text
+from ..video import sha256_file
 from .sources import source_key
 
 log = logging.getLogger("wsvdcurate")
@@ -148,21 +148,13 @@ def now_utc() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def is_complete(record: SourceRecord, folder: Path) -> bool:
     """An `ok` record whose file is still there with its recorded size and sha256."""
     if record.status != "ok" or not record.file:
         return False
     path = folder / record.file
     try:
-        return path.stat().st_size == record.bytes and file_sha256(path) == record.sha256
+        return path.stat().st_size == record.bytes and sha256_file(path) == record.sha256
     except OSError:
         return False
 
