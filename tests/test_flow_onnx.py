@@ -357,7 +357,11 @@ def test_contradictory_input_layout(request, model, layout):
 
 
 def test_wrong_output_choice_is_reported_at_run_time(torch_matcher):
-    flow_model = OnnxFlow(torch_matcher, output=0)  # 'confidence' has one channel
+    # 'confidence' has one channel: chosen, it reads as a stereo model's disparity unless the
+    # kind is forced, and as flow it fails when it runs.
+    chosen = OnnxFlow(torch_matcher, output=0).provenance()["options"]
+    assert chosen["kind"] == "stereo" and "'confidence' is (N,1,H,W" in chosen["kind_reason"]
+    flow_model = OnnxFlow(torch_matcher, output=0, kind="flow")
     a, b = translated_pair(1.0, 0.0, 64, 64)
     with pytest.raises(FlowModelError, match=r"expected \(N,2,H,W\).*output="):
         flow_model.flow(a, b)

@@ -1,4 +1,4 @@
-"""Optical-flow backend that runs any ONNX flow network through onnxruntime on the CPU.
+"""Flow backend that runs any ONNX flow or stereo network through onnxruntime on the CPU.
 
 The adapter reads the model signature instead of assuming one architecture, so exported
 RAFT / NeuFlow / PWC-style models (two image inputs or one stacked 6-channel input, NCHW
@@ -8,6 +8,12 @@ constants given in ``extra_inputs``. Of several flow-shaped outputs (a RAFT expo
 refinement's) the last is taken, and said so. ``providers`` hands onnxruntime its execution
 providers (CUDA, TensorRT, CPU), checked against those this onnxruntime has.
 Flow convention: ``flow(a, b)`` gives (u, v) with a(x, y) ~ b(x + u, y + v).
+
+A stereo network returns one channel, a disparity d = x_left - x_right >= 0 up to its range
+(``max_disparity_px`` at its input size; ``sign = -1`` for one that returns x_right - x_left).
+The adapter tells the kind from the output (two channels: flow, one: stereo; ``kind`` forces
+it) and records why; a stereo model's pairs are shifted into its range and its right-view
+disparity comes from the mirrored pair (see ``onnx_stereo``).
 """
 
 from __future__ import annotations
@@ -25,13 +31,19 @@ import numpy as np
 if TYPE_CHECKING:  # onnxruntime itself is imported lazily in _open_session
     import onnxruntime as ort
 
-__all__ = ["CPU_PROVIDER", "FlowModelError", "OnnxFlow"]
+    from .onnx_stereo import StereoSettings
+
+__all__ = ["CPU_PROVIDER", "DEFAULT_MAX_DISPARITY_PX", "FlowModelError", "OnnxFlow"]
 
 log = logging.getLogger("wsvdcurate")
 CPU_PROVIDER = "CPUExecutionProvider"
 
 _RANGES = ("0-1", "0-255", "-1-1")
 _LAYOUTS = ("nchw", "nhwc")
+_KINDS = ("flow", "stereo")
+DEFAULT_MAX_DISPARITY_PX = 192  # the range most stereo networks are trained with
+# Model metadata keys (onnx metadata_props) an export may state its disparity range under.
+_RANGE_METADATA = ("max_disparity_px", "max_disparity", "max_disp")
 _DTYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16}
 _DEFAULTS: dict[str, Any] = {
     "input_layout": None,
@@ -46,6 +58,13 @@ _DEFAULTS: dict[str, Any] = {
     "batch_size": 4,
     "extra_inputs": None,  # {input name: constant}, for inputs that are not images
     "providers": None,  # onnxruntime execution providers, in order of preference [CPU]
+    # stereo models
+    "kind": None,  # "flow" | "stereo"; read from the output's shape when not given
+    "max_disparity_px": None,  # the model's range at its input size [metadata, else 192]
+    "sign": 1,  # -1 for a model that returns x_right - x_left
+    "disparity_margin_px": 8.0,  # kept either side of the pair's measured range, model px
+    "vertical_search_px": 3,  # the rig-misalignment search (as the sgbm backend's); 0: none
+    "vertical_window": 7,
 }
 _EXTRA_DTYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
                  "tensor(double)": np.float64, "tensor(int64)": np.int64,
@@ -74,6 +93,8 @@ class _Signature:
     batch: int | None  # fixed batch size, None where dynamic
     output_name: str
     output_reason: str  # why that output is the flow, for the provenance
+    kind: str  # "flow" | "stereo"
+    kind_reason: str
     extra: dict[str, np.ndarray]  # constants fed to the inputs that are not images
 
 
@@ -93,19 +114,54 @@ class OnnxFlow:
         self.options = _check_options(options)
         self._session = _open_session(self.path, self.threads, self.options["providers"])
         self.signature = _read_signature(self._session, self.options)
+        self.max_disparity_px, self.max_disparity_reason = _disparity_range(
+            self._session, self.options["max_disparity_px"])
         self.model_sha256 = _sha256(self.path)
 
     # ----------------------------------------------------------------- public API
 
     def flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Flow from ``a`` to ``b`` as float32 (H, W, 2) in pixels of the input images."""
+        """Flow from ``a`` to ``b`` as float32 (H, W, 2) in pixels of the input images (of a
+        stereo model: ``a`` is the left view, ``b`` the right one)."""
+        if self.signature.kind == "stereo":
+            return self.stereo_flows(a, b)[0]
         return self._run_chunk([(a, b)])[0]
 
     def flow_many(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
         """Flow for each pair, batched when the model's batch dimension allows it."""
+        if self.signature.kind == "stereo":
+            return [self.flow(a, b) for a, b in pairs]
         results: list[np.ndarray] = []
         for chunk in _chunks(list(pairs), self._chunk_size()):
             results.extend(self._run_chunk(chunk))
+        return results
+
+    def stereo_flows(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """flow(left, right) and flow(right, left) of a view pair: of a flow model, both run as
+        one batch; of a stereo model, its disparities of the pair and of the mirrored pair,
+        shifted into its range, with the rig's vertical misalignment as v."""
+        if self.signature.kind == "flow":
+            flow_lr, flow_rl = self.flow_many([(left, right), (right, left)])
+            return flow_lr, flow_rl
+        _check_pair(left, right)
+        from .onnx_stereo import DisparitySpreadError, stereo_pair_flows
+
+        try:
+            return stereo_pair_flows(left, right, self.disparities, self._stereo_settings(left))
+        except DisparitySpreadError as exc:
+            raise FlowModelError(f"{self.path.name}: {exc}") from exc
+
+    def disparities(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """A stereo model's d = x_first - x_second for each pair, float32 (H, W) in pixels of the
+        input images, as the model returns it (its range, unshifted; ``sign`` applied)."""
+        if self.signature.kind != "stereo":
+            raise FlowModelError(f"{self.path.name} is a flow model ({self.signature.kind_reason})"
+                                 ": it has no disparity output; kind='stereo' forces one")
+        results: list[np.ndarray] = []
+        for chunk in _chunks(list(pairs), self._chunk_size()):
+            raw, work, image = self._infer(chunk)
+            found = _as_disparity(raw)[: len(chunk)]
+            results.extend(self._to_image_disparity(d, work, image) for d in found)
         return results
 
     def provenance(self) -> dict:
@@ -121,10 +177,19 @@ class OnnxFlow:
             model_size=None if sig.size == (None, None) else list(sig.size),
             output=sig.output_name,
             output_reason=sig.output_reason,
+            kind=sig.kind,
+            kind_reason=sig.kind_reason,
             providers=self._session.get_providers(),
             batch_size=self._chunk_size(),
             threads=self.threads,
         )
+        if sig.kind == "stereo":
+            effective.update(max_disparity_px=self.max_disparity_px,
+                             max_disparity_reason=self.max_disparity_reason)
+        else:  # options that only a stereo model's pass reads
+            for key in ("max_disparity_px", "sign", "disparity_margin_px", "vertical_search_px",
+                        "vertical_window"):
+                effective.pop(key)
         return {
             "backend": self.BACKEND_NAME,
             "model": str(self.path),
@@ -139,6 +204,14 @@ class OnnxFlow:
         return self.signature.batch or self.options["batch_size"]
 
     def _run_chunk(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        raw, work, image = self._infer(pairs)
+        flows = _as_nhwc_flow(raw, self.options["output_layout"])[: len(pairs)]
+        return [self._to_image_flow(f, work, image) for f in flows]
+
+    def _infer(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]
+               ) -> tuple[np.ndarray, tuple[int, int], tuple[int, int]]:
+        """The model's raw output for a batch of pairs of one size, the work size it ran at
+        and the images' size."""
         img_h, img_w = _check_pair(*pairs[0])
         for a, b in pairs[1:]:
             if _check_pair(a, b) != (img_h, img_w):
@@ -152,9 +225,19 @@ class OnnxFlow:
             fill = self.signature.batch - count
             batch_a = np.concatenate([batch_a, np.repeat(batch_a[-1:], fill, 0)])
             batch_b = np.concatenate([batch_b, np.repeat(batch_b[-1:], fill, 0)])
-        raw = self._run(self._feeds(batch_a, batch_b))
-        flows = _as_nhwc_flow(raw, self.options["output_layout"])[:count]
-        return [self._to_image_flow(f, work, (img_h, img_w)) for f in flows]
+        return self._run(self._feeds(batch_a, batch_b)), work, (img_h, img_w)
+
+    def _stereo_settings(self, image: np.ndarray) -> StereoSettings:
+        from .onnx_stereo import StereoSettings
+
+        # max_disparity_px and the margin are at the model's input size: in image pixels they
+        # scale with the width ratio, as the model's disparities do.
+        scale = image.shape[1] / self._work_size(*image.shape[:2])[1]
+        opts = self.options
+        return StereoSettings(reach_px=self.max_disparity_px * scale,
+                              margin_px=opts["disparity_margin_px"] * scale,
+                              vertical_search_px=opts["vertical_search_px"],
+                              vertical_window=opts["vertical_window"])
 
     def _run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
         try:
@@ -210,6 +293,17 @@ class OnnxFlow:
         flow = flow[: work[0], : work[1]]
         return np.ascontiguousarray(_resize_flow(flow, *image))
 
+    def _to_image_disparity(
+        self, disparity: np.ndarray, work: tuple[int, int], image: tuple[int, int]
+    ) -> np.ndarray:
+        """Model-output disparity -> float32 (H, W) d = x_first - x_second in image pixels."""
+        scale = self.options["flow_scale"] * self.options["sign"]
+        disparity = disparity.astype(np.float32) * np.float32(scale)
+        pad_h, pad_w = self._padding(work)
+        disparity = _resize_disparity(disparity, work[0] + pad_h, work[1] + pad_w)
+        disparity = disparity[: work[0], : work[1]]
+        return np.ascontiguousarray(_resize_disparity(disparity, *image))
+
 
 # --------------------------------------------------------------------------- options
 
@@ -233,6 +327,7 @@ def _check_options(options: dict[str, Any]) -> dict[str, Any]:
         if isinstance(opts[key], bool) or not isinstance(opts[key], int) or opts[key] < 1:
             raise FlowModelError(f"{key} must be a positive integer, got {opts[key]!r}")
     opts["flow_scale"] = float(opts["flow_scale"])
+    _check_stereo_options(opts)
     extra = opts["extra_inputs"] or {}
     if not isinstance(extra, dict) or not all(isinstance(k, str) for k in extra):
         raise FlowModelError(f"extra_inputs must map input names to values, got {extra!r}")
@@ -245,6 +340,28 @@ def _check_options(options: dict[str, Any]) -> dict[str, Any]:
                              f"{providers!r}")
     opts["providers"] = list(providers) if providers else None
     return opts
+
+
+def _check_stereo_options(opts: dict[str, Any]) -> None:
+    _check_choice(opts, "kind", (None, *_KINDS))
+    if opts["sign"] not in (1, -1) or isinstance(opts["sign"], bool):
+        raise FlowModelError(f"sign must be 1 (the model returns x_left - x_right) or -1 "
+                             f"(x_right - x_left), got {opts['sign']!r}")
+    for key in ("max_disparity_px", "disparity_margin_px"):
+        value = opts[key]
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | float) or value < 0 or (
+                key == "max_disparity_px" and value == 0):
+            raise FlowModelError(f"{key} is in pixels at the model's input size and must be "
+                                 f"positive, got {value!r}")
+        opts[key] = float(value)
+    for key in ("vertical_search_px", "vertical_window"):
+        value = opts[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0 or (
+                key == "vertical_window" and value % 2 == 0):
+            raise FlowModelError(f"{key} must be a non-negative integer (the window odd), got "
+                                 f"{value!r}")
 
 
 def _check_choice(opts: dict[str, Any], key: str, allowed: tuple) -> None:
@@ -346,7 +463,8 @@ def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Sig
     layout = _detect_layout(dims[0], channels, opts["input_layout"], inputs)
     dtype = _input_dtype(inputs)
     h_ax, w_ax = (2, 3) if layout == "nchw" else (1, 2)
-    output_name, output_reason = _pick_output(session.get_outputs(), opts["output"])
+    output_name, output_reason, kind, kind_reason = _pick_output(
+        session.get_outputs(), opts["output"], opts["kind"])
     return _Signature(
         input_names=tuple(i.name for i in inputs),
         stacked=stacked,
@@ -356,6 +474,8 @@ def _read_signature(session: ort.InferenceSession, opts: dict[str, Any]) -> _Sig
         batch=dims[0][0],
         output_name=output_name,
         output_reason=output_reason,
+        kind=kind,
+        kind_reason=kind_reason,
         extra=extra,
     )
 
@@ -419,9 +539,46 @@ def _input_dtype(inputs: Sequence[ort.NodeArg]) -> type:
     return _DTYPES[types.pop()]
 
 
-def _pick_output(outputs: Sequence[ort.NodeArg], choice: str | int | None) -> tuple[str, str]:
-    """The flow output's name and why it is the one."""
+def _pick_output(outputs: Sequence[ort.NodeArg], choice: str | int | None,
+                 kind: str | None) -> tuple[str, str, str, str]:
+    """The output to use, why it is the one, the model's kind and why."""
     names = [o.name for o in outputs]
+    if choice is not None:
+        name, reason = _given_output(names, choice)
+        found, kind_reason = _kind_of(next(o for o in outputs if o.name == name), kind)
+        return name, reason, found, kind_reason
+    for candidate in (kind,) if kind else _KINDS:
+        shaped = [o.name for o in outputs if _output_kind(o) == candidate]
+        if not shaped:
+            continue
+        kind_reason = (f"given: kind={kind!r}" if kind else
+                       f"output {shaped[-1]!r} is {_KIND_SHAPES[candidate]}, as a "
+                       f"{candidate} model's is; kind='flow'|'stereo' forces the kind")
+        if len(shaped) == 1:
+            return (shaped[0], f"the only {candidate}-shaped output {_KIND_SHAPES[candidate]}",
+                    candidate, kind_reason)
+        # RAFT-like exports list every refinement's output, coarse to refined: the last is the
+        # one to use (the first is often the all-zero initial flow).
+        reason = (f"the last of {len(shaped)} {candidate}-shaped outputs {shaped} (a refinement "
+                  "network lists its refinements in order, the refined one last); "
+                  "output=<name|index> chooses another")
+        log.info("ONNX %s model: using output %r, %s", candidate, shaped[-1], reason)
+        return shaped[-1], reason, candidate, kind_reason
+    if len(names) == 1 and _output_kind(outputs[0]) is None:
+        # shape unknown, but the only candidate; checked on the first run
+        return (names[0], "the model's only output (its shape is checked when it runs)",
+                *_kind_of(outputs[0], kind))
+    wanted = f"a {kind} output {_KIND_SHAPES[kind]}" if kind else "the flow or disparity"
+    raise FlowModelError(
+        f"cannot tell which output is {wanted} among {_describe(outputs)}; pass "
+        "output=<name|index>" + ("" if kind else " or kind='flow'|'stereo'")
+    )
+
+
+_KIND_SHAPES = {"flow": "(N,2,H,W or N,H,W,2)", "stereo": "(N,1,H,W, N,H,W,1 or N,H,W)"}
+
+
+def _given_output(names: list[str], choice: str | int) -> tuple[str, str]:
     if isinstance(choice, int | np.integer) and not isinstance(choice, bool):
         choice = int(choice)
         if not -len(names) <= choice < len(names):
@@ -431,30 +588,49 @@ def _pick_output(outputs: Sequence[ort.NodeArg], choice: str | int | None) -> tu
         if choice not in names:
             raise FlowModelError(f"model has no output {choice!r}; choose one of {names}")
         return choice, f"given: output={choice!r}"
-    if choice is not None:
-        raise FlowModelError(f"output must be a name or an index, got {choice!r}")
-    flows = [o.name for o in outputs if _flow_shaped(o)]
-    if len(flows) == 1:
-        return flows[0], "the only flow-shaped output (N,2,H,W or N,H,W,2)"
-    if flows:
-        # RAFT-like exports list every refinement's flow, coarse to refined: the last is the
-        # one to use (the first is often the all-zero initial flow).
-        reason = (f"the last of {len(flows)} flow-shaped outputs {flows} (a refinement network "
-                  "lists its refinements in order, the refined one last); output=<name|index> "
-                  "chooses another")
-        log.info("ONNX flow model: using output %r, %s", flows[-1], reason)
-        return flows[-1], reason
-    if len(names) == 1:
-        # shape unknown, but the only candidate; checked on the first run
-        return names[0], "the model's only output (its shape is checked when it runs)"
-    raise FlowModelError(
-        f"cannot tell which output is the flow among {_describe(outputs)}; pass output=<name|index>"
-    )
+    raise FlowModelError(f"output must be a name or an index, got {choice!r}")
 
 
-def _flow_shaped(output: ort.NodeArg) -> bool:
+def _kind_of(output: ort.NodeArg, kind: str | None) -> tuple[str, str]:
+    """The kind of a chosen output: as given, else read from its shape (flow if unknown)."""
+    if kind:
+        return kind, f"given: kind={kind!r}"
+    found = _output_kind(output)
+    if found is None:
+        return "flow", (f"output {output.name!r} has no declared channel axis of 1 or 2: taken "
+                        "as flow (kind='stereo' for a stereo model)")
+    return found, (f"output {output.name!r} is {_KIND_SHAPES[found]}, as a {found} model's is; "
+                   "kind='flow'|'stereo' forces the kind")
+
+
+def _output_kind(output: ort.NodeArg) -> str | None:
+    """'flow' for a two-channel output, 'stereo' for one channel or none (N,H,W), else None."""
+    if output.shape is None:
+        return None
     dims = _dims(output.shape)
-    return len(dims) == 4 and 2 in (dims[1], dims[3])
+    if len(dims) == 4:
+        if 2 in (dims[1], dims[3]):
+            return "flow"
+        return "stereo" if 1 in (dims[1], dims[3]) else None
+    return "stereo" if len(dims) == 3 and dims[2] != 2 else None
+
+
+def _disparity_range(session: ort.InferenceSession, given: float | None) -> tuple[float, str]:
+    """The stereo model's range at its input size: given, else stated in the model's metadata,
+    else the common default."""
+    if given is not None:
+        return given, f"given: max_disparity_px={given:g}"
+    metadata = session.get_modelmeta().custom_metadata_map
+    for key in _RANGE_METADATA:
+        try:
+            value = float(metadata[key])
+        except (KeyError, ValueError):
+            continue
+        if value > 0:
+            return value, f"the model's metadata: {key}={metadata[key]}"
+    return float(DEFAULT_MAX_DISPARITY_PX), (
+        f"the default {DEFAULT_MAX_DISPARITY_PX} px: the model states no range (metadata "
+        f"{list(_RANGE_METADATA)}); set max_disparity_px to the range it was trained for")
 
 
 def _describe(args: Sequence[ort.NodeArg]) -> str:
@@ -487,6 +663,32 @@ def _as_nhwc_flow(raw: np.ndarray, layout: str | None) -> np.ndarray:
     if layout is None:
         layout = "nchw" if raw.shape[1] == 2 else "nhwc"
     return raw.transpose(0, 2, 3, 1) if layout == "nchw" else raw
+
+
+def _as_disparity(raw: np.ndarray) -> np.ndarray:
+    """Stereo model output -> (N, h, w): (N,1,H,W), (N,H,W,1), (N,H,W) or a batchless (H,W)."""
+    if raw.ndim == 2:
+        raw = raw[None]
+    if raw.ndim == 4 and raw.shape[1] == 1:
+        return raw[:, 0]
+    if raw.ndim == 4 and raw.shape[3] == 1:
+        return raw[..., 0]
+    if raw.ndim == 3:
+        return raw
+    raise FlowModelError(
+        f"disparity output has shape {raw.shape}, expected (N,1,H,W), (N,H,W,1) or (N,H,W); "
+        "pass output=<name|index> to choose another output, or kind='flow' for a flow model"
+    )
+
+
+def _resize_disparity(disparity: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Bilinear resize of a (h, w) disparity, its values scaled by the width ratio."""
+    h, w = disparity.shape
+    if (h, w) == (height, width):
+        return disparity
+    out = cv2.resize(disparity, (width, height), interpolation=cv2.INTER_LINEAR)
+    out *= width / w
+    return out
 
 
 def _resize_flow(flow: np.ndarray, height: int, width: int) -> np.ndarray:

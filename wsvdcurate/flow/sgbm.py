@@ -138,14 +138,8 @@ class SgbmStereo:
 
     def vertical(self, left: np.ndarray, right: np.ndarray,
                  u: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """v of both directions: one rig has one misalignment, measured from the left view
-        and seen from the right one at each pixel's match, v_rl(x) = -v_lr(x + u_rl(x))."""
-        measured = vertical_offset(left, right, u[0], self.vertical_search_px,
-                                   self.vertical_window)
-        v_lr = misalignment_field(measured, left, self.vertical_search_px)
-        xs, ys = pixel_grid(*left.shape)
-        v_rl = -cv2.remap(v_lr, xs + u[1], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return v_lr, v_rl
+        """v of both directions (`rig_vertical`)."""
+        return rig_vertical(left, right, u, self.vertical_search_px, self.vertical_window)
 
     def flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """a to b alone: both directions are matched all the same, as each vets the other."""
@@ -468,6 +462,20 @@ def reselect_at_edges(gray_a: np.ndarray, gray_b: np.ndarray, flow: np.ndarray,
 def _window_cost(a: np.ndarray, b: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
     warped = cv2.remap(b, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return cv2.boxFilter(cv2.absdiff(a, warped), -1, (3, 3))
+
+
+def rig_vertical(left: np.ndarray, right: np.ndarray, u: tuple[np.ndarray, np.ndarray],
+                 search_px: int, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """v of both directions of a grey view pair whose horizontal flows `u` (left to right,
+    right to left) are known: one rig has one misalignment, measured from the left view
+    (`vertical_offset`, fitted by `misalignment_field`) and seen from the right one at each
+    pixel's match, v_rl(x) = -v_lr(x + u_rl(x)). Any horizontal-only matcher (this backend, an
+    ONNX stereo network) gets its vertical channel here."""
+    measured = vertical_offset(left, right, u[0], search_px, window)
+    v_lr = misalignment_field(measured, left, search_px)
+    xs, ys = pixel_grid(*left.shape)
+    v_rl = -cv2.remap(v_lr, xs + u[1], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return v_lr, v_rl
 
 
 _MIN_VERTICAL_GRADIENT = 5e-3  # mean squared y-gradient over 7x7 (image in [0, 1])

@@ -19,6 +19,7 @@ half-equirectangular) where the aspect heuristic would guess.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -44,26 +45,47 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
 def coherent_match_fraction(a: np.ndarray, b: np.ndarray, cfg: StereoFormatConfig) -> float:
     """Fraction of keypoints matching unambiguously across a/b as a stereo pair would."""
+    matches = coherent_matches(a, b, cfg)
+    return float(len(matches.dx) / matches.keypoints) if matches.keypoints else 0.0
+
+
+@dataclass(frozen=True)
+class SparseMatches:
+    """The keypoint matches of a view pair that behave as stereo matches do: level (a common
+    vertical offset) and locally coherent in x. `dx` = x_b - x_a (px), `points` their x, y in a;
+    `keypoints` the smaller of the two views' keypoint counts (0: too few to match)."""
+
+    points: np.ndarray
+    dx: np.ndarray
+    keypoints: int
+
+
+def coherent_matches(a: np.ndarray, b: np.ndarray, cfg: StereoFormatConfig) -> SparseMatches:
+    """ORB matches of a and b that pass Lowe's ratio test, lie level with the others and agree
+    with their neighbours' horizontal offset (the format test; also how far apart a pair's
+    views are, for a matcher that needs its range beforehand)."""
+    none = SparseMatches(np.empty((0, 2), np.float32), np.empty(0, np.float32), 0)
     orb = cv2.ORB_create(nfeatures=_ORB_FEATURES, fastThreshold=10)
     keys_a, desc_a = orb.detectAndCompute(_gray(a), None)
     keys_b, desc_b = orb.detectAndCompute(_gray(b), None)
     if desc_a is None or desc_b is None or min(len(keys_a), len(keys_b)) < _MIN_MATCHES:
-        return 0.0
+        return none
+    keypoints = min(len(keys_a), len(keys_b))
     pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(desc_a, desc_b, k=2)
     good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < cfg.ratio_test * p[1].distance]
     if len(good) < _MIN_MATCHES:
-        return 0.0
+        return SparseMatches(none.points, none.dx, keypoints)
     pa = np.array([keys_a[m.queryIdx].pt for m in good], np.float32)
     pb = np.array([keys_b[m.trainIdx].pt for m in good], np.float32)
     dy, dx = pb[:, 1] - pa[:, 1], pb[:, 0] - pa[:, 0]
     level = np.abs(dy - np.median(dy)) <= cfg.vertical_tolerance_px
     if level.sum() < _MIN_MATCHES:
-        return 0.0
+        return SparseMatches(none.points, none.dx, keypoints)
     pa, dx = pa[level], dx[level]
     _, neighbours = cKDTree(pa).query(pa, k=min(_NEIGHBOURS + 1, len(pa)))
     local_dx = np.median(dx[neighbours[:, 1:]], axis=1)
     coherent = np.abs(local_dx - dx) <= cfg.coherence_px
-    return float(coherent.sum() / min(len(keys_a), len(keys_b)))
+    return SparseMatches(pa[coherent], dx[coherent], keypoints)
 
 
 def display_views(frame: np.ndarray, label: str,

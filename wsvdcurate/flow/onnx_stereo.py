@@ -1,0 +1,151 @@
+"""Both flows of a view pair from a stereo network, which returns one disparity d >= 0 per pixel.
+
+A stereo network (RAFT-Stereo, CREStereo, IGEV, ...) matches the left view against the right
+one over d = x_left - x_right in [0, R], R its range. Real stereo video has disparities of both
+signs (towed-in rigs, a convergence plane inside the scene) and spans more or less than R, so
+each pair is first measured: the format stage's sparse matches (ORB, level and coherent) give
+its lowest and highest disparity. The right view is then shifted by s whole pixels,
+right_s(x) = right(x - s), so that the model sees d - s in [0, R], and s is added back to what it
+returns. A pair that spans more than R gets two passes, shifted for its low and its high end,
+and each pixel takes the pass whose disparity lines it up with the other view better; one that
+spans more than twice R is refused with the numbers, never clipped.
+
+The right view's disparity, for the left-right check, is the same model's on the mirrored pair
+(both views flipped and swapped: the right view becomes a left one, with the same disparities).
+A stereo network has no vertical channel: v is the rig's misalignment, measured as the sgbm
+backend measures it (`sgbm.rig_vertical`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from . import pixel_grid
+
+__all__ = ["DisparitySpreadError", "StereoSettings", "plan_shifts", "shift_columns",
+           "stereo_pair_flows"]
+
+_MIN_WINDOW_MATCHES = 12  # fewer sparse matches: the pair's range is not measured
+_WINDOW_PERCENTILES = (1.0, 99.0)  # of the sparse matches' disparities: a stray match is ignored
+_PICK_WINDOW = 5  # px, the patch that compares two passes' disparities
+
+
+class DisparitySpreadError(ValueError):
+    """A pair's disparities span more than two passes of the model can cover."""
+
+
+@dataclass(frozen=True)
+class StereoSettings:
+    """How the model's disparities are taken, in pixels of the images given to it."""
+
+    reach_px: float  # the model's range R at the images' size
+    margin_px: float  # added either side of the sparse matches' range
+    vertical_search_px: int  # 0: no vertical channel
+    vertical_window: int
+
+
+DisparityRunner = Callable[[Sequence[tuple[np.ndarray, np.ndarray]]], list[np.ndarray]]
+
+
+def stereo_pair_flows(left: np.ndarray, right: np.ndarray, disparities: DisparityRunner,
+                      settings: StereoSettings) -> tuple[np.ndarray, np.ndarray]:
+    """flow(left, right) and flow(right, left), float32 (H, W, 2), from `disparities`, which runs
+    the model on pairs of images and returns each pair's d = x_first - x_second (H, W) in the
+    images' pixels (the model's sign and scale already applied)."""
+    window = disparity_window(left, right)
+    shifts = plan_shifts(window, settings.reach_px, settings.margin_px)
+    mirrored = (np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
+    pairs = [pair for s in shifts
+             for pair in ((left, shift_columns(right, s)),
+                          (mirrored[0], shift_columns(mirrored[1], s)))]
+    found = disparities(pairs)
+    d_left = [found[2 * i] + s for i, s in enumerate(shifts)]
+    d_right = [found[2 * i + 1][:, ::-1] + s for i, s in enumerate(shifts)]
+    if len(shifts) > 1:
+        d_left = [pick_better(d_left, left, right)]
+        d_right = [pick_better(d_right, right, left, sign=-1)]
+    u_lr, u_rl = -d_left[0], np.ascontiguousarray(d_right[0])
+    v_lr, v_rl = _vertical(left, right, (u_lr, u_rl), settings)
+    return np.dstack([u_lr, v_lr]).astype(np.float32), np.dstack([u_rl, v_rl]).astype(np.float32)
+
+
+def disparity_window(left: np.ndarray, right: np.ndarray) -> tuple[float, float] | None:
+    """The pair's lowest and highest disparity (1st and 99th percentiles of its coherent sparse
+    matches), or None where too few keypoints match to say."""
+    from ..recipe import StereoFormatConfig
+    from ..stages.stereo_format import coherent_matches
+
+    matches = coherent_matches(left, right, StereoFormatConfig())
+    if len(matches.dx) < _MIN_WINDOW_MATCHES:
+        return None
+    low, high = np.percentile(-matches.dx, _WINDOW_PERCENTILES)  # d = x_left - x_right
+    return float(low), float(high)
+
+
+def plan_shifts(window: tuple[float, float] | None, reach_px: float,
+                margin_px: float) -> list[int]:
+    """The whole-pixel shifts s, one per pass, that bring the window (widened by the margin)
+    into the model's [0, reach_px]: no shift where it lies there already, else the smallest one,
+    two where it is wider than the range. No window (a pair without keypoints): the model's own
+    range, unshifted."""
+    if window is None:
+        return [0]
+    low, high = window[0] - margin_px, window[1] + margin_px
+    if high - low <= reach_px:
+        first, last = math.ceil(high - reach_px), math.floor(low)  # every s in between fits
+        return [min(max(0, first), last)]
+    if high - low <= 2 * reach_px:
+        return [math.floor(low), math.ceil(high - reach_px)]
+    raise DisparitySpreadError(
+        f"the views' disparities span {window[0]:.0f}..{window[1]:.0f} px ({high - low:.0f} px "
+        f"with the {margin_px:g} px margins), more than two passes of the model's range "
+        f"({reach_px:.0f} px at this size) cover; set [flow.options] max_disparity_px to the "
+        "range the model was trained for, or lower [stereo_checks] working_width"
+    )
+
+
+def shift_columns(image: np.ndarray, shift: int) -> np.ndarray:
+    """image(x - shift) at every x: content moved right by `shift` px (left where negative),
+    the first or last column repeated into the gap."""
+    if shift == 0:
+        return image
+    columns = np.clip(np.arange(image.shape[1]) - shift, 0, image.shape[1] - 1)
+    return np.ascontiguousarray(image[:, columns])
+
+
+def pick_better(candidates: Sequence[np.ndarray], first: np.ndarray, second: np.ndarray,
+                sign: int = 1) -> np.ndarray:
+    """Per pixel, the candidate disparity under which `first` matches `second` best (5x5 mean
+    absolute grey difference, second sampled at x - sign * d): of two passes with different
+    shifts, each right only where the truth lies in its range, the one that lines the views up."""
+    a, b = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY).astype(np.float32) for x in (first, second))
+    xs, ys = pixel_grid(*a.shape)
+    best, best_cost = candidates[0].copy(), None
+    for d in candidates:
+        warped = cv2.remap(b, xs - sign * d, ys, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        cost = cv2.blur(cv2.absdiff(a, warped), (_PICK_WINDOW, _PICK_WINDOW))
+        if best_cost is None:
+            best_cost = cost
+            continue
+        better = cost < best_cost
+        best[better] = d[better]
+        best_cost = np.minimum(cost, best_cost)
+    return best
+
+
+def _vertical(left: np.ndarray, right: np.ndarray, u: tuple[np.ndarray, np.ndarray],
+              settings: StereoSettings) -> tuple[np.ndarray, np.ndarray]:
+    if settings.vertical_search_px <= 0:
+        zero = np.zeros(left.shape[:2], np.float32)
+        return zero, zero
+    from .sgbm import rig_vertical
+
+    gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (left, right)]
+    return rig_vertical(gray[0], gray[1], u, settings.vertical_search_px,
+                        settings.vertical_window)
