@@ -21,7 +21,10 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
+import numpy as np
 import onnx
+import onnx.helper
+import onnx.numpy_helper
 import torch
 import torch.nn.functional as F
 
@@ -100,3 +103,18 @@ def _box(x: torch.Tensor, k: int) -> torch.Tensor:
     """Mean over a k x k window (edges: over the part inside), as two 1-D passes."""
     x = F.avg_pool2d(x, (k, 1), 1, (k // 2, 0), count_include_pad=False)
     return F.avg_pool2d(x, (1, k), 1, (0, k // 2), count_include_pad=False)
+
+
+def lock_output_size(source: Path, path: Path, *, height: int, width: int) -> Path:
+    """The model at `source` with its disparity reshaped to one fixed (N,1,height,width), as a
+    carelessly traced export is: it runs at that size and fails at any other."""
+    model = onnx.load(str(source))
+    graph = model.graph
+    shape = onnx.numpy_helper.from_array(np.array([-1, 1, height, width], np.int64), "locked")
+    graph.initializer.append(shape)
+    for node in graph.node:
+        node.output[:] = ["any_size" if o == "disparity" else o for o in node.output]
+    graph.node.append(onnx.helper.make_node("Reshape", ["any_size", "locked"], ["disparity"]))
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path

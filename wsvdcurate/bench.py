@@ -736,6 +736,78 @@ def bench_accuracy(out: Path, scale: Scale) -> None:
           "valid = its own valid disparities and |d_L - d_R| <= 1 px. DIS: LR tolerance 1 px.")
 
 
+# ---------------------------------------------------------------- ONNX stereo adapter
+
+
+def bench_onnx_stereo(out: Path, model: Path | None = None, repeat: int = 9) -> None:
+    """The ONNX stereo path against a bare onnxruntime session on the same pairs: the model's
+    two runs for a 640x360 view pair (the pair and its mirror, one batch), as the adapter makes
+    them and as session.run alone makes them (target: adapter overhead <= 5 %), and the whole
+    disparity of a pair (sparse range, shift, both directions, misalignment fit) beside them.
+    Without `model`, the tests' cost-volume network (quarter-size head, R = 192) is exported
+    here, which needs torch and the checkout's tests/."""
+    import onnxruntime as ort
+
+    from .flow.onnx import OnnxFlow
+
+    if model is None:
+        model = _export_bench_stereo_net(out)
+        if model is None:
+            print("\nonnx stereo: skipped (needs torch and the checkout's tests/, or a model)")
+            return
+    view = next(render_views(Pair.middlebury(), (640, 360), 1))
+    left, right = view.left, view.right
+    net = OnnxFlow(model, input_range="0-1", threads=1)
+    mirrored = (np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
+    pairs = [(left, right), mirrored]
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+    session = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    names = [i.name for i in session.get_inputs()]
+    # what a user feeding the session by hand passes: both pairs as one (2, 3, H, W) batch each
+    feeds = {name: np.stack([(p[k].astype(np.float32) / 255).transpose(2, 0, 1)
+                             for p in pairs]) for k, name in enumerate(names)}
+    timings: dict[str, list[float]] = {"bare": [], "adapter": [], "whole": []}
+    for _ in range(repeat):  # interleaved, so that load from elsewhere falls on all three
+        for name, call in (("bare", lambda: session.run(None, feeds)),
+                           ("adapter", lambda: net.disparities(pairs)),
+                           ("whole", lambda: net.stereo_flows(left, right))):
+            start = time.perf_counter()
+            call()
+            timings[name].append(1000 * (time.perf_counter() - start))
+    bare, adapter, whole = (min(timings[k]) for k in ("bare", "adapter", "whole"))
+    overhead = adapter / bare - 1
+    load = os.getloadavg()[0]  # other work on the machine moves both; said beside the figure
+    table(f"onnx stereo adapter vs bare onnxruntime ({model.name}, 640x360 pair + mirror, "
+          f"1 thread, best of {repeat})", ["path", "ms", "vs bare", "target"], [
+              ("bare session.run (batch of 2)", bare, "1.00x", ""),
+              ("adapter: OnnxFlow.disparities", adapter, f"{adapter / bare:.2f}x",
+               f"overhead {overhead:+.1%}: {verdict(overhead, 0.05, False)}"),
+              ("adapter: stereo_flows (whole pair)", whole, f"{whole / bare:.2f}x",
+               "range + mirror + misalignment"),
+          ])
+    print(f"load average during the row: {load:.1f} on {os.cpu_count()} cores (above the core "
+          "count, the ratio is noise: rerun on an idle machine)")
+
+
+def _export_bench_stereo_net(out: Path) -> Path | None:
+    tests = Path(__file__).resolve().parents[1] / "tests"
+    try:
+        import torch  # noqa: F401  (only to say why it is skipped)
+    except ImportError:
+        return None
+    if not (tests / "onnx_stereo_models.py").is_file():
+        return None
+    sys.path.insert(0, str(tests))
+    try:
+        import onnx_stereo_models
+    finally:
+        sys.path.remove(str(tests))
+    path = out / "bench_stereo_quarter.onnx"
+    out.mkdir(parents=True, exist_ok=True)
+    return onnx_stereo_models.export_stereo_net(path, "quarter", max_disparity=192)
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -768,6 +840,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     bench_ray(out, scale)
     bench_long_shot(out, scale)
     bench_accuracy(out, scale)
+    bench_onnx_stereo(out)
     print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")
 
 

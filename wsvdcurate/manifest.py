@@ -24,6 +24,7 @@ ReasonCode = Literal[
     "disparity_range",
     "lr_consistency",
     "static",
+    "flow_error",
     "manual",
 ]
 FormatLabel = Literal["sbs", "top_bottom", "anaglyph", "mono"]

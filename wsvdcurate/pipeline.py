@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_limits
 
 from . import outputs
 from .flow import FlowBackend, create_backend
+from .flow.onnx import FlowModelError
 from .manifest import (
     ContainerStereo,
     Crop,
@@ -313,13 +314,18 @@ def _backend_options(cfg: FlowConfig) -> dict[str, Any]:
     return options
 
 
-def check_flow(cfg: FlowConfig) -> None:
+def check_flow(cfg: FlowConfig, temporal: bool = False) -> None:
     """Build the backend once and drop it, so that a bad spec or model fails before any video
-    does (raises ValueError: UnknownBackendError, FlowModelError, or bad options)."""
+    does (raises ValueError: UnknownBackendError, FlowModelError, or bad options). A temporal
+    flow must be a flow: a stereo model matches along rows only."""
     try:
-        create_backend(cfg.backend, threads=1, **_backend_options(cfg))
+        backend = create_backend(cfg.backend, threads=1, **_backend_options(cfg))
     except TypeError as exc:  # an option the backend does not take
         raise ValueError(f"flow backend {cfg.backend!r}: {exc}") from exc
+    signature = getattr(backend, "signature", None)
+    if temporal and signature is not None and signature.kind == "stereo":
+        raise ValueError(f"{cfg.backend} is a stereo model ({signature.kind_reason}): the motion "
+                         "between frames needs a flow model (two-channel output) or 'dis'")
 
 
 def flow_uses_gpu(recipe: Recipe) -> bool:
@@ -391,7 +397,11 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
         return _rejected(shot, [reason]), bars
     cfg = recipe.stereo_checks
-    disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
+    try:
+        disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
+    except FlowModelError as exc:
+        write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
+        return _rejected(shot, [flow_error_reason(exc)]), bars
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
     write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
@@ -427,6 +437,13 @@ def _text_reason(left: np.ndarray, right: np.ndarray, recipe: Recipe, shot: Shot
     )
 
 
+def flow_error_reason(exc: FlowModelError) -> Reason:
+    """A flow model that failed on a shot's views fails that shot, not the run: the model's
+    error, with what to change, is the reason."""
+    return Reason(code="flow_error", stage="stereo_checks",
+                  message=f"the flow model failed on this shot's views: {exc}")
+
+
 def _rejected(shot: Shot, reasons: list[Reason]) -> Shot:
     shot.status = "rejected"
     shot.reasons = reasons
@@ -460,6 +477,7 @@ class ChunkResult:
     frames: list[Frame]
     checked: int  # frames whose motion was measured
     best_max_flow: float
+    error: str | None = None  # the flow model's error, where it failed on a frame
 
 
 CHUNK_FRAMES = 240
@@ -498,18 +516,26 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe) -> ChunkResult:
             result.best_max_flow = max(result.best_max_flow, max_flow)
             result.checked += 1
             if not is_static(max_flow, cfg):
-                result.frames.append(_write_frame(
-                    task, recipe, backend, shot_dir(task), frame_number, prev_left, prev_right,
-                    motion, max_flow,
-                ))
+                try:
+                    result.frames.append(_write_frame(
+                        task, recipe, backend, shot_dir(task), frame_number, prev_left,
+                        prev_right, motion, max_flow,
+                    ))
+                except FlowModelError as exc:  # the shot fails (finish_shot); the run goes on
+                    result.error = str(exc)
+                    return result
         previous = (index, left, right, small) if take else None
     return result
 
 
 def finish_shot(shot: Shot, chunks: Sequence[ChunkResult], recipe: Recipe) -> Shot:
-    """The accepted shot with the kept frames of all its chunks, or rejected `static`."""
+    """The accepted shot with the kept frames of all its chunks, or rejected `static` (or
+    `flow_error`, where the flow model failed on one of its frames)."""
     chunks = sorted(chunks, key=lambda c: c.start)
     shot = shot.model_copy(deep=True)
+    failed = next((c.error for c in chunks if c.error is not None), None)
+    if failed is not None:
+        return _rejected(shot, [*shot.reasons, flow_error_reason(FlowModelError(failed))])
     shot.frames = [frame for c in chunks for frame in c.frames]
     checked = sum(c.checked for c in chunks)
     if not shot.frames:

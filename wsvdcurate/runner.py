@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 
 from . import __version__
 from .executors import ExecutorSpec, Unit, open_executor
+from .flow.onnx import FlowModelError
 from .fold import (
     effective_format,
     fold_overrides,
@@ -212,13 +213,14 @@ class Cache:
     def chunk(self, chunk: ChunkTask, key: str) -> ChunkResult | None:
         return self._read(_chunk_name(chunk), key, lambda data: ChunkResult(
             data["start"], [Frame.model_validate(f) for f in data["frames"]],
-            data["checked"], data["best_max_flow"],
+            data["checked"], data["best_max_flow"], data.get("error"),
         ))
 
     def store_chunk(self, key: str, chunk: ChunkTask, result: ChunkResult) -> None:
         self._write(_chunk_name(chunk), key, {
             "start": result.start, "frames": [f.model_dump(mode="json") for f in result.frames],
             "checked": result.checked, "best_max_flow": result.best_max_flow,
+            "error": result.error,
         })
 
 
@@ -246,6 +248,9 @@ def video_unit(path: Path, info: Probe, recipe: Recipe, progress_file: Path | No
         return analyse_video(path, info, recipe, report)
     except VideoError as exc:
         return exc
+    except FlowModelError as exc:  # in the eye-order vote, which matches sampled frames
+        return VideoError("flow_error", f"the flow model failed on {path.name}'s sampled "
+                          f"frames: {exc}")
     except OSError as exc:  # the file went away or became unreadable mid-run
         return VideoError("unreadable", f"cannot read {path} any more: {exc}; check it and rerun")
 
@@ -379,7 +384,7 @@ class Run:
         for name, cfg in (("flow", self.recipe.flow),
                           ("frames.temporal_flow", self.recipe.frames.temporal_flow)):
             try:
-                check_flow(cfg)
+                check_flow(cfg, temporal=name != "flow")
             except ValueError as exc:
                 raise RecipeError(f"[{name}] cannot be used: {exc}") from exc
         with run_lock(self.out):

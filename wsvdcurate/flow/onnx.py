@@ -117,6 +117,7 @@ class OnnxFlow:
         self.max_disparity_px, self.max_disparity_reason = _disparity_range(
             self._session, self.options["max_disparity_px"])
         self.model_sha256 = _sha256(self.path)
+        self._buffers: list[np.ndarray] | None = None
 
     # ----------------------------------------------------------------- public API
 
@@ -217,18 +218,10 @@ class OnnxFlow:
             if _check_pair(a, b) != (img_h, img_w):
                 raise ValueError("all pairs in one batch must share an image size")
         work = self._work_size(img_h, img_w)
-        batch_a = np.stack([self._prepare(a, work) for a, _ in pairs])
-        batch_b = np.stack([self._prepare(b, work) for _, b in pairs])
-        count = len(pairs)
-        if self.signature.batch and count < self.signature.batch:
-            # A fixed batch larger than the request is filled with copies, then dropped.
-            fill = self.signature.batch - count
-            batch_a = np.concatenate([batch_a, np.repeat(batch_a[-1:], fill, 0)])
-            batch_b = np.concatenate([batch_b, np.repeat(batch_b[-1:], fill, 0)])
-        return self._run(self._feeds(batch_a, batch_b)), work, (img_h, img_w)
+        return self._run(self._feeds(pairs, work)), work, (img_h, img_w)
 
     def _stereo_settings(self, image: np.ndarray) -> StereoSettings:
-        from .onnx_stereo import StereoSettings
+        from .onnx_stereo import EDGE_PX, StereoSettings
 
         # max_disparity_px and the margin are at the model's input size: in image pixels they
         # scale with the width ratio, as the model's disparities do.
@@ -236,6 +229,7 @@ class OnnxFlow:
         opts = self.options
         return StereoSettings(reach_px=self.max_disparity_px * scale,
                               margin_px=opts["disparity_margin_px"] * scale,
+                              edge_px=EDGE_PX * scale,
                               vertical_search_px=opts["vertical_search_px"],
                               vertical_window=opts["vertical_window"])
 
@@ -255,17 +249,26 @@ class OnnxFlow:
         fixed_h, fixed_w = self.signature.size
         return fixed_h or img_h, fixed_w or img_w
 
-    def _prepare(self, img: np.ndarray, work: tuple[int, int]) -> np.ndarray:
-        """uint8 RGB (H, W, 3) -> normalised, resized and padded (h, w, 3) model array."""
+    def _input_buffers(self, shape: tuple[int, ...]) -> list[np.ndarray]:
+        """One array per image input, kept from call to call while the shape holds: fresh
+        arrays of this size cost page faults on every call (onnxruntime reads them only while
+        it runs)."""
+        if self._buffers is None or self._buffers[0].shape != shape:
+            self._buffers = [np.empty(shape, self.signature.dtype)
+                             for _ in self.signature.input_names]
+        return self._buffers
+
+    def _fit(self, img: np.ndarray, work: tuple[int, int]) -> np.ndarray:
+        """uint8 RGB (H, W, 3) resized to the work size and edge-padded to the model's multiple
+        (padding the uint8 image: the normalisation is per pixel, so it commutes)."""
         if img.shape[:2] != work:
             shrink = work[0] < img.shape[0] or work[1] < img.shape[1]
             interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
             img = cv2.resize(img, (work[1], work[0]), interpolation=interp)
-        x = _normalise(img, self.options).astype(self.signature.dtype)
         pad_h, pad_w = self._padding(work)
         if pad_h or pad_w:
-            x = np.pad(x, ((0, pad_h), (0, pad_w), (0, 0)), mode="edge")
-        return x
+            img = np.pad(img, ((0, pad_h), (0, pad_w), (0, 0)), mode="edge")
+        return img
 
     def _padding(self, work: tuple[int, int]) -> tuple[int, int]:
         # Only dynamic axes are padded; networks with strided pyramids need a multiple.
@@ -275,13 +278,32 @@ class OnnxFlow:
             for fixed, length in zip(self.signature.size, work, strict=True)
         )
 
-    def _feeds(self, batch_a: np.ndarray, batch_b: np.ndarray) -> dict[str, np.ndarray]:
+    def _feeds(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]],
+               work: tuple[int, int]) -> dict[str, np.ndarray]:
+        """The model's inputs for the pairs: each image normalised straight into its place in
+        the batch, in the model's layout and dtype (one pass over the pixels)."""
         sig = self.signature
-        arrays = [np.concatenate([batch_a, batch_b], -1)] if sig.stacked else [batch_a, batch_b]
-        if sig.layout == "nchw":
-            arrays = [arr.transpose(0, 3, 1, 2) for arr in arrays]
-        named = zip(sig.input_names, arrays, strict=True)
-        return {**{name: np.ascontiguousarray(arr) for name, arr in named}, **sig.extra}
+        pad_h, pad_w = self._padding(work)
+        h, w = work[0] + pad_h, work[1] + pad_w
+        count, total = len(pairs), max(len(pairs), sig.batch or 0)
+        channels = 6 if sig.stacked else 3
+        shape = (total, channels, h, w) if sig.layout == "nchw" else (total, h, w, channels)
+        arrays = self._input_buffers(shape)
+        scale, offset = _affine(self.options)
+        source = (2, 1, 0) if self.options["channel_order"] == "bgr" else (0, 1, 2)
+        for i, pair in enumerate(pairs):
+            for k, img in enumerate(pair):
+                target = arrays[0] if sig.stacked else arrays[k]
+                planes = cv2.split(self._fit(img, work))  # contiguous planes: 2x faster
+                for c, src in enumerate(source):
+                    channel = 3 * k + c if sig.stacked else c
+                    out = target[i, channel] if sig.layout == "nchw" else target[i, ..., channel]
+                    np.multiply(planes[src], scale[c], out=out, casting="unsafe")
+                    if offset[c]:
+                        out += offset[c]
+        for array in arrays:  # a fixed batch larger than the request: copies, dropped later
+            array[count:] = array[count - 1]
+        return {**dict(zip(sig.input_names, arrays, strict=True)), **sig.extra}
 
     def _to_image_flow(
         self, flow: np.ndarray, work: tuple[int, int], image: tuple[int, int]
@@ -384,19 +406,14 @@ def _per_channel(key: str, value: Any) -> list[float] | None:
     return [float(v) for v in values]
 
 
-def _normalise(img: np.ndarray, opts: dict[str, Any]) -> np.ndarray:
-    """Channel order first, then range scaling, then mean/std in the model's channel order."""
-    x = img[..., ::-1] if opts["channel_order"] == "bgr" else img
-    x = x.astype(np.float32)
-    if opts["input_range"] == "0-1":
-        x /= 255.0
-    elif opts["input_range"] == "-1-1":
-        x = x / 127.5 - 1.0
-    if opts["mean"] is not None:
-        x -= np.asarray(opts["mean"], np.float32)
-    if opts["std"] is not None:
-        x /= np.asarray(opts["std"], np.float32)
-    return x
+def _affine(opts: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Per model channel, x_model = x_uint8 * scale + offset: the range scaling, then mean and
+    std (in the model's channel order), folded into one multiply-add."""
+    scale, offset = {"0-1": (1 / 255, 0.0), "-1-1": (1 / 127.5, -1.0)}.get(
+        opts["input_range"], (1.0, 0.0))
+    mean = np.asarray(opts["mean"] if opts["mean"] is not None else [0.0] * 3, np.float64)
+    std = np.asarray(opts["std"] if opts["std"] is not None else [1.0] * 3, np.float64)
+    return (scale / std).astype(np.float32), ((offset - mean) / std).astype(np.float32)
 
 
 # --------------------------------------------------------------------------- model signature

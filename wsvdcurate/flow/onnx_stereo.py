@@ -8,7 +8,10 @@ its lowest and highest disparity. The right view is then shifted by s whole pixe
 right_s(x) = right(x - s), so that the model sees d - s in [0, R], and s is added back to what it
 returns. A pair that spans more than R gets two passes, shifted for its low and its high end,
 and each pixel takes the pass whose disparity lines it up with the other view better; one that
-spans more than twice R is refused with the numbers, never clipped.
+spans more than twice R is refused with the numbers, never clipped. Sparse matches can miss the
+nearest or farthest surface (on FlyingThings3D at 320 px they spanned 11..24 px of a true
+0.5..51): where more than 2 % of the model's disparities sit at an end of the range it was
+given, the window is widened by half a range that way and the pair matched again.
 
 The right view's disparity, for the left-right check, is the same model's on the mirrored pair
 (both views flipped and swapped: the right view becomes a left one, with the same disparities).
@@ -27,12 +30,18 @@ import numpy as np
 
 from . import pixel_grid
 
-__all__ = ["DisparitySpreadError", "StereoSettings", "plan_shifts", "shift_columns",
-           "stereo_pair_flows"]
+__all__ = ["EDGE_PX", "DisparitySpreadError", "StereoSettings", "clipped_ends",
+           "disparity_window", "pick_better", "plan_shifts", "shift_columns", "stereo_pair_flows"]
 
 _MIN_WINDOW_MATCHES = 12  # fewer sparse matches: the pair's range is not measured
+# The sparse matches run on views at most this wide: the window needs a few pixels' precision
+# (a margin is added), and at 640 px ORB and its matching cost more than a small model's pass.
+_WINDOW_WIDTH = 320
 _WINDOW_PERCENTILES = (1.0, 99.0)  # of the sparse matches' disparities: a stray match is ignored
 _PICK_WINDOW = 5  # px, the patch that compares two passes' disparities
+EDGE_PX = 2.0  # at the model's size: a disparity this close to an end of its range is clipped
+_CLIPPED_FRACTION = 0.02  # of the view at an end: the window missed disparities there
+_WIDENINGS = 2  # times the window may be widened before the pair is refused
 
 
 class DisparitySpreadError(ValueError):
@@ -45,6 +54,7 @@ class StereoSettings:
 
     reach_px: float  # the model's range R at the images' size
     margin_px: float  # added either side of the sparse matches' range
+    edge_px: float  # a disparity this close to an end of the range is taken as clipped
     vertical_search_px: int  # 0: no vertical channel
     vertical_window: int
 
@@ -57,33 +67,66 @@ def stereo_pair_flows(left: np.ndarray, right: np.ndarray, disparities: Disparit
     """flow(left, right) and flow(right, left), float32 (H, W, 2), from `disparities`, which runs
     the model on pairs of images and returns each pair's d = x_first - x_second (H, W) in the
     images' pixels (the model's sign and scale already applied)."""
-    window = disparity_window(left, right)
-    shifts = plan_shifts(window, settings.reach_px, settings.margin_px)
+    reach, margin = settings.reach_px, settings.margin_px
+    window = disparity_window(left, right) or (margin, reach - margin)  # none: the model's own
+    for widening in range(_WIDENINGS + 1):
+        shifts = plan_shifts(window, reach, margin)
+        d_left, d_right = _matched(left, right, shifts, disparities)
+        low, high = clipped_ends(d_left, shifts, reach, settings.edge_px)
+        if not (low or high):
+            break
+        if widening == _WIDENINGS:
+            raise DisparitySpreadError(
+                f"the model's disparities still reach the ends of its range after widening it "
+                f"{_WIDENINGS} times ({shifts[0]:g}..{shifts[-1] + reach:.0f} px): the views' "
+                "disparities lie beyond it; set [flow.options] max_disparity_px to the range "
+                "the model was trained for, or lower [stereo_checks] working_width")
+        window = (window[0] - reach / 2 * low, window[1] + reach / 2 * high)
+    u_lr, u_rl = -d_left, d_right
+    v_lr, v_rl = _vertical(left, right, (u_lr, u_rl), settings)
+    return np.dstack([u_lr, v_lr]).astype(np.float32), np.dstack([u_rl, v_rl]).astype(np.float32)
+
+
+def _matched(left: np.ndarray, right: np.ndarray, shifts: list[int],
+             disparities: DisparityRunner) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right views' disparities, one batch of the pair and the mirrored pair per
+    shift, the better pass per pixel where there are two."""
     mirrored = (np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
     pairs = [pair for s in shifts
              for pair in ((left, shift_columns(right, s)),
                           (mirrored[0], shift_columns(mirrored[1], s)))]
     found = disparities(pairs)
     d_left = [found[2 * i] + s for i, s in enumerate(shifts)]
-    d_right = [found[2 * i + 1][:, ::-1] + s for i, s in enumerate(shifts)]
-    if len(shifts) > 1:
-        d_left = [pick_better(d_left, left, right)]
-        d_right = [pick_better(d_right, right, left, sign=-1)]
-    u_lr, u_rl = -d_left[0], np.ascontiguousarray(d_right[0])
-    v_lr, v_rl = _vertical(left, right, (u_lr, u_rl), settings)
-    return np.dstack([u_lr, v_lr]).astype(np.float32), np.dstack([u_rl, v_rl]).astype(np.float32)
+    d_right = [np.ascontiguousarray(found[2 * i + 1][:, ::-1]) + s for i, s in enumerate(shifts)]
+    if len(shifts) == 1:
+        return d_left[0], d_right[0]
+    return pick_better(d_left, left, right), pick_better(d_right, right, left, sign=-1)
+
+
+def clipped_ends(disparity: np.ndarray, shifts: list[int], reach_px: float,
+                 edge_px: float) -> tuple[bool, bool]:
+    """Whether more than 2 % of the disparities sit within `edge_px` of the low or the high end
+    of the range the passes covered: the truth goes on beyond that end."""
+    low = float(np.mean(disparity <= shifts[0] + edge_px))
+    high = float(np.mean(disparity >= shifts[-1] + reach_px - edge_px))
+    return low > _CLIPPED_FRACTION, high > _CLIPPED_FRACTION
 
 
 def disparity_window(left: np.ndarray, right: np.ndarray) -> tuple[float, float] | None:
     """The pair's lowest and highest disparity (1st and 99th percentiles of its coherent sparse
-    matches), or None where too few keypoints match to say."""
+    matches, found on views at most 320 px wide), or None where too few keypoints match to
+    say."""
     from ..recipe import StereoFormatConfig
     from ..stages.stereo_format import coherent_matches
 
+    scale = min(1.0, _WINDOW_WIDTH / left.shape[1])
+    if scale < 1:
+        size = (_WINDOW_WIDTH, max(1, round(left.shape[0] * scale)))
+        left, right = (cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (left, right))
     matches = coherent_matches(left, right, StereoFormatConfig())
     if len(matches.dx) < _MIN_WINDOW_MATCHES:
         return None
-    low, high = np.percentile(-matches.dx, _WINDOW_PERCENTILES)  # d = x_left - x_right
+    low, high = np.percentile(-matches.dx, _WINDOW_PERCENTILES) / scale  # d = x_left - x_right
     return float(low), float(high)
 
 
