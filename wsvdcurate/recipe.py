@@ -130,7 +130,7 @@ class TextConfig(_Stage):
 class FlowConfig(_Stage):
     backend: str = Field(
         "dis", description="'sgbm' (stereo matching, the disparity default), 'dis' (DIS "
-        "optical flow, the temporal default) or 'onnx:PATH' (any ONNX flow model)",
+        "optical flow, the temporal default) or 'onnx:PATH' (any ONNX flow or stereo model)",
     )
     preset: Literal["ultrafast", "fast", "medium"] = Field("medium", description="DIS only")
     options: dict[str, Any] = Field(default_factory=dict, description="backend options")

@@ -50,7 +50,7 @@ class UnknownBackendError(ValueError):
 
 def create_backend(spec: str, *, threads: int = 1, **options: Any) -> FlowBackend:
     """A backend from its name: `sgbm` (OpenCV semi-global stereo matching, for rectified view
-    pairs), `dis` (OpenCV DIS optical flow) or `onnx:PATH` (any ONNX flow model)."""
+    pairs), `dis` (OpenCV DIS optical flow) or `onnx:PATH` (any ONNX flow or stereo model)."""
     name, _, argument = spec.partition(":")
     if name == "sgbm":
         from .sgbm import SgbmStereo
@@ -67,6 +67,6 @@ def create_backend(spec: str, *, threads: int = 1, **options: Any) -> FlowBacken
 
         return OnnxFlow(argument, threads=threads, **options)
     raise UnknownBackendError(
-        f"unknown flow backend {spec!r}: use 'sgbm', 'dis' or 'onnx:PATH' (a .onnx flow "
-        "model)"
+        f"unknown flow backend {spec!r}: use 'sgbm', 'dis' or 'onnx:PATH' (a .onnx flow or "
+        "stereo model)"
     )

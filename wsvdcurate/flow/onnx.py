@@ -65,6 +65,7 @@ _DEFAULTS: dict[str, Any] = {
     "disparity_margin_px": 8.0,  # kept either side of the pair's measured range, model px
     "vertical_search_px": 3,  # the rig-misalignment search (as the sgbm backend's); 0: none
     "vertical_window": 7,
+    "vertical_scale": 0.625,  # of the view, where it is measured (the sgbm backend's scale)
 }
 _EXTRA_DTYPES = {"tensor(float)": np.float32, "tensor(float16)": np.float16,
                  "tensor(double)": np.float64, "tensor(int64)": np.int64,
@@ -189,7 +190,7 @@ class OnnxFlow:
                              max_disparity_reason=self.max_disparity_reason)
         else:  # options that only a stereo model's pass reads
             for key in ("max_disparity_px", "sign", "disparity_margin_px", "vertical_search_px",
-                        "vertical_window"):
+                        "vertical_window", "vertical_scale"):
                 effective.pop(key)
         return {
             "backend": self.BACKEND_NAME,
@@ -231,7 +232,8 @@ class OnnxFlow:
                               margin_px=opts["disparity_margin_px"] * scale,
                               edge_px=EDGE_PX * scale,
                               vertical_search_px=opts["vertical_search_px"],
-                              vertical_window=opts["vertical_window"])
+                              vertical_window=opts["vertical_window"],
+                              vertical_scale=opts["vertical_scale"])
 
     def _run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
         try:
@@ -384,6 +386,10 @@ def _check_stereo_options(opts: dict[str, Any]) -> None:
                 key == "vertical_window" and value % 2 == 0):
             raise FlowModelError(f"{key} must be a non-negative integer (the window odd), got "
                                  f"{value!r}")
+    scale = opts["vertical_scale"]
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0.1 <= scale <= 1:
+        raise FlowModelError(f"vertical_scale must lie in [0.1, 1] (of the view), got {scale!r}")
+    opts["vertical_scale"] = float(scale)
 
 
 def _check_choice(opts: dict[str, Any], key: str, allowed: tuple) -> None:

@@ -57,6 +57,7 @@ class StereoSettings:
     edge_px: float  # a disparity this close to an end of the range is taken as clipped
     vertical_search_px: int  # 0: no vertical channel
     vertical_window: int
+    vertical_scale: float  # of the view, where the misalignment is measured
 
 
 DisparityRunner = Callable[[Sequence[tuple[np.ndarray, np.ndarray]]], list[np.ndarray]]
@@ -189,6 +190,15 @@ def _vertical(left: np.ndarray, right: np.ndarray, u: tuple[np.ndarray, np.ndarr
         return zero, zero
     from .sgbm import rig_vertical
 
-    gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (left, right)]
-    return rig_vertical(gray[0], gray[1], u, settings.vertical_search_px,
-                        settings.vertical_window)
+    # Measured at the sgbm backend's scale (0.625 by default): the field is a smooth quadratic,
+    # so a smaller view loses nothing, and the search costs as much as the model at full size.
+    h, w = left.shape[:2]
+    size = (max(16, round(w * settings.vertical_scale)), max(8, round(h * settings.vertical_scale)))
+    gray = [cv2.resize(cv2.cvtColor(x, cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA)
+            for x in (left, right)]
+    small_u = tuple(cv2.resize(x, size, interpolation=cv2.INTER_LINEAR) * (size[0] / w)
+                    for x in u)
+    v_lr, v_rl = rig_vertical(gray[0], gray[1], small_u, settings.vertical_search_px,
+                              settings.vertical_window)
+    return tuple(cv2.resize(v, (w, h), interpolation=cv2.INTER_LINEAR) * (h / size[1])
+                 for v in (v_lr, v_rl))
