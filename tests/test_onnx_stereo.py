@@ -196,6 +196,9 @@ STEREO_RECIPE = ("[text]\nenabled = false\n"
                  "min_lr_fraction = 0.5\n")
 
 
+CONVERGED = 20.0  # px of the right window's shift in middlebury_sbs: d from -6.4 to +20.3
+
+
 def _recipe(path: Path, model: Path, extra: str = "") -> Path:
     path.write_text(f'[flow]\nbackend = "onnx:{model}"\n[flow.options]\ninput_range = "0-1"\n'
                     + STEREO_RECIPE + extra)
@@ -225,13 +228,14 @@ def test_a_swapped_clip_is_still_found_swapped(shared, models, tmp_path, swapped
 def test_a_stereo_model_runs_the_pipeline_and_fails_only_the_shot_it_fails_on(shared, models,
                                                                                tmp_path):
     """Two clips in one run, with the stereo model exported so that it runs at the first clip's
-    view size only (a reshape traced at that size). The first clip's shot passes the checks and
-    its EXRs hold the ground truth's disparity, and the manifest records the kind and why; the
-    second clip's shot is rejected `flow_error` with the model's error, and the run goes on."""
+    view size only (a reshape traced at that size). The first clip is converged (disparities of
+    both signs): its shot passes the checks and its EXRs hold the ground truth's disparity,
+    below zero as above, and the manifest records the kind and why; the second clip's shot is
+    rejected `flow_error` with the model's error, and the run goes on."""
     videos = tmp_path / "videos"
-    middlebury_sbs(videos / "wide.mp4", frames=6, half=False, size=SIZE)
+    middlebury_sbs(videos / "wide.mp4", frames=6, half=False, size=SIZE, offset_px=CONVERGED)
     middlebury_sbs(videos / "tall.mp4", frames=6, half=False, size=(SIZE[0], 240))
-    truth = list(render_views(Pair.middlebury(), SIZE, 6))  # middlebury_sbs's ground truth
+    truth = list(render_views(Pair.middlebury(), SIZE, 6, offset_px=CONVERGED))
     locked = onnx_stereo_models.lock_output_size(models["two_nchw"], tmp_path / "locked.onnx",
                                                  height=SIZE[1], width=SIZE[0])
     recipe = _recipe(tmp_path / "stereo.toml", locked,
@@ -253,6 +257,9 @@ def test_a_stereo_model_runs_the_pipeline_and_fails_only_the_shot_it_fails_on(sh
     scored = (channels["valid"] > 0) & np.isfinite(expected)
     assert scored.mean() > 0.5
     assert np.mean(np.abs(channels["disparity"] - expected)[scored]) < 2.0
+    negative = scored & (expected < -2)
+    assert negative.mean() > 0.1
+    assert np.median(np.abs(channels["disparity"] - expected)[negative]) < 1.5
     (failed,) = tall["shots"]
     assert failed["status"] == "rejected"
     (reason,) = failed["reasons"]
