@@ -84,8 +84,8 @@ def _bare_disparity(path: Path, layout: str, left: np.ndarray, right: np.ndarray
 
 
 # Measured (mean error over valid pixels, median over all known; valid fraction): full size
-# 1.24 / 0.41 px Middlebury (0.75), 0.41 / 0.32 KITTI (0.61); the quarter-size head 2.43 / 1.25
-# (0.82) and 0.97 / 0.90 (0.62).
+# 1.24 / 0.41 px Middlebury (0.74), 0.44 / 0.33 KITTI (0.61); the quarter-size head 2.43 / 1.23
+# (0.81) and 1.23 / 1.10 (0.75).
 BOUNDS = {"two_nchw": {"middlebury": 1.6, "kitti": 0.7},
           "stacked_nhwc": {"middlebury": 1.6, "kitti": 0.7},
           "quarter": {"middlebury": 3.0, "kitti": 1.4}}
@@ -118,7 +118,8 @@ def test_negative_disparities_come_back_through_the_shift(shared, models):
     """A convergence shift puts a third of Middlebury's disparities below zero (-10.5..16.7 px),
     which a 0..R model cannot return: the right view is shifted by the pair's minimum and the
     shift taken back out. The result is the bare model's on the shifted pair plus the shift,
-    and as right below zero as above (measured: 1.24 px over valid pixels, as unshifted)."""
+    and as right below zero as above (measured: 1.25 px over valid pixels, 1.24 unshifted; a
+    median of 0.65 px where the truth is below -2 px)."""
     net = OnnxFlow(models["two_nchw"], **OPTIONS["two_nchw"])
     view = _view("middlebury", offset=30.0)
     truth = view.disparity
@@ -138,8 +139,9 @@ def test_negative_disparities_come_back_through_the_shift(shared, models):
 
 def test_a_pair_wider_than_the_range_takes_two_passes_or_is_refused(shared, tmp_path):
     """Middlebury spans 4.8..31.9 px: with a model of range 24 it takes two shifted passes and
-    comes out within 0.3 px of the range-48 model's single pass; with a range of 8 it would need
-    more than two, and is refused with the numbers, not clipped."""
+    comes out within 0.3 px of the range-48 model's single pass (measured: 1.90 against 2.43 px
+    over valid pixels, medians 1.25 and 1.23); with a range of 8 it would need more than two,
+    and is refused with the numbers, not clipped."""
     view = _view("middlebury")
     wide = onnx_stereo_models.export_stereo_net(tmp_path / "r48.onnx", "quarter", max_disparity=48)
     narrow = onnx_stereo_models.export_stereo_net(tmp_path / "r24.onnx", "quarter",
