@@ -11,7 +11,9 @@ and each pixel takes the pass whose disparity lines it up with the other view be
 spans more than twice R is refused with the numbers, never clipped. Sparse matches can miss the
 nearest or farthest surface (on FlyingThings3D at 320 px they spanned 11..24 px of a true
 0.5..51): where more than 2 % of the model's disparities sit at an end of the range it was
-given, the window is widened by half a range that way and the pair matched again.
+given, the window is widened by half a range that way and the pair matched again. (Below 2 %
+it goes unseen: there the 1.6 % of pixels beyond a range of 48 came back at its end. At 0.5 %
+the strip a shift brings in and the occlusions tripped it on ordinary pairs.)
 
 The right view's disparity, for the left-right check, is the same model's on the mirrored pair
 (both views flipped and swapped: the right view becomes a left one, with the same disparities).
