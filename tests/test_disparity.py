@@ -110,6 +110,57 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
     assert m["flow"]["backend"] == "sgbm"
 
 
+def _misaligned_run(tmp_path: Path, per: str) -> tuple[dict, Path]:
+    """A run over a 10-frame full-SBS Middlebury pan whose right view is 0.6 px low, with the
+    rig's misalignment measured `per` shot or frame."""
+    videos, out = tmp_path / f"videos_{per}", tmp_path / f"out_{per}"
+    videos.mkdir()
+    middlebury_sbs(videos / "low_right.mp4", frames=10, half=False, vertical_px=0.6)
+    recipe = tmp_path / f"{per}.toml"
+    recipe.write_text(f'[text]\nenabled = false\n[flow.options]\nmisalignment = "{per}"\n')
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
+                           "--recipe", str(recipe), "--log-level", "warning")
+    assert code == 0, output
+    return manifests(out)["low_right.mp4"], out
+
+
+def _scored_frames(manifest: dict, out: Path) -> list[tuple[float, float, float]]:
+    """Per kept frame: mean |d - truth| and mean |v - 0.6| over the truth's pixels marked valid,
+    and their coverage."""
+    truth = [v.disparity for v in render_views(Pair.middlebury(), VIEW, 10)]
+    scores = []
+    for frame in manifest["shots"][0]["frames"]:
+        channels, _ = read_exr(out / frame["disparity"])
+        known = np.isfinite(truth[frame["frame"]])
+        scored = known & (channels["valid"] > 0.5)
+        scores.append((float(np.abs(channels["disparity"] - truth[frame["frame"]])[scored].mean()),
+                       float(np.abs(channels["vertical"] - 0.6)[scored].mean()),
+                       float(scored.sum() / known.sum())))
+    return scores
+
+
+def test_a_shots_frames_are_matched_on_the_misalignment_its_check_measured(tmp_path):
+    """The rig's vertical misalignment belongs to the shot: measured once, on its middle frame
+    (`misalignment = "shot"`, the default), every kept frame's EXR carries it, and against
+    ground truth the frames come out as when each measures its own (`"frame"`): disparity
+    within 0.05 px, coverage within 0.01, and the 0.6 px the right view was lowered by no
+    further off (0.22-0.23 px on average here, against 0.22-0.26 frame by frame: the fitted
+    quadratic is not quite flat). The manifest's flow provenance says which."""
+    shot_manifest, shot_out = _misaligned_run(tmp_path, "shot")
+    frame_manifest, frame_out = _misaligned_run(tmp_path, "frame")
+    assert shot_manifest["flow"]["options"]["misalignment"] == "shot"
+    assert frame_manifest["flow"]["options"]["misalignment"] == "frame"
+    assert shot_manifest["shots"][0]["metrics"]["misalignment_px"] < 1.0
+    per_shot, per_frame = _scored_frames(shot_manifest, shot_out), _scored_frames(
+        frame_manifest, frame_out)
+    assert len(per_shot) == len(per_frame) >= 5
+    for (error, vertical, coverage), (error_f, vertical_f, coverage_f) in zip(
+            per_shot, per_frame, strict=True):
+        assert error <= 2.0 and coverage >= 0.7, (error, coverage)
+        assert abs(error - error_f) <= 0.05 and abs(coverage - coverage_f) <= 0.01
+        assert vertical <= min(0.3, vertical_f + 0.02), (vertical, vertical_f)
+
+
 def _pixel_type(path: Path) -> str:
     import OpenImageIO as oiio
 

@@ -8,11 +8,15 @@ the video once, at a small size (`analyse_video`); a shot's checks run on its mi
 
 from __future__ import annotations
 
+import queue
 import shutil
-from collections.abc import Callable, Sequence
+import threading
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -70,6 +74,7 @@ from .video import (
 # format samples): area averaging is the right filter for that, and on a 1080p frame it costs a
 # third of swscale's default bilinear (1.1 against 3.2 ms), which the pass pays on every frame.
 ANALYSIS_SCALER = "AREA"
+T = TypeVar("T")
 
 
 @dataclass
@@ -370,8 +375,13 @@ def crop_of(bars: Bars, fmt: Format) -> Crop | None:
     return Crop(x=x, y=y, width=w, height=h)
 
 
-def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
-    """The shot-level filters on the middle frame: brightness, text, stereo checks."""
+Rig = tuple[float, ...]  # a backend's vertical misalignment of the rig (`Disparity.rig`)
+
+
+def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
+    """The shot-level filters on the middle frame: brightness, text, stereo checks; and the
+    rig's vertical misalignment measured there, where the flow backend models one (the shot's
+    frames are matched on it)."""
     middle = (task.start_frame + task.end_frame - 1) // 2
     rgb = _read_frame(task, decode_size(task, recipe), middle)
     bars = task.bars
@@ -389,15 +399,17 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
         reason = _text_reason(left, right, recipe, shot)
     if reason is not None:
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
-        return _rejected(shot, [reason]), bars
+        return _rejected(shot, [reason]), bars, None
     cfg = recipe.stereo_checks
     disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
     write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
+    if disp.rig is not None:
+        metrics["misalignment_px"] = round(float(np.abs(disp.vertical).max()), 3)
     shot.metrics.update(metrics)
     reasons = stereo_reasons(metrics, cfg)
-    return (_rejected(shot, reasons) if reasons else shot), bars
+    return (_rejected(shot, reasons) if reasons else shot), bars, disp.rig
 
 
 def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:
@@ -437,7 +449,7 @@ def shot_dir(task: ShotTask) -> Path:
     return task.out_root / "frames" / task.video_id / f"shot_{task.index:04d}"
 
 
-def start_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars]:
+def start_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     """The shot-level checks, on a clean frame folder (leftovers of an earlier recipe or a kill
     are removed first)."""
     shutil.rmtree(shot_dir(task), ignore_errors=True)
@@ -452,6 +464,7 @@ class ChunkTask:
     bars: Bars
     start: int
     stop: int
+    rig: Rig | None = None  # the misalignment the shot's check measured; None: every frame's own
 
 
 @dataclass
@@ -465,45 +478,157 @@ class ChunkResult:
 CHUNK_FRAMES = 240
 
 
-def frame_chunks(task: ShotTask, bars: Bars, size: int = CHUNK_FRAMES) -> list[ChunkTask]:
+def frame_chunks(task: ShotTask, bars: Bars, size: int = CHUNK_FRAMES,
+                 rig: Rig | None = None) -> list[ChunkTask]:
     """The shot's frames in chunks of `size`, so that a long shot is shared out between the
     workers and a kill loses at most the chunks in flight. The result does not depend on it."""
-    return [ChunkTask(task, bars, a, min(a + size, task.end_frame))
+    return [ChunkTask(task, bars, a, min(a + size, task.end_frame), rig)
             for a in range(task.start_frame, task.end_frame, size)]
 
 
-def process_chunk(chunk: ChunkTask, recipe: Recipe) -> ChunkResult:
+def process_chunk(chunk: ChunkTask, recipe: Recipe, overlap: bool = True) -> ChunkResult:
     """Temporal flow, static-frame removal and, for each moving frame, disparity, EXR and image.
 
     A frame's motion is its flow to the next frame, so the chunk decodes one frame past its end
-    (the shot's last frame is never kept: it has no next frame).
+    (the shot's last frame is never kept: it has no next frame). The next frames decode and the
+    last ones are written on threads of their own while a frame is matched; `overlap=False`
+    does all of it in line, on this thread (the same files: for profiling).
     """
-    task, cfg = chunk.shot, recipe.frames
-    size = decode_size(task, recipe)
+    size = decode_size(chunk.shot, recipe)
     backend = flow_backend(recipe.flow)
     motion_of = _TemporalFlow(recipe)
     result = ChunkResult(chunk.start, [], 0, 0.0)
-    previous: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
-    for index, frame in iter_frames(task.path, chunk.start, task.probe.fps):
-        if index >= task.end_frame or index > chunk.stop:
-            break
-        take = index < chunk.stop and (index - task.start_frame) % cfg.stride == 0
-        if not take and previous is None:
-            continue  # neither kept nor the next frame of a kept one: decoded, not converted
-        left, right = _views(task, to_rgb(frame, size), chunk.bars)
-        small = motion_of.prepare(left)
+    with _FrameWriter(_FrameWriter.PENDING if overlap else 0) as writer:
+        frames = _chunk_frames(chunk, recipe, size, motion_of)
+        if overlap:
+            frames = _prefetched(frames, PREFETCH_FRAMES)
+        _match_frames(chunk, recipe, backend, motion_of, frames, writer, result)
+    return result
+
+
+def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
+                  motion_of: _TemporalFlow, frames: Iterator[_ChunkFrame], writer: _FrameWriter,
+                  result: ChunkResult) -> None:
+    task, cfg = chunk.shot, recipe.frames
+    previous: _ChunkFrame | None = None
+    for current in frames:
         if previous is not None:
-            frame_number, prev_left, prev_right, prev_small = previous
-            motion, max_flow = motion_of(prev_small, small)
+            motion, max_flow = motion_of(previous.small, current.small)
             result.best_max_flow = max(result.best_max_flow, max_flow)
             result.checked += 1
             if not is_static(max_flow, cfg):
                 result.frames.append(_write_frame(
-                    task, recipe, backend, shot_dir(task), frame_number, prev_left, prev_right,
-                    motion, max_flow,
+                    task, recipe, backend, shot_dir(task), previous.index, previous.left,
+                    previous.right, motion, max_flow, chunk.rig, writer,
                 ))
-        previous = (index, left, right, small) if take else None
-    return result
+        previous = current if current.take else None
+
+
+@dataclass(frozen=True)
+class _ChunkFrame:
+    index: int
+    take: bool  # a frame to keep if it moves (else only the next frame of one)
+    left: np.ndarray
+    right: np.ndarray
+    small: np.ndarray  # the left view at the temporal flow's size
+
+
+def _chunk_frames(chunk: ChunkTask, recipe: Recipe, size: tuple[int, int],
+                  motion_of: _TemporalFlow) -> Iterator[_ChunkFrame]:
+    """The chunk's frames that are taken or follow a taken one, as views at the working size."""
+    task, stride = chunk.shot, recipe.frames.stride
+    follows = False
+    for index, frame in iter_frames(task.path, chunk.start, task.probe.fps):
+        if index >= task.end_frame or index > chunk.stop:
+            break
+        take = index < chunk.stop and (index - task.start_frame) % stride == 0
+        if take or follows:
+            left, right = _views(task, to_rgb(frame, size), chunk.bars)
+            yield _ChunkFrame(index, take, left, right, motion_of.prepare(left))
+        # else: neither kept nor the next frame of a kept one: decoded, not converted
+        follows = take
+
+
+PREFETCH_FRAMES = 2  # frames decoded ahead of the matching (the memory it costs)
+_END = object()
+
+
+def _prefetched(items: Iterator[T], depth: int) -> Iterator[T]:
+    """`items`, produced on a thread of their own up to `depth` ahead: the next frames decode
+    while this one is matched (FFmpeg and swscale release the GIL). The producer's error is
+    raised here, where it would have been; leaving early stops the producer."""
+    ready: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: Any) -> bool:
+        while not stop.is_set():
+            try:
+                ready.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+            put(_END)
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(_Raised(exc))
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()  # on this thread: the decoder is closed where it ran
+
+    producer = threading.Thread(target=produce, name="wsvd-decode", daemon=True)
+    producer.start()
+    try:
+        while (item := ready.get()) is not _END:
+            if isinstance(item, _Raised):
+                raise item.exc
+            yield item
+    finally:
+        stop.set()
+        producer.join()
+
+
+@dataclass(frozen=True)
+class _Raised:
+    exc: BaseException
+
+
+class _FrameWriter:
+    """Writes a chunk's files on a thread of their own, so that the matching never waits on
+    compression and disk: an EXR costs about as much as a DIS flow. At most `pending` writes
+    wait (the frames they hold are the memory it costs), 0 to write in line; leaving the block
+    waits for all of them and raises the first write's error, as writing in line would have."""
+
+    PENDING = 4
+
+    def __init__(self, pending: int = PENDING) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-writer")
+        self._pending: deque[Future[None]] = deque()
+        self._limit = pending
+
+    def submit(self, write: Callable[..., None], *args: Any) -> None:
+        if self._limit <= 0:
+            write(*args)
+            return
+        while len(self._pending) >= self._limit:
+            self._pending.popleft().result()
+        self._pending.append(self._pool.submit(write, *args))
+
+    def __enter__(self) -> _FrameWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def finish_shot(shot: Shot, chunks: Sequence[ChunkResult], recipe: Recipe) -> Shot:
@@ -551,10 +676,11 @@ class _TemporalFlow:
 
 def _write_frame(
     task: ShotTask, recipe: Recipe, backend: FlowBackend, shot_dir: Path, frame_number: int,
-    left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float,
+    left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float, rig: Rig | None,
+    writer: _FrameWriter,
 ) -> Frame:
     cfg = recipe.frames
-    disp = compute_disparity(left, right, backend, recipe.stereo_checks.lr_tolerance_px)
+    disp = compute_disparity(left, right, backend, recipe.stereo_checks.lr_tolerance_px, rig)
     time = frame_number / task.probe.fps
     stem = shot_dir / f"{frame_number:07d}"
     attributes: dict[str, Any] = {
@@ -571,16 +697,16 @@ def _write_frame(
             "wsvd:view_pitch_deg": task.view.pitch_deg, "wsvd:view_fov_deg": task.view.fov_deg,
             "wsvd:focal_px": task.view.focal_px,
         })
-    outputs.write_exr(stem.with_suffix(".exr"), {
+    writer.submit(outputs.write_exr, stem.with_suffix(".exr"), {
         "disparity": disp.disparity, "vertical": disp.vertical,
         "valid": disp.valid.astype(np.float32),
     }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
-    outputs.write_image(stem.with_suffix(f".{cfg.image_format}"), left)
+    writer.submit(outputs.write_image, stem.with_suffix(f".{cfg.image_format}"), left)
     flow_path = None
     if cfg.write_flow:
         flow_path = stem.with_name(stem.name + "_flow.exr")
-        outputs.write_exr(flow_path, {"u": motion[..., 0], "v": motion[..., 1]}, attributes,
-                          cfg.exr_compression, cfg.exr_pixel_type)
+        writer.submit(outputs.write_exr, flow_path, {"u": motion[..., 0], "v": motion[..., 1]},
+                      attributes, cfg.exr_compression, cfg.exr_pixel_type)
     rel = task.out_root
     return Frame(
         frame=frame_number, time=round(time, 6),

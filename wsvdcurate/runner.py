@@ -52,6 +52,7 @@ from .pipeline import (
     CHUNK_FRAMES,
     ChunkResult,
     ChunkTask,
+    Rig,
     ShotTask,
     VideoAnalysis,
     analyse_video,
@@ -201,12 +202,13 @@ class Cache:
     def check(self, index: int, key: str) -> CheckResult | None:
         """A shot's checks, done; its frames not yet (all) written."""
         return self._read(f"shot_{index:04d}.check.json", key, lambda data: CheckResult(
-            Shot.model_validate(data["shot"]), Bars(*data["bars"]), data["flow"]))
+            Shot.model_validate(data["shot"]), Bars(*data["bars"]), data["flow"],
+            None if data["rig"] is None else tuple(data["rig"])))
 
     def store_check(self, key: str, result: CheckResult) -> None:
         self._write(f"shot_{result.shot.index:04d}.check.json", key, {
             "shot": result.shot.model_dump(mode="json"), "flow": result.flow,
-            "bars": astuple(result.bars),
+            "bars": astuple(result.bars), "rig": result.rig,
         })
 
     def chunk(self, chunk: ChunkTask, key: str) -> ChunkResult | None:
@@ -267,16 +269,17 @@ class CheckResult:
     shot: Shot
     bars: Bars
     flow: dict[str, Any] | None
+    rig: Rig | None = None  # the rig's misalignment measured by the checks, for its frames
 
 
 def check_unit(task: ShotTask, recipe: Recipe) -> CheckResult | VideoError:
     try:
-        shot, bars = start_shot(task, recipe)
+        shot, bars, rig = start_shot(task, recipe)
     except VideoError as exc:
         return exc
     except OSError as exc:
         return _write_error(task, exc)
-    return CheckResult(shot, bars, flow_provenance(recipe.flow))
+    return CheckResult(shot, bars, flow_provenance(recipe.flow), rig)
 
 
 def chunk_unit(chunk: ChunkTask, recipe: Recipe) -> ChunkResult | VideoError:
@@ -582,9 +585,9 @@ class Run:
             self._fold(job, ShotResult(shot, result.flow),
                        frames=task.end_frame - task.start_frame)
             return
-        result = CheckResult(shot, result.bars, result.flow)
+        result = CheckResult(shot, result.bars, result.flow, result.rig)
         job.checks[task.index] = result
-        chunks = frame_chunks(task, result.bars, self.chunk_frames)
+        chunks = frame_chunks(task, result.bars, self.chunk_frames, result.rig)
         job.chunks[task.index], job.chunks_expected[task.index] = {}, len(chunks)
         cache = Cache(self.out, job.id)
         for chunk in chunks:

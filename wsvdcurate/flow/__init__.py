@@ -24,16 +24,20 @@ class FlowBackend(Protocol):
     def provenance(self) -> dict[str, Any]: ...
 
 
-def stereo_flows(backend: FlowBackend, left: np.ndarray,
-                 right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The left-to-right and right-to-left flows of a view pair. A stereo matcher that uses
-    each direction to vet the other (`stereo_flows` on the backend) computes them together;
-    any other backend runs both as one batch."""
-    together = getattr(backend, "stereo_flows", None)
+def stereo_flows(
+    backend: FlowBackend, left: np.ndarray, right: np.ndarray,
+    rig: tuple[float, ...] | None = None,
+) -> tuple[np.ndarray, np.ndarray, tuple[float, ...] | None]:
+    """The left-to-right and right-to-left flows of a view pair, and the rig's vertical
+    misalignment where the backend models one (else None). A stereo matcher that uses each
+    direction to vet the other (`stereo_flows_on_rig` on the backend) computes them together,
+    on `rig` where given (another frame's, of the same shot); any other backend runs both
+    flows as one batch, each with its own vertical component."""
+    together = getattr(backend, "stereo_flows_on_rig", None)
     if together is not None:
-        return together(left, right)
+        return together(left, right, rig)
     flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
-    return flow_lr, flow_rl
+    return flow_lr, flow_rl, None
 
 
 @lru_cache(maxsize=4)

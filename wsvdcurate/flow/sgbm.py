@@ -30,7 +30,10 @@ view, a quarter of full resolution's cost; half resolution gave 0.2-0.4 px more 
 three-quarters cost 1.6 times as much for 0.1-0.2 px less), and its result is brought back to
 the view's size. It has no vertical component, so v is measured afterwards by a small search
 along y at the matched position and fitted as the rig's misalignment, where a real vertical
-misalignment shows and an unconstrained flow cannot invent one.
+misalignment shows and an unconstrained flow cannot invent one. A rig's misalignment belongs to
+the shot: the pipeline measures it on the shot's middle frame and matches every kept frame on it
+(`stereo_flows_on_rig`, option `misalignment = "shot"`), which saves the search and the fit, a
+tenth of a frame's matching, on every frame but one.
 """
 
 from __future__ import annotations
@@ -50,6 +53,12 @@ from . import pixel_grid
 # them (a pair took 145 ms with 2 BLAS threads on 2 cores, 63 ms with one), so the backend runs
 # them on one, whatever the process allows elsewhere.
 _BLAS = ThreadpoolController()
+
+# The rig's vertical misalignment: v = c . (1, x, y, x^2, xy, y^2) px of the view matched, with x
+# and y from -0.5 to 0.5 across it (`fit_misalignment`).
+Misalignment = tuple[float, ...]
+NO_MISALIGNMENT: Misalignment = (0.0,) * 6
+_MISALIGNMENT_PER = ("shot", "frame")
 
 _MODES = {
     "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -78,6 +87,7 @@ class SgbmStereo:
         fill_scale: float = 0.25,
         plane_min_area: float = 0.01,
         reselect_px: int = 8,
+        misalignment: str = "shot",
     ) -> None:
         if not 0 < max_disparity <= 0.5:
             raise ValueError(f"max_disparity {max_disparity} is a fraction of the view width: "
@@ -90,6 +100,9 @@ class SgbmStereo:
             raise ValueError(f"block_size {block_size} must be odd and positive")
         if not 0 < fill_scale <= 1:
             raise ValueError(f"fill_scale {fill_scale} must lie in (0, 1] (of the matching size)")
+        if misalignment not in _MISALIGNMENT_PER:
+            raise ValueError(f"misalignment {misalignment!r}: use one of {_MISALIGNMENT_PER} "
+                             "(measured once per shot on its middle frame, or on every frame)")
         if not 0 <= plane_min_area < 1:
             raise ValueError(f"plane_min_area {plane_min_area} is a fraction of the view: use a "
                              "value in [0, 1), 0 to fill every surface with the membrane alone")
@@ -100,10 +113,23 @@ class SgbmStereo:
         self.fill_smoothness = fill_smoothness
         self.fill_scale, self.reselect_px = fill_scale, reselect_px
         self.plane_min_area = plane_min_area
+        self.misalignment = misalignment
 
     def stereo_flows(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both flows of a view pair, left to right and right to left, computed together: each
         direction's matches count only where the other direction confirms them."""
+        flow_lr, flow_rl, _ = self.stereo_flows_on_rig(left, right)
+        return flow_lr, flow_rl
+
+    def stereo_flows_on_rig(
+        self, left: np.ndarray, right: np.ndarray, rig: Misalignment | None = None
+    ) -> tuple[np.ndarray, np.ndarray, Misalignment]:
+        """Both flows, and the rig's vertical misalignment they use (in pixels of these views).
+
+        A rig's misalignment belongs to the shot, not to a frame: given `rig` (measured on
+        another frame of the same shot, at this size), the vertical search and fit are skipped
+        and v is that field, unless the backend's `misalignment` option is "frame". Without
+        it, it is measured on this pair."""
         if left.shape != right.shape:
             raise ValueError(f"flow needs two images of one size, got {left.shape} and "
                              f"{right.shape}")
@@ -112,17 +138,23 @@ class SgbmStereo:
         size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
         small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
                  for g in gray]
+        to_view = w / size[0]  # view pixels per matching pixel
         with _BLAS.limit(limits=1, user_api="blas"):
             u = self.horizontal(small[0], small[1])
-            v = self.vertical(small[0], small[1], u)
+            if rig is None or self.misalignment == "frame":
+                measured = vertical_offset(small[0], small[1], u[0], self.vertical_search_px,
+                                           self.vertical_window)
+                fitted = fit_misalignment(measured, small[0], self.vertical_search_px)
+                rig = tuple(c * to_view for c in fitted)
+            v = self.vertical(u, rig, to_view)
         reach = round(self.reselect_px * self.scale)
         flows = []
         for i in (0, 1):
             flow = reselect_at_edges(small[i], small[1 - i], np.dstack([u[i], v[i]]), reach)
             flow = cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
-            flow *= w / size[0]
+            flow *= to_view
             flows.append(flow)
-        return flows[0], flows[1]
+        return flows[0], flows[1], rig
 
     def horizontal(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """u of both directions at the images' size: SGBM's cross-checked matches, weighted by
@@ -136,14 +168,16 @@ class SgbmStereo:
             for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
         return u_lr, u_rl
 
-    def vertical(self, left: np.ndarray, right: np.ndarray,
-                 u: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """v of both directions: one rig has one misalignment, measured from the left view
-        and seen from the right one at each pixel's match, v_rl(x) = -v_lr(x + u_rl(x))."""
-        measured = vertical_offset(left, right, u[0], self.vertical_search_px,
-                                   self.vertical_window)
-        v_lr = misalignment_field(measured, left, self.vertical_search_px)
-        xs, ys = pixel_grid(*left.shape)
+    def vertical(self, u: tuple[np.ndarray, np.ndarray], rig: Misalignment,
+                 to_view: float) -> tuple[np.ndarray, np.ndarray]:
+        """v of both directions at the matching size, `to_view` view pixels per pixel: one rig
+        has one misalignment, seen from the left view and from the right one at each pixel's
+        match, v_rl(x) = -v_lr(x + u_rl(x))."""
+        h, w = u[0].shape
+        v_lr = misalignment_field(rig, h, w, 1 / to_view)
+        if not any(rig):
+            return v_lr, v_lr
+        xs, ys = pixel_grid(h, w)
         v_rl = -cv2.remap(v_lr, xs + u[1], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return v_lr, v_rl
 
@@ -175,7 +209,7 @@ class SgbmStereo:
             "vertical_window": self.vertical_window, "cross_check_px": self.cross_check_px,
             "support_texture": self.support_texture, "fill_smoothness": self.fill_smoothness,
             "fill_scale": self.fill_scale, "plane_min_area": self.plane_min_area,
-            "reselect_px": self.reselect_px,
+            "reselect_px": self.reselect_px, "misalignment": self.misalignment,
         }}
 
 
@@ -476,20 +510,21 @@ _FIT_INLIER_PX = 1.0
 _FIT_STEP = 2  # fit on every second pixel each way: a quarter of the points, the same field
 
 
-def misalignment_field(measured: np.ndarray, gray: np.ndarray, search_px: int) -> np.ndarray:
+def fit_misalignment(measured: np.ndarray, gray: np.ndarray, search_px: int) -> Misalignment:
     """The rig's vertical misalignment: a quadratic in x and y (offset, roll, scale, keystone)
     fitted robustly to the measured vertical offsets on horizontal structure.
 
     A rectified pair has none whatever its disparities. Per-pixel offsets also carry matching
     noise: along a slanted edge a small error in u reads as v. A misaligned rig shifts whole
     regions smoothly, so the fitted field keeps it and drops the noise, and both matching
-    directions see the same field, as the left-right check expects.
+    directions see the same field, as the left-right check expects. Too few usable pixels (a
+    textureless view): none.
     """
     h, w = measured.shape
     usable = _pins_vertical(gray) & (np.abs(measured) < search_px)
     ys, xs = (i * _FIT_STEP for i in np.nonzero(usable[::_FIT_STEP, ::_FIT_STEP]))
     if len(xs) < 50:
-        return np.zeros((h, w), np.float32)
+        return NO_MISALIGNMENT
     basis = _quadratic_basis(xs / w - 0.5, ys / h - 0.5)
     target = measured[ys, xs].astype(np.float64)
     inliers = np.ones(len(xs), bool)
@@ -499,9 +534,18 @@ def misalignment_field(measured: np.ndarray, gray: np.ndarray, search_px: int) -
         inliers = np.abs(basis @ coefficients - target) < _FIT_INLIER_PX
         if inliers.sum() < 50:
             break
+    return tuple(float(c) for c in coefficients)
+
+
+def misalignment_field(misalignment: Misalignment, h: int, w: int, px_per_unit: float = 1.0
+                       ) -> np.ndarray:
+    """The misalignment's v at every pixel of an h x w view, float32; `px_per_unit` converts
+    its pixels to this view's (the fit is made at the matching scale)."""
+    if not any(misalignment):
+        return np.zeros((h, w), np.float32)
     grid_x, grid_y = pixel_grid(h, w)
-    field = _quadratic_basis(grid_x / w - 0.5, grid_y / h - 0.5) @ coefficients
-    return field.reshape(h, w).astype(np.float32)
+    field = _quadratic_basis(grid_x / w - 0.5, grid_y / h - 0.5) @ np.asarray(misalignment)
+    return (field * px_per_unit).reshape(h, w).astype(np.float32)
 
 
 def _pins_vertical(gray: np.ndarray) -> np.ndarray:

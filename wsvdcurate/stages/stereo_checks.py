@@ -30,6 +30,7 @@ class Disparity:
     vertical: np.ndarray  # float32 (H, W), v of flow(left, right)
     valid: np.ndarray  # bool (H, W), passes the left-right check
     in_view: np.ndarray  # bool (H, W), the match x - d falls inside the right view
+    rig: tuple[float, ...] | None = None  # the backend's vertical misalignment, if it has one
 
 
 def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float) -> np.ndarray:
@@ -45,13 +46,16 @@ def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float)
 
 
 def compute_disparity(
-    left: np.ndarray, right: np.ndarray, backend: FlowBackend, tolerance_px: float
+    left: np.ndarray, right: np.ndarray, backend: FlowBackend, tolerance_px: float,
+    rig: tuple[float, ...] | None = None,
 ) -> Disparity:
-    flow_lr, flow_rl = stereo_flows(backend, left, right)
+    """The pair's disparity and its left-right check; `rig`, the misalignment measured on
+    another frame of the shot (`Disparity.rig`), for a backend that models one."""
+    flow_lr, flow_rl, rig = stereo_flows(backend, left, right, rig)
     valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
     match_x = np.arange(left.shape[1], dtype=np.float32)[None, :] + flow_lr[..., 0]
     in_view = (match_x >= 0) & (match_x <= left.shape[1] - 1)
-    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view)
+    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view, rig)
 
 
 _TEXTURE_WINDOW = 7
