@@ -7,6 +7,7 @@ asserted about wall-clock times: targets are reported as met or not.
     python -m wsvdcurate.bench          # full: a 20 s 1080p clip and more (~5 min on 2 cores)
     python -m wsvdcurate.bench --quick  # shorter clips everywhere (~2 min); says so in its output
     python -m wsvdcurate.bench --out DIR  # where clips and outputs go [default: bench-out]
+    python -m wsvdcurate.bench --only kept-frame  # the run against the matcher alone
 
 Generated clips are kept in the output folder and reused by a later run with the same settings.
 """
@@ -17,6 +18,7 @@ import argparse
 import os
 import platform
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -41,11 +43,12 @@ from .outputs import write_exr, write_image
 from .pipeline import ANALYSIS_SCALER, CHUNK_FRAMES, analyse_video, working_sizes
 from .recipe import Recipe, load_recipe
 from .sample import Pair, render_views, side_by_side
-from .stages.stereo_checks import compute_disparity
+from .stages.stereo_checks import compute_disparity, lr_consistent
 from .video import (
     decode_frames,
     iter_frames,
     probe,
+    sample_indices,
     scaled_size,
     set_decode_threads,
     split_views,
@@ -338,6 +341,172 @@ def kept_summary(out: Path) -> str:
     why = ", ".join(f"{code} x{n}" for code, n in sorted(reasons.items()))
     return f"{accepted}/{total} shots accepted, {frames} frames written" + (
         f" (rejections: {why})" if why else "")
+
+
+# ---------------------------------------------------------------- section 1: a kept frame
+
+
+def decode_rgb_once(path: Path) -> tuple[int, float, float]:
+    """Frames, seconds and CPU seconds (all threads) to decode the clip once to RGB at its own
+    size (PyAV, threads AUTO)."""
+    start, cpu = time.perf_counter(), _process_cpu()
+    count = 0
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        for frame in container.decode(stream):
+            frame.to_ndarray(format="rgb24")
+            count += 1
+    return count, time.perf_counter() - start, _process_cpu() - cpu
+
+
+def _process_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def matcher_ms(clip: Path, size: tuple[int, int], label: str, tolerance_px: float,
+               sample: int = 24) -> tuple[float, float]:
+    """Milliseconds per frame, wall and CPU, of the paper's method at the working size, on one
+    thread: DIS medium left to right and right to left, and the left-right check, on `sample`
+    frames spread over the clip (decoded beforehand, not timed)."""
+    frames = probe(clip).frame_count
+    wanted = set(sample_indices(frames, sample))
+    views = [tuple(np.ascontiguousarray(v) for v in split_views(rgb, label))
+             for index, rgb in decode_frames(clip, size) if index in wanted]
+    dis = create_backend("dis", preset="medium")
+    with threadpool_limits(1):
+        cv2.setNumThreads(1)
+        try:
+            start, cpu = time.perf_counter(), time.thread_time()
+            for left, right in views:
+                flow_lr, flow_rl = dis.flow(left, right), dis.flow(right, left)
+                lr_consistent(flow_lr, flow_rl, tolerance_px)
+            return ((time.perf_counter() - start) / len(views) * 1000,
+                    (time.thread_time() - cpu) / len(views) * 1000)
+        finally:
+            cv2.setNumThreads(os.cpu_count() or 1)
+
+
+# The steps of a kept frame, each the cumulative time of the functions named (module, name).
+STEPS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    ("decode (FFmpeg, 1 thread)", (("video.py", "iter_frames"),)),
+    ("scale to the working size (swscale)", (("video.py", "to_rgb"),)),
+    ("SGBM matching, both directions", (("sgbm.py", "_match"),)),
+    ("cross-check + match support", (("sgbm.py", "cross_checked"),
+                                     ("sgbm.py", "match_support"))),
+    ("membrane fill (with the solve)", (("sgbm.py", "fill_weak"),)),
+    ("  of it: plane fit", (("sgbm.py", "fit_flat_surfaces"),)),
+    ("  of it: banded solve", (("sgbm.py", "_solve_membrane"),)),
+    ("vertical search + misalignment fit", (("sgbm.py", "vertical"),)),
+    ("depth-edge reselection", (("sgbm.py", "reselect_at_edges"),)),
+    ("left-right check", (("stereo_checks.py", "lr_consistent"),)),
+    ("temporal flow (static check)", (("pipeline.py", "__call__"), ("pipeline.py", "prepare"))),
+    ("EXR write", (("outputs.py", "write_exr"),)),
+    ("image write", (("outputs.py", "write_image"),)),
+)
+_NESTED = ("  of it:",)  # rows inside the row above: not added to the total
+
+
+def step_costs(clip: Path, recipe: Recipe, frames: int = 48
+               ) -> tuple[list[tuple[str, float]], float, float, int]:
+    """Milliseconds per kept frame of each step, from a profile of one chunk of the clip's first
+    accepted shot processed as a worker does it at one thread (`process_chunk`), but with its
+    decoding and writing in line so that the profile sees them, the rest of its time as
+    "other"; the chunk's ms per kept frame so, and as a worker runs it (decoding ahead and
+    writing behind on threads of their own); its kept frames."""
+    import cProfile
+    import pstats
+
+    from .pipeline import (
+        ChunkTask,
+        process_chunk,
+        set_worker_threads,
+        shot_tasks,
+        start_shot,
+    )
+
+    info = probe(clip)
+    analysis = analyse_video(clip, info, recipe)
+    out = Path(tempfile.mkdtemp(prefix="wsvd-bench-steps-"))
+    set_worker_threads(1)
+    try:
+        for task in shot_tasks(clip, "bench", out, info, analysis, recipe):
+            shot, bars, rig = start_shot(task, recipe)
+            if shot.status == "accepted":
+                break
+        else:
+            raise RuntimeError(f"{clip}: no shot accepted, nothing to profile")
+        chunk = ChunkTask(task, bars, task.start_frame,
+                          min(task.end_frame, task.start_frame + frames), rig)
+        profile = cProfile.Profile()
+        start = time.perf_counter()
+        profile.enable()
+        result = process_chunk(chunk, recipe, overlap=False)
+        profile.disable()
+        inline = time.perf_counter() - start
+        start = time.perf_counter()
+        process_chunk(chunk, recipe)
+        wall = time.perf_counter() - start
+    finally:
+        set_worker_threads(os.cpu_count() or 1)
+        shutil.rmtree(out, ignore_errors=True)
+    kept = max(1, len(result.frames))
+    stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
+    rows = []
+    for step, functions in STEPS:
+        seconds = sum(entry[3] for (file, _, name), entry in stats.items()
+                      if any(file.endswith(f"/{module}") and name == wanted
+                             for module, wanted in functions))
+        rows.append((step, seconds / kept * 1000))
+    counted = sum(ms for step, ms in rows if not step.startswith(_NESTED))
+    rows.append(("other (Python, copies, the rest)", inline / kept * 1000 - counted))
+    return rows, inline / kept * 1000, wall / kept * 1000, len(result.frames)
+
+
+def bench_kept_frame(clip: Path, out: Path) -> None:
+    """The run at one worker and one thread against the paper's method on the same clip: decode
+    it once, plus DIS medium both ways and the left-right check per kept frame (issue 20)."""
+    recipe = load_recipe()
+    info = probe(clip)
+    fmt = analyse_video(clip, info, recipe).format
+    size, width, height = working_sizes(info, fmt, recipe.stereo_checks.working_width)
+    frames, decode_s, decode_cpu = decode_rgb_once(clip)
+    run = curate([clip], out / "runs" / "kept_t1", 1, threads=1)
+    kept = _kept_frames(out / "runs" / "kept_t1")
+    dis_ms, dis_cpu_ms = matcher_ms(clip, size, fmt.label, recipe.stereo_checks.lr_tolerance_px)
+    floor_s, floor_cpu = decode_s + kept * dis_ms / 1000, decode_cpu + kept * dis_cpu_ms / 1000
+    steps, inline_ms, chunk_ms, profiled = step_costs(clip, recipe)
+    share, cpu_share = ratio(floor_s, run.seconds), ratio(floor_cpu, run.cpu_s)
+    table(f"a kept frame against the matcher: {clip.name}, {frames} frames, {kept} kept, "
+          "`--workers 1 --threads 1`",
+          ["pass", "seconds", "CPU s", "ms per kept frame", "x run", "CPU x run", "target",
+           "status"], [
+              ("decode once (PyAV RGB, threads AUTO)", decode_s, decode_cpu,
+               ratio(decode_s, kept) * 1000, "", "", "", ""),
+              (f"DIS medium both ways + LR check at {width}x{height}, one thread",
+               kept * dis_ms / 1000, kept * dis_cpu_ms / 1000, dis_ms, "", "", "", ""),
+              ("decode once + DIS medium per kept frame", floor_s, floor_cpu,
+               ratio(floor_s, kept) * 1000, share, cpu_share, ">= 0.75", verdict(share, 0.75)),
+              ("`wsvdcurate run --workers 1 --threads 1`", run.seconds, run.cpu_s,
+               ratio(run.seconds, kept) * 1000, 1.0, 1.0, "", ""),
+          ])
+    print(f"run: {kept_summary(out / 'runs' / 'kept_t1')}; {run.cores_busy:.2f} cores busy on "
+          "average (the next frames decode and the last ones are written on threads of their "
+          "own). CPU s: user + system of every thread; the run's include process start, "
+          "imports, the whole-video pass and each shot's checks. On a machine shared with "
+          "other work the wall ratio moves with the load; the CPU ratio much less.")
+    table(f"where a kept frame's time goes (profile of one chunk, {profiled} kept frames, one "
+          "thread, decoding and writing in line)", ["step", "ms per kept frame", "share"],
+          [(step, ms, f"{ratio(ms, inline_ms):.0%}") for step, ms in steps]
+          + [("total, all in line", inline_ms, "100%"),
+             ("the same chunk as a worker runs it (decode ahead, write behind)", chunk_ms,
+              f"{ratio(chunk_ms, inline_ms):.0%}")])
+
+
+def _kept_frames(out: Path) -> int:
+    return sum(len(shot.frames) for path in (out / "manifests").glob("*.json")
+               for shot in read_manifest(path).shots)
 
 
 # ---------------------------------------------------------------- sections 2-4
@@ -748,6 +917,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         f"workers {QUICK.worker_clips} x {QUICK.worker_s:g} s")
     parser.add_argument("--out", type=Path, default=Path("bench-out"),
                         help="clips and outputs [default: bench-out]")
+    parser.add_argument("--only", choices=["kept-frame"],
+                        help="one section: kept-frame, the run against decode + DIS medium per "
+                        "kept frame, with where a kept frame's time goes")
     return parser.parse_args(argv)
 
 
@@ -760,6 +932,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     clip, made_s = make_main_clip(out, scale)
     print(f"\nmain clip: {clip} " + (f"(rendered and encoded in {made_s:.1f} s)" if made_s
                                        else "(reused from an earlier run)"))
+    bench_kept_frame(clip, out)
+    if args.only == "kept-frame":
+        return
     frames, _ = bench_throughput(clip, out)
     bench_shots(clip, frames)
     bench_mono(out)
