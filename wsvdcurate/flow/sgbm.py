@@ -537,15 +537,21 @@ def fit_misalignment(measured: np.ndarray, gray: np.ndarray, search_px: int) -> 
     return tuple(float(c) for c in coefficients)
 
 
+@lru_cache(maxsize=4)
 def misalignment_field(misalignment: Misalignment, h: int, w: int, px_per_unit: float = 1.0
                        ) -> np.ndarray:
-    """The misalignment's v at every pixel of an h x w view, float32; `px_per_unit` converts
-    its pixels to this view's (the fit is made at the matching scale)."""
+    """The misalignment's v at every pixel of an h x w view, float32 and read-only (a shot's
+    frames share one); `px_per_unit` converts its pixels to this view's (the fit is made at the
+    matching scale)."""
     if not any(misalignment):
-        return np.zeros((h, w), np.float32)
+        field = np.zeros((h, w), np.float32)
+        field.flags.writeable = False
+        return field
     grid_x, grid_y = pixel_grid(h, w)
     field = _quadratic_basis(grid_x / w - 0.5, grid_y / h - 0.5) @ np.asarray(misalignment)
-    return (field * px_per_unit).reshape(h, w).astype(np.float32)
+    field = (field * px_per_unit).reshape(h, w).astype(np.float32)
+    field.flags.writeable = False
+    return field
 
 
 def _pins_vertical(gray: np.ndarray) -> np.ndarray:
