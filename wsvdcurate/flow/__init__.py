@@ -24,16 +24,25 @@ class FlowBackend(Protocol):
     def provenance(self) -> dict[str, Any]: ...
 
 
-def stereo_flows(backend: FlowBackend, left: np.ndarray,
-                 right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The left-to-right and right-to-left flows of a view pair. A stereo matcher that uses
-    each direction to vet the other (`stereo_flows` on the backend) computes them together;
-    any other backend runs both as one batch."""
+def stereo_flows(
+    backend: FlowBackend, left: np.ndarray, right: np.ndarray,
+    rig: tuple[float, ...] | None = None,
+) -> tuple[np.ndarray, np.ndarray, tuple[float, ...] | None]:
+    """The left-to-right and right-to-left flows of a view pair, and the rig's vertical
+    misalignment where the backend models one (else None). A stereo matcher that uses each
+    direction to vet the other (`stereo_flows_on_rig` on the backend) computes them together,
+    on `rig` where given (another frame's, of the same shot); one that computes both directions
+    itself (`stereo_flows`: an ONNX model, a stereo network on the pair and its mirror) does so
+    with its own vertical component; any other backend runs both flows as one batch."""
+    on_rig = getattr(backend, "stereo_flows_on_rig", None)
+    if on_rig is not None:
+        return on_rig(left, right, rig)
     together = getattr(backend, "stereo_flows", None)
     if together is not None:
-        return together(left, right)
+        flow_lr, flow_rl = together(left, right)
+        return flow_lr, flow_rl, None
     flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
-    return flow_lr, flow_rl
+    return flow_lr, flow_rl, None
 
 
 @lru_cache(maxsize=4)
