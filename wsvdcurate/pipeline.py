@@ -419,7 +419,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
         disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
     except FlowModelError as exc:
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
-        return _rejected(shot, [flow_error_reason(exc)]), bars
+        return _rejected(shot, [flow_error_reason(exc)]), bars, None
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
     write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
