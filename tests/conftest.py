@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import jsonschema
@@ -34,11 +35,34 @@ def manifests(out: Path) -> dict[str, dict]:
 
 @pytest.fixture(scope="session")
 def shared() -> Path:
+    """The real clips and ground-truth pairs (tests/fixtures.py: WSVD_TEST_DATA)."""
+    from fixtures import require_test_data
+
+    return require_test_data()
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """With WSVD_REQUIRE_TEST_DATA=1 (CI), no test runs without the real test data."""
     from fixtures import SHARED
 
-    if not SHARED.is_dir():
-        pytest.skip(f"real data not found at {SHARED}")
-    return SHARED
+    if os.environ.get("WSVD_REQUIRE_TEST_DATA") == "1" and not SHARED.is_dir():
+        pytest.exit(f"the real test data is not at {SHARED} and WSVD_REQUIRE_TEST_DATA=1: put "
+                    "data/real there or set WSVD_TEST_DATA=/path/to/data/real", returncode=4)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_terminal_summary(terminalreporter):
+    """When tests skipped for want of the real test data, the run's last line says how many,
+    why, and how to point them at it (after pytest's own count of passed and skipped)."""
+    from fixtures import NO_TEST_DATA, SHARED
+
+    yield
+    skipped = terminalreporter.stats.get("skipped", [])
+    missing = sum(NO_TEST_DATA in str(report.longrepr) for report in skipped)
+    if missing:
+        terminalreporter.config.add_cleanup(lambda: terminalreporter.write_line(
+            f"{missing} tests did not run: the real test data is not at {SHARED}; run them "
+            "with WSVD_TEST_DATA=/path/to/data/real make test"))
 
 
 

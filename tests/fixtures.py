@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -10,7 +11,21 @@ import skimage.data as skdata
 
 from wsvdcurate.sample import Pair, encode, render_views, side_by_side, title_card
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+# The real clips and ground-truth pairs, outside the repository: WSVD_TEST_DATA, else the
+# shared/data/real folder beside the checkout. Tests that need them skip with NO_TEST_DATA when it
+# is absent (the run's last line counts them); WSVD_REQUIRE_TEST_DATA=1 (CI) fails the run instead.
+DEFAULT_TEST_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+SHARED = Path(os.environ.get("WSVD_TEST_DATA") or DEFAULT_TEST_DATA)
+NO_TEST_DATA = "real test data not found"
+
+
+def require_test_data(path: Path = SHARED) -> Path:
+    """`path` (inside the test data), or the test skipped with the reason the run counts."""
+    import pytest
+
+    if not path.exists():
+        pytest.skip(f"{NO_TEST_DATA} at {path}")
+    return path
 VIEW = (640, 360)
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fixtures import SHARED
+from fixtures import SHARED, require_test_data
 from title_cards import NON_TITLES, TITLE_CARDS, black, photo, title_black_one_line
 
 from wsvdcurate.stages.text import TextDetector, _union_fraction, is_title, text_coverage
@@ -34,8 +34,7 @@ def detector() -> TextDetector:
 
 @pytest.fixture(scope="module")
 def copyright_frames() -> dict[int, np.ndarray]:
-    if not TESTVIDEO.exists():
-        pytest.skip(f"real footage not available: {TESTVIDEO}")
+    require_test_data(TESTVIDEO)
     av = pytest.importorskip("av")
     wanted, frames = set(COPYRIGHT_FRAMES), {}
     with av.open(str(TESTVIDEO)) as container:
