@@ -112,9 +112,22 @@ class LoopbackCluster:
         """A `wsvdcurate` command line run in the namespace."""
         return self.enter([sys.executable, "-m", "wsvdcurate.cli", *args])
 
+    def inside(self) -> list[int]:
+        """Every process in the cluster's network namespace but its holder, including nodes a
+        `ray start` without --block left running (they are no session of ours)."""
+        ours, found = os.readlink(f"/proc/{self.holder.pid}/ns/net"), []
+        for process in Path("/proc").glob("[0-9]*"):
+            with contextlib.suppress(OSError):
+                if int(process.name) != self.holder.pid and os.readlink(process / "ns/net") == ours:
+                    found.append(int(process.name))
+        return found
+
     def stop(self) -> None:
         """Every node killed, and the namespace gone: nothing of the cluster is left."""
         for node in list(self.nodes):
             self.kill_node(node)
+        for pid in self.inside():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         self.holder.kill()
         self.holder.wait()

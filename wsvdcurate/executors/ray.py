@@ -114,6 +114,18 @@ def _import_ray(local: bool) -> Any:
     return ray
 
 
+def _connect_fix(exc: Exception) -> str:
+    """What to do when ray.init fails: Ray 2.61's token authentication, or no cluster there."""
+    if "token" in str(exc).lower():
+        return ("Here: export RAY_AUTH_TOKEN_PATH=FILE, a copy of the token the cluster was "
+                "started with (`ray get-auth-token` on the head prints it), or "
+                "RAY_AUTH_MODE=disabled if the cluster runs without tokens (docs/ray-cluster.md)")
+    return ("Start the cluster first (docs/ray-cluster.md: a token from `ray get-auth-token "
+            "--generate`, `ray start --head --port 6379` on one machine, `ray start --address "
+            "HEAD:6379` on the others) and pass --ray-address HEAD:6379, or leave --ray-address "
+            "out to start a local instance")
+
+
 def _connect(ray: Any, address: str | None) -> None:
     # ray.init takes over SIGTERM; the run's own handler (stop at once, keep what finished)
     # must stay.
@@ -125,11 +137,8 @@ def _connect(ray: Any, address: str | None) -> None:
             ray.init(address=address, logging_level=logging.WARNING)
     except (ConnectionError, ValueError, RuntimeError) as exc:
         where = address or "a local instance"
-        raise ExecutorError(
-            f"cannot connect to Ray at {where}: {exc}. Start the cluster first (`ray start "
-            "--head` on one machine, `ray start --address HEAD:PORT` on the others) and pass "
-            "--ray-address HEAD:PORT, or leave --ray-address out to start a local instance"
-        ) from exc
+        raise ExecutorError(f"cannot connect to Ray at {where}: {exc} {_connect_fix(exc)}"
+                            ) from exc
     finally:
         signal.signal(signal.SIGTERM, previous)
 
