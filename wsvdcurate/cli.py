@@ -20,7 +20,24 @@ from .pipeline import CHUNK_FRAMES
 from .recipe import Recipe, RecipeError, load_recipe, recipe_to_toml
 from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
 
-RUN_EPILOG = f"""\b
+
+def examples(*lines: str) -> str:
+    """A command's epilog: its examples, one per line, as `--help` shows them."""
+    return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines) + "\n"
+
+
+MAIN_EPILOG = examples(
+    "wsvdcurate sample videos/sample.mp4      # a short half-SBS clip to try it on",
+    "wsvdcurate run videos/ --out dataset/    # curate every video under videos/",
+    "wsvdcurate inspect dataset/              # what was kept, what was rejected and why",
+    "wsvdcurate review dataset/               # dataset/review/index.html: every shot pictured",
+) + "\nEach command's --help has its own. Docs: README.md and docs/ beside the package's source."
+
+RUN_EPILOG = examples(
+    "wsvdcurate run videos/ --out dataset/",
+    "wsvdcurate run a.mp4 b.mkv --out dataset/ --recipe stages/preview.toml --workers 2",
+    "wsvdcurate run /shared/videos --out /shared/dataset --executor ray --ray-address HEAD:6379",
+) + f"""\b
 Exit status:
   {EXIT_OK}  every video was processed (accepted or rejected)
   {EXIT_FAILED}  at least one video failed (see its manifest's error, or `wsvdcurate inspect`)
@@ -30,7 +47,7 @@ Exit status:
 """
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=MAIN_EPILOG)
 @click.version_option(package_name="wsvdcurate")
 def main() -> None:
     """Curate a depth-supervision dataset from stereo 3D videos (the WSVD pipeline)."""
@@ -128,7 +145,11 @@ def _run(out: Path, recipe: Recipe, workers: int | None, threads: int | None, ch
     return summary
 
 
-@main.command()
+@main.command(epilog=examples(
+    "wsvdcurate inspect dataset/",
+    "wsvdcurate inspect dataset/ --video clip.mp4",
+    "wsvdcurate inspect dataset/ --reason lr_consistency --json",
+))
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--video", "video", default=None, metavar="ID|NAME",
               help="one video in detail: every shot's verdict, with values and thresholds")
@@ -170,7 +191,10 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         click.echo(render_text(summary))
 
 
-@main.command()
+@main.command(epilog=examples(
+    "wsvdcurate review dataset/           # then open dataset/review/index.html",
+    "wsvdcurate review dataset/ --serve   # http://127.0.0.1:8765, with verdict buttons",
+))
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--serve", is_flag=True, help="serve the page on 127.0.0.1, with buttons that "
               "give verdicts by hand (written to OUT/overrides.json)")
@@ -215,7 +239,11 @@ def _verdict_options(command: Callable[..., None]) -> Callable[..., None]:
     return command
 
 
-@main.command()
+@main.command(epilog=examples(
+    "wsvdcurate override dataset/ clip.mp4 --shot 3 --reject --note \"warped\"",
+    "wsvdcurate override dataset/ clip.mp4 --swap-eyes   # VIDEO: a file name or id prefix",
+    "wsvdcurate run videos/ --out dataset/   # the same run again: applies them",
+))
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.argument("video", metavar="VIDEO")
 @click.option("--shot", type=click.IntRange(min=0), default=None, help="the shot's index")
@@ -244,7 +272,7 @@ def override(out: Path, video: str, shot: int | None, verdict: str | None, note:
                "(the same `wsvdcurate run` command) to apply it")
 
 
-@main.command()
+@main.command(epilog=examples("wsvdcurate frames dataset/ > train.jsonl"))
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--absolute", is_flag=True, help="absolute paths, not paths relative to OUT")
 def frames(out: Path, absolute: bool) -> None:
@@ -257,7 +285,10 @@ def frames(out: Path, absolute: bool) -> None:
         click.echo(json.dumps(row))
 
 
-@main.command()
+@main.command(epilog=examples(
+    "wsvdcurate export dataset/ --webdataset shards/",
+    "wsvdcurate export dataset/ --webdataset shards/val --split val --shard-size 100",
+))
 @click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--webdataset", "directory", required=True, type=click.Path(path_type=Path),
               help="folder for the tar shards (WebDataset conventions: KEY.jpg, KEY.next.jpg, "
@@ -279,13 +310,17 @@ def export(out: Path, directory: Path, shard_size: int | None, split: str | None
     click.echo(f"wrote {samples} samples in {len(shards)} shards: {pattern}")
 
 
-@main.group()
+@main.group(epilog=examples("wsvdcurate recipe show --recipe my.toml"))
 def recipe() -> None:
     """Recipes: the settings of every stage."""
 
 
-@recipe.command("show")
-@click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path))
+@recipe.command("show", epilog=examples(
+    "wsvdcurate recipe show                                   # the defaults",
+    "wsvdcurate recipe show --recipe stages/wsvd.toml --recipe my.toml",
+))
+@click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
+              help="TOML recipe overriding the defaults (repeatable; later wins)")
 def recipe_show(recipes: tuple[Path, ...]) -> None:
     """Print the effective recipe (defaults overridden by --recipe files) and its hash."""
     try:
@@ -296,7 +331,8 @@ def recipe_show(recipes: tuple[Path, ...]) -> None:
     click.echo(recipe_to_toml(effective), nl=False)
 
 
-@main.command()
+@main.command(epilog=examples(
+    "wsvdcurate sample videos/sample.mp4 && wsvdcurate run videos/ --out dataset/"))
 @click.argument("path", type=click.Path(path_type=Path))
 def sample(path: Path) -> None:
     """Write the embedded sample clip (half-SBS, made from the Middlebury pair) to PATH."""
@@ -306,7 +342,8 @@ def sample(path: Path) -> None:
     click.echo(f"wrote {path}")
 
 
-@main.command()
+@main.command(epilog=examples(
+    "wsvdcurate schema manifests/schema/manifest.schema.json   # what `make schema` runs"))
 @click.argument("path", type=click.Path(path_type=Path),
                 default=Path("manifests/schema/manifest.schema.json"))
 def schema(path: Path) -> None:

@@ -1,0 +1,74 @@
+"""The README and docs/ hold what they promise: a short README with the two commands, links that
+lead somewhere, generated references that match the code, and an example in every `--help`."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import click
+import pytest
+from conftest import run_cli
+
+from wsvdcurate.cli import main
+from wsvdcurate.reference import reference_markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+# Pages written on branches of their own (the fetch command, ONNX stereo networks), linked from
+# here already; drop a name once its page is in.
+PAGES_TO_COME = {"fetch.md", "onnx-stereo.md"}
+
+
+def _tracked(suffixes: tuple[str, ...]) -> list[Path]:
+    listed = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+                            cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    return [ROOT / name for name in listed.split() if name.endswith(suffixes)]
+
+
+def test_the_readme_is_short_and_names_the_two_commands():
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 150
+    assert "make dataset" in readme and "make test" in readme
+    assert "](docs/figures/sample-shot.png)" in readme
+
+
+def test_every_relative_link_in_the_readme_and_docs_leads_to_a_file():
+    pages = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
+    for page in pages:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if re.match(r"[a-z]+:", target):
+                continue
+            path = (page.parent / target).resolve()
+            assert path.exists() or path.name in PAGES_TO_COME, f"{page.name}: {target}"
+
+
+def test_no_design_note_outside_the_project_is_referred_to():
+    for path in _tracked((".md", ".py", ".toml", "Makefile", "run")):
+        if path.is_file() and path.name != "test_docs.py":
+            assert "DESIGN.md" not in path.read_text(errors="replace"), path
+
+
+def test_the_settings_reference_is_what_the_code_says():
+    """docs/recipe-settings.md is `make docs`'s output for this code: rerun it after changing a
+    setting or a backend's options."""
+    assert (DOCS / "recipe-settings.md").read_text() == reference_markdown()
+    text = reference_markdown()
+    assert "| `[stereo_checks]` | `min_lr_fraction` | `0.7` | paper: 70 % |" in text
+    assert "| `max_disparity` | `0.16` |" in text
+
+
+def _commands(group: click.Group, prefix: tuple[str, ...] = ()):
+    for name, command in group.commands.items():
+        yield (*prefix, name)
+        if isinstance(command, click.Group):
+            yield from _commands(command, (*prefix, name))
+
+
+@pytest.mark.parametrize("command", [(), *_commands(main)], ids=lambda c: " ".join(c) or "main")
+def test_every_help_gives_an_example(command):
+    code, output = run_cli(*command, "--help")
+    assert code == 0, output
+    examples = output.split("Examples:", 1)[1].splitlines()[1]
+    assert examples.strip().startswith("wsvdcurate " + " ".join(command)), output
