@@ -6,7 +6,7 @@ OUT    ?= dataset
 RECIPE ?= stages/wsvd.toml
 WORKERS ?=
 
-.PHONY: install test lint dataset bench schema clean
+.PHONY: install test lint dataset bench schema docs figure accuracy clean
 
 $(BIN)/wsvdcurate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,5 +39,24 @@ endif
 bench: install
 	$(BIN)/python -m wsvdcurate.bench
 
+# docs/recipe-settings.md: every recipe setting and backend option, from the code.
+docs: install
+	$(BIN)/python -m wsvdcurate.reference docs/recipe-settings.md
+
+# The README's picture: the embedded sample run and reviewed, its first accepted shot drawn as
+# the review page draws it (left view, disparity with its scale, valid mask).
+FIGURE_DIR = build/figure
+figure: install
+	rm -rf $(FIGURE_DIR)
+	$(BIN)/wsvdcurate sample $(FIGURE_DIR)/videos/wsvd_sample_sbs.mp4
+	$(BIN)/wsvdcurate run $(FIGURE_DIR)/videos --out $(FIGURE_DIR)/dataset --log-level warning
+	$(BIN)/wsvdcurate review $(FIGURE_DIR)/dataset
+	$(BIN)/python -m wsvdcurate.review.figure $(FIGURE_DIR)/dataset docs/figures/sample-shot.png
+
+# docs/accuracy-figures.md: disparity against ground truth (needs the real test data,
+# WSVD_TEST_DATA; docs/testing.md).
+accuracy: install
+	$(BIN)/python tests/accuracy_figures.py docs/accuracy-figures.md
+
 clean:
-	rm -rf $(VENV) sample dataset bench-out
+	rm -rf $(VENV) sample dataset bench-out build
