@@ -181,3 +181,29 @@ def test_a_person_rejects_a_shot_in_the_browser_and_the_rerun_honours_it(run_cop
             "article.card[data-shot='0'] .badge[data-status=rejected]").count() == 1
         assert "rerun" not in page.locator("article.card[data-shot='0'] .badge.hand").text_content()
         assert problems == []
+
+
+def test_the_figure_is_the_page_s_pictures_of_an_accepted_shot(run_copy, tmp_path):
+    """`make figure`'s last step: the first accepted shot's left view, disparity with its
+    scale and valid mask, side by side, each as the page shows it."""
+    import cv2
+
+    _, out = run_copy
+    code, output = run_cli("review", str(out))
+    assert code == 0, output
+    png = tmp_path / "figure.png"
+    done = subprocess.run([sys.executable, "-m", "wsvdcurate.review.figure", str(out), str(png)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "shot 0" in done.stdout
+    figure = cv2.imread(str(png))
+    [video] = (out / "review" / "thumbs").iterdir()
+    left = cv2.imread(str(video / "shot_0000.left.jpg"))
+    disparity = cv2.imread(str(video / "shot_0000.disparity.jpg"))
+    height, width = left.shape[:2]
+    assert figure.shape[1] == 3 * width + 2 * 8
+    from wsvdcurate.review.figure import CAPTION
+
+    np = pytest.importorskip("numpy")
+    middle = figure[CAPTION:CAPTION + height, width + 8:2 * width + 8]
+    assert np.abs(middle.astype(int) - disparity.astype(int)).mean() < 3  # PNG of the JPEG
