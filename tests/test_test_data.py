@@ -45,4 +45,4 @@ def test_the_setting_points_the_tests_at_the_data(tmp_path):
 
     expected = Path(os.environ.get("WSVD_TEST_DATA") or DEFAULT_TEST_DATA)
     assert expected == SHARED
-    assert DEFAULT_TEST_DATA == ROOT.parent / "shared" / "data" / "real"
+    assert ROOT.parent / "shared" / "data" / "real" == DEFAULT_TEST_DATA

@@ -1,4 +1,4 @@
-"""The README's worked example, run as written on `make dataset`'s output: the loss falls."""
+"""docs/training.md's worked example, run as written on `make dataset`'s output: the loss falls."""
 
 from __future__ import annotations
 
@@ -9,16 +9,15 @@ import sys
 import time
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+TRAINING = Path(__file__).resolve().parents[1] / "docs" / "training.md"
 
 
 def _example() -> str:
-    """The first python block of the README's 'Train on it' section."""
-    section = README.read_text().split("## Train on it", 1)[1]
-    return re.search(r"```python\n(.*?)```", section, re.DOTALL).group(1)
+    """The first python block of docs/training.md."""
+    return re.search(r"```python\n(.*?)```", TRAINING.read_text(), re.DOTALL).group(1)
 
 
-def test_readme_training_example_lowers_the_nmg_loss(made_dataset, tmp_path):
+def test_training_page_example_lowers_the_nmg_loss(made_dataset, tmp_path):
     (tmp_path / "dataset").symlink_to(made_dataset)
     # One torch thread: on a busy 2-core machine, OpenMP's spinning threads cost 5x.
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -30,4 +29,4 @@ def test_readme_training_example_lowers_the_nmg_loss(made_dataset, tmp_path):
     losses = [float(x) for x in re.findall(r"mean NMG loss ([0-9.]+)", result.stdout)]
     assert len(losses) == 3, result.stdout
     assert losses[-1] < 0.95 * losses[0] and losses[1] < losses[0], result.stdout
-    print(f"README example: {seconds:.1f} s, epoch losses {losses}")
+    print(f"docs/training.md example: {seconds:.1f} s, epoch losses {losses}")

@@ -1,6 +1,6 @@
 """Manifest models (the contract other tools rely on), JSON-Schema export and atomic writes.
 
-Field names and reason codes here are listed in DESIGN.md; rename nothing.
+Field names and reason codes here are listed in manifests/README.md (the contract); rename nothing.
 """
 
 from __future__ import annotations
