@@ -150,3 +150,18 @@ def test_errors_say_what_to_pass(train_out, tmp_path):
             WSVDDataset(train_out)
     finally:
         overrides.unlink()
+
+
+def test_an_unreadable_frame_names_the_rerun_that_rewrites_it(tmp_path):
+    """A plain rerun skips a video that is done, and --force alone takes its shots from the
+    cache: the message names the cache folder to remove and --force (tried by hand: the frame
+    is written again)."""
+    from wsvdcurate.train.dataset import read_rgb
+
+    broken = tmp_path / "out" / "frames" / "a3d3f4cd4ac72682" / "shot_0000" / "0000000.jpg"
+    broken.parent.mkdir(parents=True)
+    broken.write_text("not a JPEG")
+    with pytest.raises(OSError) as caught:
+        read_rgb(broken)
+    assert f"remove {tmp_path / 'out' / 'cache' / 'a3d3f4cd4ac72682'}" in str(caught.value)
+    assert "again with --force" in str(caught.value)

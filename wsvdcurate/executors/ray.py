@@ -109,8 +109,8 @@ def _import_ray(local: bool) -> Any:
     try:
         import ray
     except ImportError as exc:
-        raise ExecutorError("--executor ray needs Ray: pip install 'wsvdcurate[ray]' (on every "
-                            "node of the cluster, with wsvdcurate itself)") from exc
+        raise ExecutorError("--executor ray needs Ray: pip install -e '.[ray]' in the wsvdcurate "
+                            "checkout (make install has it), on every node of the cluster") from exc
     return ray
 
 

@@ -22,11 +22,21 @@ from .clips import Clip, list_clips, read_manifests
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 
 
+def _rewrite_hint(path: Path) -> str:
+    """How to get a kept frame's file written again: a plain rerun skips a video that is done,
+    and --force alone still takes its shots from the cache."""
+    if len(path.parents) > 3 and path.parents[2].name == "frames":
+        out, video = path.parents[3], path.parents[1].name
+        return (f"remove {out / 'cache' / video} and run `wsvdcurate run` on that video into "
+                f"{out} again with --force to rewrite its frames")
+    return "run `wsvdcurate run` on its video again, into a new --out, to rewrite it"
+
+
 def read_rgb(path: Path) -> np.ndarray:
     """An image file as RGB uint8 (H, W, 3)."""
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
-        raise OSError(f"cannot read {path}: rerun `wsvdcurate run` into its OUT to rewrite it")
+        raise OSError(f"cannot read {path}: {_rewrite_hint(Path(path))}")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
