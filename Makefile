@@ -36,8 +36,10 @@ endif
 	@echo "results: $(OUT)/manifests (one JSON per video), $(OUT)/frames (EXR + images)"
 	$(BIN)/wsvdcurate inspect $(OUT)
 
+# Speed and memory (docs/performance.md); what it prints also goes to docs/bench-figures.md.
+# BENCH_ARGS=--quick: shorter clips.
 bench: install
-	$(BIN)/python -m wsvdcurate.bench
+	$(BIN)/python -m wsvdcurate.bench --figures docs/bench-figures.md $(BENCH_ARGS)
 
 # docs/recipe-settings.md: every recipe setting and backend option, from the code.
 docs: install

@@ -72,3 +72,17 @@ def test_every_help_gives_an_example(command):
     assert code == 0, output
     examples = output.split("Examples:", 1)[1].splitlines()[1]
     assert examples.strip().startswith("wsvdcurate " + " ".join(command)), output
+
+
+def test_the_bench_writes_what_it_prints_to_its_figures_file(tmp_path, monkeypatch, capsys):
+    """`make bench --figures FILE`: FILE holds the bench's printed tables, as a page includes
+    them (the bench itself is stood in for: it takes minutes)."""
+    from wsvdcurate import bench
+
+    monkeypatch.setattr(bench, "main", lambda argv=None: print("table\n1  2"))
+    figures = tmp_path / "bench-figures.md"
+    bench.main_keeping_figures(["--quick", "--figures", str(figures)])
+    assert "table\n1  2" in capsys.readouterr().out
+    text = figures.read_text()
+    assert text.startswith("<!-- Written by `make bench`")
+    assert "Load average (1 min)" in text and "```\ntable\n1  2\n```\n" in text

@@ -748,6 +748,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         f"workers {QUICK.worker_clips} x {QUICK.worker_s:g} s")
     parser.add_argument("--out", type=Path, default=Path("bench-out"),
                         help="clips and outputs [default: bench-out]")
+    parser.add_argument("--figures", type=Path, default=None,
+                        help="also write what it prints to this Markdown file (make bench: "
+                        "docs/bench-figures.md, which docs/performance.md links)")
     return parser.parse_args(argv)
 
 
@@ -771,5 +774,38 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")
 
 
+class _Tee:
+    """A stdout that also keeps what it is given."""
+
+    def __init__(self, stream) -> None:
+        self.stream, self.kept = stream, []
+
+    def write(self, text: str) -> int:
+        self.kept.append(text)
+        return self.stream.write(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def main_keeping_figures(argv: Sequence[str] | None = None) -> None:
+    """`main`, and with --figures what it printed written to that file, as a page includes it."""
+    figures = parse_args(argv).figures
+    if figures is None:
+        main(argv)
+        return
+    import contextlib
+
+    tee, load_before = _Tee(sys.stdout), os.getloadavg()[0]
+    with contextlib.redirect_stdout(tee):
+        main(argv)
+    header = "<!-- Written by `make bench` (python -m wsvdcurate.bench --figures): do not edit. -->"
+    # Other work on the machine slows every figure: say how busy it was.
+    load = (f"Load average (1 min) {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at "
+            f"the end, on {os.cpu_count()} cores.")
+    figures.write_text(f"{header}\n# Bench output\n\n{load}\n\n```\n"
+                       + "".join(tee.kept).strip() + "\n```\n")
+
+
 if __name__ == "__main__":
-    main()
+    main_keeping_figures()
