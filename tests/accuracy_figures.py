@@ -17,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 from fixtures import NO_TEST_DATA, SHARED
-from test_hard_stereo import CASES, _score, _through_h264
+from test_hard_stereo import CASES, _score, planar_scene_scores
 
 from wsvdcurate import __version__
 from wsvdcurate.flow import create_backend
 from wsvdcurate.recipe import Recipe
-from wsvdcurate.stages.stereo_checks import compute_disparity
 
 NAMES = {"middlebury": "Middlebury 2014 Motorcycle", "kitti": "KITTI 2015 000046",
          "flyingthings": "FlyingThings3D A-0032-0006"}
@@ -66,19 +65,7 @@ def ground_truth_rows(work: Path) -> list[str]:
 
 
 def planar_row(work: Path) -> str:
-    from planar_scenes import random_surfaces, render
-
-    backend = create_backend(Recipe().flow.backend)
-    errors, wrong, coverage = [], [], []
-    for seed in range(16):
-        scene = render(random_surfaces(seed))
-        left, right = _through_h264(work / f"scene{seed}.mp4", scene.left, scene.right)
-        disp = compute_disparity(left, right, backend, Recipe().stereo_checks.lr_tolerance_px)
-        error = np.abs(disp.disparity - scene.disparity)
-        scored = disp.valid & scene.visible
-        errors.append(error[scored].mean())
-        wrong.append((error[disp.valid] > 3).mean())
-        coverage.append(scored.sum() / scene.visible.sum())
+    errors, wrong, coverage = planar_scene_scores(work)
     return (f"| 16 random piecewise-planar scenes | {np.mean(errors):.2f} px | "
             f"{100 * np.mean(wrong):.1f} % | {100 * np.mean(coverage):.0f} % |")
 

@@ -9,6 +9,8 @@ scene). Frames go through H.264 as full SBS at 640 px a view and are decoded bac
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -267,19 +269,27 @@ def test_random_planar_scenes_with_flat_surfaces(tmp_path):
     at most 5 % of the valid pixels are more than 3 px off, and at least 88 % of the visible
     pixels are marked valid (0.78 px, 4.4 % and 91 % here; with the membrane alone, no plane
     step: 0.88 px, 5.1 % and 92 %)."""
+    errors, wrong, coverage = planar_scene_scores(tmp_path)
+    assert np.mean(errors) <= 0.85, errors
+    assert np.mean(wrong) <= 0.05, wrong
+    assert np.mean(coverage) >= 0.88, coverage
+
+
+def planar_scene_scores(folder: Path) -> tuple[list[float], list[float], list[float]]:
+    """Per scene of the 16 random planar ones, through H.264 (its clips written in `folder`):
+    the mean error over the visible pixels marked valid, the share of valid pixels more than
+    3 px off, and the share of the visible pixels marked valid."""
     from planar_scenes import random_surfaces, render
 
     backend = create_backend(Recipe().flow.backend)
     errors, wrong, coverage = [], [], []
     for seed in range(16):
         scene = render(random_surfaces(seed))
-        left, right = _through_h264(tmp_path / f"scene{seed}.mp4", scene.left, scene.right)
+        left, right = _through_h264(folder / f"scene{seed}.mp4", scene.left, scene.right)
         disp = compute_disparity(left, right, backend, Recipe().stereo_checks.lr_tolerance_px)
         error = np.abs(disp.disparity - scene.disparity)
         scored = disp.valid & scene.visible
-        errors.append(error[scored].mean())
-        wrong.append((error[disp.valid] > 3).mean())
-        coverage.append(scored.sum() / scene.visible.sum())
-    assert np.mean(errors) <= 0.85, errors
-    assert np.mean(wrong) <= 0.05, wrong
-    assert np.mean(coverage) >= 0.88, coverage
+        errors.append(float(error[scored].mean()))
+        wrong.append(float((error[disp.valid] > 3).mean()))
+        coverage.append(float(scored.sum() / scene.visible.sum()))
+    return errors, wrong, coverage
