@@ -181,26 +181,24 @@ def container_stereo(path: Path) -> ContainerStereo | None:
     """The stereo packing and spherical projection the file declares, or None if it declares
     neither. FFmpeg attaches them to every decoded frame, so the first frame tells; a stream
     that codes both eyes (MV-HEVC) is `multiview`, one of H.264 MVC `h264_mvc`."""
-    views = _first_views(path)
     try:
         with _open(path) as container:
             stream = container.streams.video[0]
-            if stream.codec_context.name == "h264" and is_h264_mvc(container, stream):
-                return ContainerStereo(packing="h264_mvc")
-        with _open(path) as container:
-            for frame in container.decode(container.streams.video[0]):
-                declared = frame_container_stereo(frame)
-                if views is None:
-                    return declared
-                base, _ = views
-                return ContainerStereo(
-                    packing="multiview", right_first=base.eye == _VIEW_RIGHT,
-                    projection=declared.projection if declared else None,
-                    baseline_mm=base.baseline_um / 1000 if base.baseline_um else None,
-                    hfov_deg=base.hfov_deg)
+            codec = stream.codec_context.name
+            declared = next((frame_container_stereo(f) for f in container.decode(stream)), None)
     except (av.error.FFmpegError, IndexError):
-        pass  # no frame to read it from: the decode pass reports what is wrong with the file
-    return None
+        return None  # no frame to read it from: the decode pass reports what is wrong with it
+    if codec == "h264" and _is_h264_mvc_file(path):
+        return ContainerStereo(packing="h264_mvc")
+    views = _first_views(path) if codec in MULTIVIEW_CODECS else None
+    if views is None:
+        return declared
+    base, _ = views
+    return ContainerStereo(
+        packing="multiview", right_first=base.eye == _VIEW_RIGHT,
+        projection=declared.projection if declared else None,
+        baseline_mm=base.baseline_um / 1000 if base.baseline_um else None,
+        hfov_deg=base.hfov_deg)
 
 
 # -- multiview-coded stereo (MV-HEVC: iPhone and Vision Pro spatial video) ----------------------
@@ -297,6 +295,14 @@ def _pack_views(first: av.VideoFrame, second: av.VideoFrame) -> av.VideoFrame:
 # -- H.264 MVC (Annex H, 3D Blu-ray): FFmpeg decodes its base view only ------------------------
 _MVC_NAL_TYPES = frozenset([15, 20])  # subset sequence parameter set, coded slice extension
 _MVC_SCAN_PACKETS = 30
+
+
+def _is_h264_mvc_file(path: Path) -> bool:
+    try:
+        with _open(path) as container:
+            return is_h264_mvc(container, container.streams.video[0])
+    except (av.error.FFmpegError, IndexError):
+        return False
 
 
 def is_h264_mvc(container: av.container.InputContainer, stream: av.VideoStream) -> bool:
