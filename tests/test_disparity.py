@@ -110,14 +110,16 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
     assert m["flow"]["backend"] == "sgbm"
 
 
-def _misaligned_run(tmp_path: Path, per: str) -> tuple[dict, Path]:
+def _misaligned_run(tmp_path: Path, per: str, search: str = "shot") -> tuple[dict, Path]:
     """A run over a 10-frame full-SBS Middlebury pan whose right view is 0.6 px low, with the
-    rig's misalignment measured `per` shot or frame."""
-    videos, out = tmp_path / f"videos_{per}", tmp_path / f"out_{per}"
+    rig's misalignment measured `per` shot or frame, and its frames searched over the `search`
+    range (the span the shot's check found, or the full one)."""
+    videos, out = tmp_path / f"videos_{per}_{search}", tmp_path / f"out_{per}_{search}"
     videos.mkdir()
     middlebury_sbs(videos / "low_right.mp4", frames=10, half=False, vertical_px=0.6)
-    recipe = tmp_path / f"{per}.toml"
-    recipe.write_text(f'[text]\nenabled = false\n[flow.options]\nmisalignment = "{per}"\n')
+    recipe = tmp_path / f"{per}_{search}.toml"
+    recipe.write_text(f'[text]\nenabled = false\n[flow.options]\nmisalignment = "{per}"\n'
+                      f'search_range = "{search}"\n')
     code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
                            "--recipe", str(recipe), "--log-level", "warning")
     assert code == 0, output
@@ -159,6 +161,51 @@ def test_a_shots_frames_are_matched_on_the_misalignment_its_check_measured(tmp_p
         assert error <= 2.0 and coverage >= 0.7, (error, coverage)
         assert abs(error - error_f) <= 0.05 and abs(coverage - coverage_f) <= 0.01
         assert vertical <= min(0.3, vertical_f + 0.02), (vertical, vertical_f)
+
+
+def test_a_shots_frames_are_searched_over_the_span_its_check_found(tmp_path):
+    """SGBM's cost is proportional to the disparities it searches: a shot's frames are matched
+    over the span its check found on the middle frame, and a margin (`search_range = "shot"`,
+    the default), not over +-16 % of the width. Against ground truth they come out as when each
+    frame searches the full range: over the shot, mean error within 0.05 px and coverage within
+    0.01, each frame's error within 0.15 px (a narrower search is a different cost volume, and
+    which hard pixels pass the left-right check moves). The manifest's flow provenance says
+    which was used."""
+    shot_manifest, shot_out = _misaligned_run(tmp_path, "shot")
+    full_manifest, full_out = _misaligned_run(tmp_path, "shot", search="full")
+    assert shot_manifest["flow"]["options"]["search_range"] == "shot"
+    assert full_manifest["flow"]["options"]["search_range"] == "full"
+    narrow, full = _scored_frames(shot_manifest, shot_out), _scored_frames(full_manifest, full_out)
+    assert len(narrow) == len(full) >= 5
+    errors, coverages = (np.array([[f[k] for f in frames] for frames in (narrow, full)])
+                         for k in (0, 2))
+    assert np.all(errors[0] <= 2.0) and np.all(coverages[0] >= 0.7), (errors, coverages)
+    assert abs(errors[0].mean() - errors[1].mean()) <= 0.05, errors
+    assert abs(coverages[0].mean() - coverages[1].mean()) <= 0.01, coverages
+    assert np.all(np.abs(errors[0] - errors[1]) <= 0.15), errors
+
+
+def test_a_frame_whose_content_leaves_the_shots_span_is_searched_over_the_full_range():
+    """Content that moves towards the end of the shot's span (a nearer object walks in) would
+    be cut off by a narrow search: where a frame's agreed matches crowd the margin, the frame
+    is matched again over the full range, and comes out exactly as a full search."""
+    from wsvdcurate.flow.sgbm import SgbmStereo
+
+    view = next(render_views(Pair.middlebury(), VIEW, 1))
+    backend = SgbmStereo()
+    full_lr, full_rl, rig = backend.stereo_flows_on_rig(view.left, view.right)
+    misalignment, (low, high) = rig[:6], rig[6:]
+    assert high - low > 40, rig  # Middlebury at 640 px: about 10 to 60 px
+    # the span of a shot whose check saw only the far half of this scene
+    far_only = (*misalignment, low, (low + high) / 2 - 10)
+    flow_lr, flow_rl, _ = backend.stereo_flows_on_rig(view.left, view.right, far_only)
+    assert np.array_equal(flow_lr, full_lr) and np.array_equal(flow_rl, full_rl)
+    # its own span: searched narrower, so not bit-identical, and as good against the truth
+    flow_lr, _, _ = backend.stereo_flows_on_rig(view.left, view.right, rig)
+    assert not np.array_equal(flow_lr, full_lr)
+    known = np.isfinite(view.disparity)
+    errors = [float(np.abs(-f[..., 0] - view.disparity)[known].mean()) for f in (flow_lr, full_lr)]
+    assert abs(errors[0] - errors[1]) <= 0.1, errors
 
 
 def _pixel_type(path: Path) -> str:

@@ -54,20 +54,34 @@ def _visible_fraction(visible: np.ndarray, truth: np.ndarray) -> float:
     return float((visible & in_view).sum() / in_view.sum())
 
 
-def _score(name, tmp_path, offset, window, backend):
+def _score(name, tmp_path, offset, window, backend, as_in_a_shot=False):
+    """Each of FRAMES matched alone, scored against the truth; `as_in_a_shot`: also matched as
+    a shot's frame is, on what the backend measured on the clip's middle frame (its rig's
+    misalignment and span: "shot_error", "shot_coverage")."""
     pair, visible = stereo_gt_pair(name)
     views, decoded = _clip(tmp_path, pair, offset, window)
     masks = _visible(visible, pair, offset, window) if visible is not None else None
     cfg = Recipe().stereo_checks
+    views_of = [(rgb[:, : VIEW[0]], rgb[:, VIEW[0]:]) for rgb in decoded]
+    rig = (compute_disparity(*views_of[len(views_of) // 2], backend, cfg.lr_tolerance_px).rig
+           if as_in_a_shot else None)
     found = []
     for i in FRAMES:
-        left, right = decoded[i][:, : VIEW[0]], decoded[i][:, VIEW[0]:]
+        left, right = views_of[i]
         disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
         truth = views[i].disparity
         known = np.isfinite(truth)
         scored = known & disp.valid
         metrics = stereo_metrics(disp, cfg, texture_strength(left))
-        found.append({
+        if rig is not None:
+            in_shot = compute_disparity(left, right, backend, cfg.lr_tolerance_px, rig)
+            shot_scored = known & in_shot.valid
+            found.append({
+                "shot_error": float(np.abs(in_shot.disparity - truth)[shot_scored].mean()),
+                "shot_coverage": float(shot_scored.sum() / known.sum())})
+        else:
+            found.append({})
+        found[-1].update({
             "error": float(np.abs(disp.disparity - truth)[scored].mean()),
             "coverage": float(scored.sum() / known.sum()),
             "lr": metrics["lr_fraction"],
@@ -95,14 +109,24 @@ def test_large_and_signed_disparities_are_accepted_and_right(shared, tmp_path, n
 
     FlyingThings' box runs off the top and right of the view: with its top filled by the
     membrane alone, frame 7 read 0.71-0.72 against 0.88-0.89 visible; with the plane its outline
-    implies, 0.80-0.82, and the error fell from 1.2-1.6 px to 0.9-1.0."""
+    implies, 0.80-0.82, and the error fell from 1.2-1.6 px to 0.9-1.0.
+
+    Matched as a shot's frames are (over the span the middle frame's matches covered, and a
+    margin, on its misalignment), the same frames come out as right: their mean error within
+    0.08 px of a full search's and their coverage within 0.01 (measured: -0.03..+0.04 px and
+    -0.006..+0.003)."""
     backend = create_backend(Recipe().flow.backend)
-    for frame in _score(name, tmp_path, offset, window, backend):
+    frames = _score(name, tmp_path, offset, window, backend, as_in_a_shot=True)
+    for frame in frames:
         assert frame["coverage"] >= 0.65, frame
         assert frame["error"] <= 2.0, frame
         assert frame["reasons"] == [], frame
         if frame["visible"] is not None:
             assert abs(frame["lr"] - frame["visible"]) <= 0.15, frame
+        assert frame["shot_error"] <= 2.0 and frame["shot_coverage"] >= 0.65, frame
+    for measure, bound in (("error", 0.08), ("coverage", 0.01)):
+        moved = np.mean([f[f"shot_{measure}"] - f[measure] for f in frames])
+        assert abs(moved) <= bound, (measure, frames)
 
 
 @pytest.mark.parametrize("name", ["middlebury", "kitti", "flyingthings"])

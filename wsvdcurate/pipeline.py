@@ -8,6 +8,7 @@ the video once, at a small size (`analyse_video`); a shot's checks run on its mi
 
 from __future__ import annotations
 
+import logging
 import math
 import queue
 import shutil
@@ -84,6 +85,8 @@ from .video import (
 # third of swscale's default bilinear (1.1 against 3.2 ms), which the pass pays on every frame.
 ANALYSIS_SCALER = "AREA"
 T = TypeVar("T")
+
+log = logging.getLogger("wsvdcurate")
 
 
 @dataclass
@@ -294,7 +297,8 @@ def disparity_scale(probe: Probe, fmt: Format, working_width: int) -> DisparityS
 
 
 _BACKENDS: dict[str, FlowBackend] = {}
-_TEXT: dict[str, Any] = {}
+_TEXT: dict[int, Any] = {}  # the text detector, by its max_side
+_TEXT_LOCK = threading.Lock()
 _WORKER = {"threads": 1}
 
 
@@ -358,11 +362,33 @@ def flow_provenance(cfg: FlowConfig) -> dict[str, Any] | None:
 
 
 def _text_detector(max_side: int) -> Any:
+    """This worker's text detector with its model loaded, once (under a lock: it may be loading
+    on `preload_text_detector`'s thread)."""
     from .stages.text import TextDetector
 
-    if "detector" not in _TEXT:
-        _TEXT["detector"] = TextDetector(threads=_WORKER["threads"], max_side=max_side)
-    return _TEXT["detector"]
+    with _TEXT_LOCK:
+        if max_side not in _TEXT:
+            detector = TextDetector(threads=_WORKER["threads"], max_side=max_side)
+            detector.load()
+            _TEXT[max_side] = detector
+        return _TEXT[max_side]
+
+
+def preload_text_detector(recipe: Recipe) -> None:
+    """Load the text model on a thread of its own while the decode pass runs, where the shots'
+    checks will need it (its imports and model take 3-4 s a process, about a kept frame's
+    cost for every 15 frames of a short clip). A failure here is left to the checks, which load
+    it again and report it."""
+    if not recipe.text.enabled or recipe.text.max_side in _TEXT:
+        return
+
+    def load() -> None:
+        try:
+            _text_detector(recipe.text.max_side)
+        except Exception:  # reported by the check that needs it
+            log.debug("preloading the text model failed; the checks load it", exc_info=True)
+
+    threading.Thread(target=load, name="wsvd-text-model", daemon=True).start()
 
 
 def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int) -> np.ndarray:

@@ -65,6 +65,7 @@ from .pipeline import (
     flow_provenance,
     flow_uses_gpu,
     frame_chunks,
+    preload_text_detector,
     process_chunk,
     shot_tasks,
     start_shot,
@@ -247,6 +248,7 @@ def video_unit(path: Path, info: Probe, recipe: Recipe, progress_file: Path | No
         except OSError:
             pass  # only a progress report
 
+    preload_text_detector(recipe)  # the shots' checks need it next
     try:
         return analyse_video(path, info, recipe, report)
     except VideoError as exc:

@@ -59,6 +59,22 @@ _BLAS = ThreadpoolController()
 Misalignment = tuple[float, ...]
 NO_MISALIGNMENT: Misalignment = (0.0,) * 6
 _MISALIGNMENT_PER = ("shot", "frame")
+_SEARCH_RANGES = ("shot", "full")
+
+# What a shot's check hands its frames (`Disparity.rig`, cached as a list): the misalignment's six
+# coefficients, then the disparity span its cross-checked matches covered (low, high), all in
+# pixels of the views matched. Six values alone: a misalignment without a span.
+Rig = tuple[float, ...]
+
+# The search range a shot's frames are matched over, from the span its check measured: widened
+# by a margin either way (a quarter of the span, at least _SPAN_MARGIN_PX at the matching
+# scale), as objects move within a shot. A frame whose agreed matches crowd the outer half of
+# that margin (more than _CROWDED of them) is matched again over the full range: its content has
+# moved towards the range's end, and beyond it a match would be cut off.
+_SPAN_PERCENTILES = (1.0, 99.0)
+_SPAN_MARGIN_PX = 12
+_SPAN_MARGIN = 0.25
+_CROWDED = 0.005
 
 _MODES = {
     "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -88,6 +104,7 @@ class SgbmStereo:
         plane_min_area: float = 0.01,
         reselect_px: int = 8,
         misalignment: str = "shot",
+        search_range: str = "shot",
     ) -> None:
         if not 0 < max_disparity <= 0.5:
             raise ValueError(f"max_disparity {max_disparity} is a fraction of the view width: "
@@ -103,6 +120,10 @@ class SgbmStereo:
         if misalignment not in _MISALIGNMENT_PER:
             raise ValueError(f"misalignment {misalignment!r}: use one of {_MISALIGNMENT_PER} "
                              "(measured once per shot on its middle frame, or on every frame)")
+        if search_range not in _SEARCH_RANGES:
+            raise ValueError(f"search_range {search_range!r}: use one of {_SEARCH_RANGES} (a "
+                             "shot's frames over the span its check found, or each over the "
+                             "full +-max_disparity)")
         if not 0 <= plane_min_area < 1:
             raise ValueError(f"plane_min_area {plane_min_area} is a fraction of the view: use a "
                              "value in [0, 1), 0 to fill every surface with the membrane alone")
@@ -114,6 +135,7 @@ class SgbmStereo:
         self.fill_scale, self.reselect_px = fill_scale, reselect_px
         self.plane_min_area = plane_min_area
         self.misalignment = misalignment
+        self.search_range = search_range
 
     def stereo_flows(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both flows of a view pair, left to right and right to left, computed together: each
@@ -122,14 +144,18 @@ class SgbmStereo:
         return flow_lr, flow_rl
 
     def stereo_flows_on_rig(
-        self, left: np.ndarray, right: np.ndarray, rig: Misalignment | None = None
-    ) -> tuple[np.ndarray, np.ndarray, Misalignment]:
-        """Both flows, and the rig's vertical misalignment they use (in pixels of these views).
+        self, left: np.ndarray, right: np.ndarray, rig: Rig | None = None
+    ) -> tuple[np.ndarray, np.ndarray, Rig]:
+        """Both flows, and what this pair tells the shot's other frames (`Rig`): the rig's
+        vertical misalignment they use and the span of disparities matched (in pixels of these
+        views).
 
-        A rig's misalignment belongs to the shot, not to a frame: given `rig` (measured on
-        another frame of the same shot, at this size), the vertical search and fit are skipped
-        and v is that field, unless the backend's `misalignment` option is "frame". Without
-        it, it is measured on this pair."""
+        A rig belongs to the shot, not to a frame. Given `rig` (measured on another frame of the
+        same shot, at this size), the vertical search and fit are skipped and v is its field,
+        unless the backend's `misalignment` option is "frame"; and the pair is matched over the
+        span `rig` found, widened by a margin, unless `search_range` is "full" or this pair's
+        matches crowd the margin (then over the full range). Without it, both are measured on
+        this pair."""
         if left.shape != right.shape:
             raise ValueError(f"flow needs two images of one size, got {left.shape} and "
                              f"{right.shape}")
@@ -139,14 +165,19 @@ class SgbmStereo:
         small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
                  for g in gray]
         to_view = w / size[0]  # view pixels per matching pixel
+        misalignment, span = split_rig(rig)
+        if span is not None and self.search_range == "shot":
+            span = (span[0] / to_view, span[1] / to_view)
+        else:
+            span = None
         with _BLAS.limit(limits=1, user_api="blas"):
-            u = self.horizontal(small[0], small[1])
-            if rig is None or self.misalignment == "frame":
+            u, matched = self.horizontal(small[0], small[1], span)
+            if misalignment is None or self.misalignment == "frame":
                 measured = vertical_offset(small[0], small[1], u[0], self.vertical_search_px,
                                            self.vertical_window)
                 fitted = fit_misalignment(measured, small[0], self.vertical_search_px)
-                rig = tuple(c * to_view for c in fitted)
-            v = self.vertical(u, rig, to_view)
+                misalignment = tuple(c * to_view for c in fitted)
+            v = self.vertical(u, misalignment, to_view)
         reach = round(self.reselect_px * self.scale)
         flows = []
         for i in (0, 1):
@@ -154,19 +185,33 @@ class SgbmStereo:
             flow = cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
             flow *= to_view
             flows.append(flow)
-        return flows[0], flows[1], rig
+        return flows[0], flows[1], (*misalignment, *(x * to_view for x in matched))
 
-    def horizontal(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def horizontal(self, left: np.ndarray, right: np.ndarray,
+                   span: tuple[float, float] | None = None
+                   ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[float, float]]:
         """u of both directions at the images' size: SGBM's cross-checked matches, weighted by
-        their texture, with the rest filled along the surfaces they lie on."""
+        their texture, with the rest filled along the surfaces they lie on; and the span of
+        the cross-checked disparities (`_SPAN_PERCENTILES`).
+
+        Over +-max_disparity of the width, or, given `span` (another frame's, at this size),
+        over that span and a margin (`search_window`): SGBM's cost is proportional to the
+        disparities searched. Where this pair's agreed matches crowd the margin, it is matched
+        again over the full range."""
         reach = max(8, int(np.ceil(self.max_disparity * left.shape[1] / 8)) * 8)
-        raw = [self._match(left, right, reach), self._match(right, left, reach)]
+        full = (-reach, reach - 1)
+        window = full if span is None else search_window(span, full)
+        mirrored = full if window == full else (-window[1], -window[0])
+        raw = [self._match(left, right, window), self._match(right, left, mirrored)]
         agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
+        if window != full and crowds_window(raw[0], agreed[0], span, window, full):
+            raw = [self._match(left, right, full), self._match(right, left, full)]
+            agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
         u_lr, u_rl = (
             -fill_weak(d, match_support(gray, ok, self.support_texture), gray, other,
                        self.fill_smoothness, self.fill_scale, self.plane_min_area)
             for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
-        return u_lr, u_rl
+        return (u_lr, u_rl), matched_span(raw[0], agreed[0], full)
 
     def vertical(self, u: tuple[np.ndarray, np.ndarray], rig: Misalignment,
                  to_view: float) -> tuple[np.ndarray, np.ndarray]:
@@ -181,17 +226,21 @@ class SgbmStereo:
     def flow_many(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
         return [self.flow(a, b) for a, b in pairs]
 
-    def _match(self, a: np.ndarray, b: np.ndarray, reach: int) -> np.ndarray:
-        """SGBM's disparity (= -u) at the images' size, float32, NaN where it found none."""
-        # SGBM leaves a border of numDisparities + minDisparity columns unset (and -minDisparity
-        # on the right for a signed range): padding by those keeps every column searched whole.
-        # With minDisparity = -reach and numDisparities = 2 * reach, that is reach either side.
-        matcher = _matcher(reach, self.block_size, self.smoothness, self.mode)
-        padded = [cv2.copyMakeBorder(x, 0, 0, reach, reach, cv2.BORDER_REPLICATE)
+    def _match(self, a: np.ndarray, b: np.ndarray, window: tuple[int, int]) -> np.ndarray:
+        """SGBM's disparity (= -u) at the images' size over the disparities `window` (low,
+        high, both searched), float32, NaN where it found none."""
+        low, high = window
+        count = -(-(high - low + 1) // 16) * 16  # SGBM searches a multiple of 16
+        high = low + count - 1
+        # SGBM leaves the first high + 1 columns unset (a match there would fall left of b) and
+        # the last -low of a signed range: padding by those keeps every column searched whole.
+        left_pad, right_pad = max(0, high + 1), max(0, -low)
+        matcher = _matcher(low, count, self.block_size, self.smoothness, self.mode)
+        padded = [cv2.copyMakeBorder(x, 0, 0, left_pad, right_pad, cv2.BORDER_REPLICATE)
                   for x in (a, b)]
-        raw = matcher.compute(*padded)[:, reach:reach + a.shape[1]]
+        raw = matcher.compute(*padded)[:, left_pad:left_pad + a.shape[1]]
         disparity = raw.astype(np.float32) / 16  # SGBM's fixed point: 4 fractional bits
-        disparity[disparity < -reach] = np.nan
+        disparity[disparity < low] = np.nan
         return disparity
 
     def provenance(self) -> dict[str, Any]:
@@ -203,19 +252,64 @@ class SgbmStereo:
             "support_texture": self.support_texture, "fill_smoothness": self.fill_smoothness,
             "fill_scale": self.fill_scale, "plane_min_area": self.plane_min_area,
             "reselect_px": self.reselect_px, "misalignment": self.misalignment,
+            "search_range": self.search_range,
         }}
 
 
 @lru_cache(maxsize=8)
-def _matcher(reach: int, block: int, smoothness: tuple[int, int], mode: str) -> Any:
+def _matcher(low: int, count: int, block: int, smoothness: tuple[int, int], mode: str) -> Any:
     p1, p2 = smoothness
     # No uniqueness or speckle filtering here: the left-right check downstream decides validity
     # the same way for every backend.
     return cv2.StereoSGBM.create(
-        minDisparity=-reach, numDisparities=2 * reach, blockSize=block,
+        minDisparity=low, numDisparities=count, blockSize=block,
         P1=p1 * block * block, P2=p2 * block * block, disp12MaxDiff=-1, uniquenessRatio=0,
         speckleWindowSize=0, mode=_MODES[mode],
     )
+
+
+def split_rig(rig: Rig | None) -> tuple[Misalignment | None, tuple[float, float] | None]:
+    """A shot's `Rig` as its misalignment and its disparity span (None where it has none)."""
+    if rig is None:
+        return None, None
+    misalignment = tuple(rig[:6])
+    return misalignment, (rig[6], rig[7]) if len(rig) >= 8 else None
+
+
+def search_window(span: tuple[float, float], full: tuple[int, int]) -> tuple[int, int]:
+    """The disparities (low, high, in whole pixels) a frame is searched over, given the span
+    another frame of its shot covered: the span and a margin either way, within `full`."""
+    margin = max(_SPAN_MARGIN_PX, _SPAN_MARGIN * (span[1] - span[0]))
+    low = max(full[0], int(np.floor(span[0] - margin)))
+    high = min(full[1], int(np.ceil(span[1] + margin)))
+    return (low, high) if low < high else full
+
+
+def crowds_window(disparity: np.ndarray, agreed: np.ndarray, span: tuple[float, float],
+                  window: tuple[int, int], full: tuple[int, int]) -> bool:
+    """Whether a pair's agreed matches have moved into the outer half of the window's margin
+    (more than _CROWDED of them) on a side where the window does not reach the full range's
+    end: beyond the window, a match would have been cut off."""
+    matches = disparity[agreed]
+    if matches.size == 0:
+        return False
+    crowded = 0
+    if window[0] > full[0]:
+        crowded += (matches < (window[0] + span[0]) / 2).sum()
+    if window[1] < full[1]:
+        crowded += (matches > (window[1] + span[1]) / 2).sum()
+    return bool(crowded > _CROWDED * matches.size)
+
+
+def matched_span(disparity: np.ndarray, agreed: np.ndarray,
+                 full: tuple[int, int]) -> tuple[float, float]:
+    """The span of a pair's cross-checked disparities (`_SPAN_PERCENTILES`); `full` where
+    none agreed."""
+    matches = disparity[agreed]
+    if matches.size < 100:
+        return float(full[0]), float(full[1])
+    low, high = np.percentile(matches, _SPAN_PERCENTILES)
+    return float(low), float(high)
 
 
 def cross_checked(d_ab: np.ndarray, d_ba: np.ndarray,

@@ -77,6 +77,10 @@ class TextDetector:
         # onnxruntime sessions cannot be pickled; the receiving process reloads lazily.
         return {**self.__dict__, "_engine": None}
 
+    def load(self) -> None:
+        """Load the model now rather than at the first detection."""
+        self._get_engine()
+
     def _get_engine(self) -> RapidOCR:
         if self._engine is None:
             # Heavy import (onnxruntime, shapely, omegaconf ...) only where detection runs.
