@@ -82,3 +82,18 @@ def test_the_recipe_forces_the_order(shared, tmp_path):
     fmt = analyse_video(clip, probe(clip), recipe).format
     assert fmt.layout.right_first is True
     assert fmt.eye_order is not None and fmt.eye_order.source == "recipe"
+
+
+def test_the_vote_is_the_same_matched_on_one_thread_or_one_per_core(shared, tmp_path,
+                                                                     monkeypatch):
+    """The decode pass scores its samples' format beside the decoding, and the eye-order vote
+    matches them on a thread per core: the same scores and the same vote as one after the
+    other, on one thread."""
+    from wsvdcurate.flow.sgbm import SgbmStereo
+
+    clip, _ = _clip(tmp_path / "clip.mp4", "kitti", swapped=True)
+    together = analyse_video(clip, probe(clip), Recipe()).format
+    monkeypatch.setattr(SgbmStereo, "THREAD_SAFE", False)
+    alone = analyse_video(clip, probe(clip), Recipe()).format
+    assert together.eye_order == alone.eye_order and together.eye_order.votes >= 100
+    assert together.scores == alone.scores and together.label == "sbs"

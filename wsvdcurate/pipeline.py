@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import shutil
 import threading
@@ -64,6 +65,7 @@ from .stages.stereo_format import (
     declared_label,
     detect_format,
     layout_for,
+    sample_scores,
 )
 from .video import (
     SIDE_BY_SIDE,
@@ -126,9 +128,16 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
         count += decoded
     else:
         labels = [declared] if declared else PACKED_LABELS  # a declared layout is the one
-        splitters, samples, count = _decode_pass(path, probe, recipe, labels, sample_at,
-                                                 sample_size, progress)
-        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-format") as scorer:
+            scoring: list[Future[dict[str, float]]] = []
+
+            def score(sample: np.ndarray) -> None:
+                scoring.append(scorer.submit(sample_scores, sample, fmt_cfg))
+
+            splitters, samples, count = _decode_pass(path, probe, recipe, labels, sample_at,
+                                                     sample_size, progress, score)
+            scored = [future.result() for future in scoring]
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
         _set_projection(path, probe, fmt, fmt_cfg)
@@ -164,21 +173,35 @@ def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
     if cfg.eye_order == "auto":
         size, _, _ = working_sizes(probe, fmt, recipe.stereo_checks.working_width)
         backend = flow_backend(recipe.flow)
-        for sample in samples:
+
+        def vote(sample: np.ndarray) -> Votes:
             rgb = cv2.resize(sample, size, interpolation=cv2.INTER_LINEAR)
             first, second = (np.ascontiguousarray(v) for v in split_views(rgb, fmt.label))
             disp = compute_disparity(first, second, backend,
                                      recipe.stereo_checks.lr_tolerance_px)
-            votes.append(occlusion_votes(first, disp))
+            return occlusion_votes(first, disp)
+
+        # Like the decode pass, every shot waits for this: a backend that can match on several
+        # threads at once matches the samples on one per core (the votes are the same).
+        threads = min(len(samples), os.cpu_count() or 1) if getattr(
+            backend, "THREAD_SAFE", False) else 1
+        if threads > 1:
+            with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-eyes") as pool:
+                votes = list(pool.map(vote, samples))
+        else:
+            votes = [vote(sample) for sample in samples]
     return decide_eye_order(votes, declared, cfg)
 
 
 def _decode_pass(
     path: Path, probe: Probe, recipe: Recipe, labels: Sequence[str], sample_at: Sequence[int],
     sample_size: tuple[int, int], progress: Callable[[int], None] | None = None,
+    on_sample: Callable[[np.ndarray], None] | None = None,
 ) -> tuple[dict[str, ShotSplitter], list[np.ndarray], int]:
     """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded
-    (reported to `progress` every PROGRESS_EVERY frames).
+    (reported to `progress` every PROGRESS_EVERY frames). Each sample goes to `on_sample` as
+    it is decoded: the format's scoring of it (ORB matching, the anaglyph search: about a
+    second of CPU a sample) runs beside the rest of the pass instead of after it.
 
     While the layout is unknown the left view is split both ways as we go and the caller keeps
     the splitter of the layout that wins: one pass, memory independent of the length.
@@ -198,11 +221,15 @@ def _decode_pass(
             splitter.feed(index, split_views(rgb, label)[0])
         if index in wanted:
             samples.append(to_rgb(frame, sample_size, ANALYSIS_SCALER))
+            if on_sample is not None:
+                on_sample(samples[-1])
         last, count = frame, count + 1
         if progress is not None and count % PROGRESS_EVERY == 0:
             progress(count)
     if last is not None and len(samples) < len(wanted):  # the stream was shorter than probed
         samples.append(to_rgb(last, sample_size, ANALYSIS_SCALER))
+        if on_sample is not None:
+            on_sample(samples[-1])
     return splitters, samples, count
 
 

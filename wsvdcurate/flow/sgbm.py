@@ -38,6 +38,7 @@ tenth of a frame's matching, on every frame but one.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
@@ -87,6 +88,7 @@ class SgbmStereo:
     """Semi-global matching over a signed disparity range, every setting in the provenance."""
 
     BACKEND_NAME = "sgbm"
+    THREAD_SAFE = True  # one instance may match pairs on several threads at once
 
     def __init__(
         self,
@@ -256,16 +258,24 @@ class SgbmStereo:
         }}
 
 
-@lru_cache(maxsize=8)
+_MATCHERS = threading.local()  # an OpenCV matcher keeps scratch buffers: one per thread
+
+
 def _matcher(low: int, count: int, block: int, smoothness: tuple[int, int], mode: str) -> Any:
-    p1, p2 = smoothness
-    # No uniqueness or speckle filtering here: the left-right check downstream decides validity
-    # the same way for every backend.
-    return cv2.StereoSGBM.create(
-        minDisparity=low, numDisparities=count, blockSize=block,
-        P1=p1 * block * block, P2=p2 * block * block, disp12MaxDiff=-1, uniquenessRatio=0,
-        speckleWindowSize=0, mode=_MODES[mode],
-    )
+    key = (low, count, block, smoothness, mode)
+    matchers = _MATCHERS.__dict__.setdefault("by_key", {})
+    if key not in matchers:
+        if len(matchers) >= 8:
+            matchers.clear()
+        p1, p2 = smoothness
+        # No uniqueness or speckle filtering here: the left-right check downstream decides
+        # validity the same way for every backend.
+        matchers[key] = cv2.StereoSGBM.create(
+            minDisparity=low, numDisparities=count, blockSize=block,
+            P1=p1 * block * block, P2=p2 * block * block, disp12MaxDiff=-1, uniquenessRatio=0,
+            speckleWindowSize=0, mode=_MODES[mode],
+        )
+    return matchers[key]
 
 
 def split_rig(rig: Rig | None) -> tuple[Misalignment | None, tuple[float, float] | None]:

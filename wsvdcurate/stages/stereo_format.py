@@ -185,19 +185,27 @@ def declared_label(container: ContainerStereo | None, cfg: StereoFormatConfig) -
     return None
 
 
+def sample_scores(frame: np.ndarray, cfg: StereoFormatConfig) -> dict[str, float]:
+    """One sampled frame's score for each label the content can tell (RGB, whole frame, at
+    analysis size): its halves' coherent match fraction each way, and its anaglyph score."""
+    scores = {label: coherent_match_fraction(*display_views(frame, label, cfg), cfg)
+              for label in PACKED_LABELS}
+    scores["anaglyph"] = anaglyph_score(frame, cfg)
+    return scores
+
+
 def detect_format(
     samples: Sequence[np.ndarray], width: int, height: int, cfg: StereoFormatConfig,
     container: ContainerStereo | None = None,
+    scored: Sequence[dict[str, float]] | None = None,
 ) -> Format:
     """Label a video from frames sampled across it (RGB, whole frame, at analysis size), or
-    from what its container declares."""
-    per_label: dict[str, list[float]] = {"sbs": [], "top_bottom": [], "anaglyph": []}
-    for frame in samples:
-        for label in PACKED_LABELS:
-            per_label[label].append(coherent_match_fraction(*display_views(frame, label, cfg),
-                                                            cfg))
-        per_label["anaglyph"].append(anaglyph_score(frame, cfg))
-    scores = {k: float(np.median(v)) if v else 0.0 for k, v in per_label.items()}
+    from what its container declares; `scored`: the samples' `sample_scores`, where the
+    caller has them already."""
+    if scored is None:
+        scored = [sample_scores(frame, cfg) for frame in samples]
+    scores = {k: float(np.median([s[k] for s in scored])) if scored else 0.0
+              for k in (*PACKED_LABELS, "anaglyph")}
     stereo = max(PACKED_LABELS, key=lambda k: scores[k])
     if scores[stereo] >= cfg.min_stereo_score:
         label = stereo
