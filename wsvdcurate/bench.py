@@ -473,10 +473,16 @@ def bench_kept_frame(clip: Path, out: Path) -> None:
     info = probe(clip)
     fmt = analyse_video(clip, info, recipe).format
     size, width, height = working_sizes(info, fmt, recipe.stereo_checks.working_width)
+    # The machine's speed drifts from minute to minute (other guests of its host): the floor is
+    # measured right before and right after the run, and their mean taken.
+    tolerance = recipe.stereo_checks.lr_tolerance_px
     frames, decode_s, decode_cpu = decode_rgb_once(clip)
+    dis_before = matcher_ms(clip, size, fmt.label, tolerance)
     run = curate([clip], out / "runs" / "kept_t1", 1, threads=1)
     kept = _kept_frames(out / "runs" / "kept_t1")
-    dis_ms, dis_cpu_ms = matcher_ms(clip, size, fmt.label, recipe.stereo_checks.lr_tolerance_px)
+    dis_after = matcher_ms(clip, size, fmt.label, tolerance)
+    decode_after_s = decode_rgb_once(clip)[1]
+    dis_ms, dis_cpu_ms = ((a + b) / 2 for a, b in zip(dis_before, dis_after, strict=True))
     floor_s, floor_cpu = decode_s + kept * dis_ms / 1000, decode_cpu + kept * dis_cpu_ms / 1000
     steps, inline_ms, chunk_ms, profiled = step_costs(clip, recipe)
     share, cpu_share = ratio(floor_s, run.seconds), ratio(floor_cpu, run.cpu_s)
@@ -493,6 +499,9 @@ def bench_kept_frame(clip: Path, out: Path) -> None:
               ("`wsvdcurate run --workers 1 --threads 1`", run.seconds, run.cpu_s,
                ratio(run.seconds, kept) * 1000, 1.0, 1.0, "", ""),
           ])
+    print(f"DIS medium per kept frame {dis_before[0]:.0f} ms before the run, {dis_after[0]:.0f} "
+          f"ms after it; decoding the clip {decode_s:.2f} s before, {decode_after_s:.2f} s after "
+          "(the figures above: the mean of the DIS pair, the first decode).")
     print(f"run: {kept_summary(out / 'runs' / 'kept_t1')}; {run.cores_busy:.2f} cores busy on "
           "average (the next frames decode and the last ones are written on threads of their "
           "own). CPU s: user + system of every thread; the run's include process start, "

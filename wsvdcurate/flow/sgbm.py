@@ -33,7 +33,13 @@ along y at the matched position and fitted as the rig's misalignment, where a re
 misalignment shows and an unconstrained flow cannot invent one. A rig's misalignment belongs to
 the shot: the pipeline measures it on the shot's middle frame and matches every kept frame on it
 (`stereo_flows_on_rig`, option `misalignment = "shot"`), which saves the search and the fit, a
-tenth of a frame's matching, on every frame but one.
+tenth of a frame's matching, on every frame but one. The disparities a shot spans are its own
+too: its frames are searched over the span the middle frame's cross-checked matches covered
+(1st to 99th percentile) and a margin, not over the whole +-`max_disparity` (option
+`search_range = "shot"`). SGBM's cost is proportional to the disparities it searches, and the
+Middlebury, KITTI and FlyingThings3D clips of the tests span a fifth to two fifths of it. A
+frame whose agreed matches crowd the margin's outer half (content moving towards the end of
+the span) is matched again over the full range, so that nothing is cut off.
 """
 
 from __future__ import annotations
