@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import skimage.data as skdata
@@ -110,10 +111,10 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
     assert m["flow"]["backend"] == "sgbm"
 
 
-def _misaligned_run(tmp_path: Path, per: str, search: str = "shot") -> tuple[dict, Path]:
+def _misaligned_run(tmp_path: Path, per: str, search: str = "coarse") -> tuple[dict, Path]:
     """A run over a 10-frame full-SBS Middlebury pan whose right view is 0.6 px low, with the
     rig's misalignment measured `per` shot or frame, and its frames searched over the `search`
-    range (the span the shot's check found, or the full one)."""
+    range (the span a quarter-size match of each finds, or the full one)."""
     videos, out = tmp_path / f"videos_{per}_{search}", tmp_path / f"out_{per}_{search}"
     videos.mkdir()
     middlebury_sbs(videos / "low_right.mp4", frames=10, half=False, vertical_px=0.6)
@@ -163,9 +164,9 @@ def test_a_shots_frames_are_matched_on_the_misalignment_its_check_measured(tmp_p
         assert vertical <= min(0.3, vertical_f + 0.02), (vertical, vertical_f)
 
 
-def test_a_shots_frames_are_searched_over_the_span_its_check_found(tmp_path):
+def test_a_shots_frames_are_searched_over_the_span_they_cover(tmp_path):
     """SGBM's cost is proportional to the disparities it searches: a shot's frames are matched
-    over the span its check found on the middle frame, and a margin (`search_range = "shot"`,
+    over the span a quarter-size match of each finds, and a margin (`search_range = "coarse"`,
     the default), not over +-16 % of the width. Against ground truth they come out as when each
     frame searches the full range: over the shot, mean error within 0.05 px and coverage within
     0.01, each frame's error within 0.15 px (a narrower search is a different cost volume, and
@@ -173,7 +174,7 @@ def test_a_shots_frames_are_searched_over_the_span_its_check_found(tmp_path):
     which was used."""
     shot_manifest, shot_out = _misaligned_run(tmp_path, "shot")
     full_manifest, full_out = _misaligned_run(tmp_path, "shot", search="full")
-    assert shot_manifest["flow"]["options"]["search_range"] == "shot"
+    assert shot_manifest["flow"]["options"]["search_range"] == "coarse"
     assert full_manifest["flow"]["options"]["search_range"] == "full"
     narrow, full = _scored_frames(shot_manifest, shot_out), _scored_frames(full_manifest, full_out)
     assert len(narrow) == len(full) >= 5
@@ -185,27 +186,31 @@ def test_a_shots_frames_are_searched_over_the_span_its_check_found(tmp_path):
     assert np.all(np.abs(errors[0] - errors[1]) <= 0.15), errors
 
 
-def test_a_frame_whose_content_leaves_the_shots_span_is_searched_over_the_full_range():
-    """Content that moves towards the end of the shot's span (a nearer object walks in) would
-    be cut off by a narrow search: where a frame's agreed matches crowd the margin, the frame
-    is matched again over the full range, and comes out exactly as a full search."""
+def test_a_frame_whose_matches_leave_the_searched_span_is_searched_over_the_full_range(
+        monkeypatch):
+    """What the quarter-size match misses (a thin object nearer than the rest) would be cut off
+    by the narrow search: where a frame's agreed matches crowd the margin, it is matched again
+    over the full range, and comes out exactly as a full search."""
     from wsvdcurate.flow.sgbm import SgbmStereo
 
     view = next(render_views(Pair.middlebury(), VIEW, 1))
     backend = SgbmStereo()
     full_lr, full_rl, rig = backend.stereo_flows_on_rig(view.left, view.right)
-    misalignment, (low, high) = rig[:6], rig[6:]
-    assert high - low > 40, rig  # Middlebury at 640 px: about 10 to 60 px
-    # the span of a shot whose check saw only the far half of this scene
-    far_only = (*misalignment, low, (low + high) / 2 - 10)
-    flow_lr, flow_rl, _ = backend.stereo_flows_on_rig(view.left, view.right, far_only)
-    assert np.array_equal(flow_lr, full_lr) and np.array_equal(flow_rl, full_rl)
-    # its own span: searched narrower, so not bit-identical, and as good against the truth
+    # a shot's frame: searched over its own span, so not bit-identical, as good against the truth
     flow_lr, _, _ = backend.stereo_flows_on_rig(view.left, view.right, rig)
     assert not np.array_equal(flow_lr, full_lr)
     known = np.isfinite(view.disparity)
     errors = [float(np.abs(-f[..., 0] - view.disparity)[known].mean()) for f in (flow_lr, full_lr)]
     assert abs(errors[0] - errors[1]) <= 0.1, errors
+    # the coarse match seeing only the far half of the scene (matching px: about 6 to 38)
+    span = backend.coarse_span(*(cv2.resize(cv2.cvtColor(v, cv2.COLOR_RGB2GRAY), (400, 225),
+                                            interpolation=cv2.INTER_AREA)
+                                 for v in (view.left, view.right)), (-64, 63))
+    assert span[1] - span[0] > 20, span
+    far_half = (span[0], (span[0] + span[1]) / 2 - 6)
+    monkeypatch.setattr(SgbmStereo, "coarse_span", lambda self, left, right, full: far_half)
+    flow_lr, flow_rl, _ = backend.stereo_flows_on_rig(view.left, view.right, rig)
+    assert np.array_equal(flow_lr, full_lr) and np.array_equal(flow_rl, full_rl)
 
 
 def _pixel_type(path: Path) -> str:

@@ -56,8 +56,8 @@ def _visible_fraction(visible: np.ndarray, truth: np.ndarray) -> float:
 
 def _score(name, tmp_path, offset, window, backend, as_in_a_shot=False):
     """Each of FRAMES matched alone, scored against the truth; `as_in_a_shot`: also matched as
-    a shot's frame is, on what the backend measured on the clip's middle frame (its rig's
-    misalignment and span: "shot_error", "shot_coverage")."""
+    a shot's frame is, on the misalignment the backend measured on the clip's middle frame
+    (and so over the span of disparities the frame covers: "shot_error", "shot_coverage")."""
     pair, visible = stereo_gt_pair(name)
     views, decoded = _clip(tmp_path, pair, offset, window)
     masks = _visible(visible, pair, offset, window) if visible is not None else None
@@ -111,10 +111,10 @@ def test_large_and_signed_disparities_are_accepted_and_right(shared, tmp_path, n
     membrane alone, frame 7 read 0.71-0.72 against 0.88-0.89 visible; with the plane its outline
     implies, 0.80-0.82, and the error fell from 1.2-1.6 px to 0.9-1.0.
 
-    Matched as a shot's frames are (over the span the middle frame's matches covered, and a
-    margin, on its misalignment), the same frames come out as right: their mean error within
-    0.08 px of a full search's and their coverage within 0.01 (measured: -0.03..+0.04 px and
-    -0.006..+0.003)."""
+    Matched as a shot's frames are (over the span a quarter-size match of each finds, and a
+    margin, on the middle frame's misalignment), the same frames come out as right: their mean
+    error within 0.08 px of a full search's and their coverage within 0.01 (measured:
+    -0.031..+0.039 px and -0.007..+0.003)."""
     backend = create_backend(Recipe().flow.backend)
     frames = _score(name, tmp_path, offset, window, backend, as_in_a_shot=True)
     for frame in frames:

@@ -33,13 +33,15 @@ along y at the matched position and fitted as the rig's misalignment, where a re
 misalignment shows and an unconstrained flow cannot invent one. A rig's misalignment belongs to
 the shot: the pipeline measures it on the shot's middle frame and matches every kept frame on it
 (`stereo_flows_on_rig`, option `misalignment = "shot"`), which saves the search and the fit, a
-tenth of a frame's matching, on every frame but one. The disparities a shot spans are its own
-too: its frames are searched over the span the middle frame's cross-checked matches covered
-(1st to 99th percentile) and a margin, not over the whole +-`max_disparity` (option
-`search_range = "shot"`). SGBM's cost is proportional to the disparities it searches, and the
-Middlebury, KITTI and FlyingThings3D clips of the tests span a fifth to two fifths of it. A
-frame whose agreed matches crowd the margin's outer half (content moving towards the end of
-the span) is matched again over the full range, so that nothing is cut off.
+tenth of a frame's matching, on every frame but one. A shot's frames are also not searched
+over the whole +-`max_disparity`: SGBM's cost is proportional to the disparities it searches,
+and the Middlebury, KITTI and FlyingThings3D clips of the tests span a fifth to two fifths of
+it. Each frame measures its own span first, with SGBM at a quarter of the size (a sixty-fourth
+of the work: a sixteenth of the pixels, a quarter of the disparities), and is searched over
+that span and a margin (option `search_range = "coarse"`). A frame whose agreed matches crowd
+the margin's outer half (a thin near object the coarse match missed) is matched again over the
+full range, so that nothing is cut off. A single pair, and a shot's check, search the full
+range.
 """
 
 from __future__ import annotations
@@ -66,18 +68,14 @@ _BLAS = ThreadpoolController()
 Misalignment = tuple[float, ...]
 NO_MISALIGNMENT: Misalignment = (0.0,) * 6
 _MISALIGNMENT_PER = ("shot", "frame")
-_SEARCH_RANGES = ("shot", "full")
+_SEARCH_RANGES = ("coarse", "full")
 
-# What a shot's check hands its frames (`Disparity.rig`, cached as a list): the misalignment's six
-# coefficients, then the disparity span its cross-checked matches covered (low, high), all in
-# pixels of the views matched. Six values alone: a misalignment without a span.
-Rig = tuple[float, ...]
-
-# The search range a shot's frames are matched over, from the span its check measured: widened
-# by a margin either way (a quarter of the span, at least _SPAN_MARGIN_PX at the matching
-# scale), as objects move within a shot. A frame whose agreed matches crowd the outer half of
-# that margin (more than _CROWDED of them) is matched again over the full range: its content has
-# moved towards the range's end, and beyond it a match would be cut off.
+# The disparities a shot's frame is searched over: the span of its cross-checked matches at
+# 1/_COARSE of the matching size (_SPAN_PERCENTILES), widened either way by a quarter of it, at
+# least _SPAN_MARGIN_PX at the matching scale. A frame whose agreed matches crowd the outer half
+# of that margin (more than _CROWDED of them) is matched again over the full range: beyond the
+# window a match would have been cut off.
+_COARSE = 4
 _SPAN_PERCENTILES = (1.0, 99.0)
 _SPAN_MARGIN_PX = 12
 _SPAN_MARGIN = 0.25
@@ -112,7 +110,7 @@ class SgbmStereo:
         plane_min_area: float = 0.01,
         reselect_px: int = 8,
         misalignment: str = "shot",
-        search_range: str = "shot",
+        search_range: str = "coarse",
     ) -> None:
         if not 0 < max_disparity <= 0.5:
             raise ValueError(f"max_disparity {max_disparity} is a fraction of the view width: "
@@ -130,8 +128,8 @@ class SgbmStereo:
                              "(measured once per shot on its middle frame, or on every frame)")
         if search_range not in _SEARCH_RANGES:
             raise ValueError(f"search_range {search_range!r}: use one of {_SEARCH_RANGES} (a "
-                             "shot's frames over the span its check found, or each over the "
-                             "full +-max_disparity)")
+                             "shot's frames over the span a quarter-size match of each finds, "
+                             "or over the full +-max_disparity)")
         if not 0 <= plane_min_area < 1:
             raise ValueError(f"plane_min_area {plane_min_area} is a fraction of the view: use a "
                              "value in [0, 1), 0 to fill every surface with the membrane alone")
@@ -152,18 +150,16 @@ class SgbmStereo:
         return flow_lr, flow_rl
 
     def stereo_flows_on_rig(
-        self, left: np.ndarray, right: np.ndarray, rig: Rig | None = None
-    ) -> tuple[np.ndarray, np.ndarray, Rig]:
-        """Both flows, and what this pair tells the shot's other frames (`Rig`): the rig's
-        vertical misalignment they use and the span of disparities matched (in pixels of these
-        views).
+        self, left: np.ndarray, right: np.ndarray, rig: Misalignment | None = None
+    ) -> tuple[np.ndarray, np.ndarray, Misalignment]:
+        """Both flows, and the rig's vertical misalignment they use (in pixels of these views).
 
-        A rig belongs to the shot, not to a frame. Given `rig` (measured on another frame of the
-        same shot, at this size), the vertical search and fit are skipped and v is its field,
-        unless the backend's `misalignment` option is "frame"; and the pair is matched over the
-        span `rig` found, widened by a margin, unless `search_range` is "full" or this pair's
-        matches crowd the margin (then over the full range). Without it, both are measured on
-        this pair."""
+        A rig's misalignment belongs to the shot, not to a frame: given `rig` (measured on
+        another frame of the same shot, at this size), the vertical search and fit are skipped
+        and v is that field, unless the backend's `misalignment` option is "frame"; and the pair,
+        a shot's frame, is searched over the span of disparities it covers (`horizontal`),
+        unless `search_range` is "full". Without it, the misalignment is measured on this pair
+        and the full range searched."""
         if left.shape != right.shape:
             raise ValueError(f"flow needs two images of one size, got {left.shape} and "
                              f"{right.shape}")
@@ -173,19 +169,15 @@ class SgbmStereo:
         small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
                  for g in gray]
         to_view = w / size[0]  # view pixels per matching pixel
-        misalignment, span = split_rig(rig)
-        if span is not None and self.search_range == "shot":
-            span = (span[0] / to_view, span[1] / to_view)
-        else:
-            span = None
+        narrow = rig is not None and self.search_range == "coarse"
         with _BLAS.limit(limits=1, user_api="blas"):
-            u, matched = self.horizontal(small[0], small[1], span)
-            if misalignment is None or self.misalignment == "frame":
+            u = self.horizontal(small[0], small[1], narrow)
+            if rig is None or self.misalignment == "frame":
                 measured = vertical_offset(small[0], small[1], u[0], self.vertical_search_px,
                                            self.vertical_window)
                 fitted = fit_misalignment(measured, small[0], self.vertical_search_px)
-                misalignment = tuple(c * to_view for c in fitted)
-            v = self.vertical(u, misalignment, to_view)
+                rig = tuple(c * to_view for c in fitted)
+            v = self.vertical(u, rig, to_view)
         reach = round(self.reselect_px * self.scale)
         flows = []
         for i in (0, 1):
@@ -193,21 +185,20 @@ class SgbmStereo:
             flow = cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
             flow *= to_view
             flows.append(flow)
-        return flows[0], flows[1], (*misalignment, *(x * to_view for x in matched))
+        return flows[0], flows[1], rig
 
-    def horizontal(self, left: np.ndarray, right: np.ndarray,
-                   span: tuple[float, float] | None = None
-                   ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[float, float]]:
+    def horizontal(self, left: np.ndarray, right: np.ndarray, narrow: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
         """u of both directions at the images' size: SGBM's cross-checked matches, weighted by
-        their texture, with the rest filled along the surfaces they lie on; and the span of
-        the cross-checked disparities (`_SPAN_PERCENTILES`).
+        their texture, with the rest filled along the surfaces they lie on.
 
-        Over +-max_disparity of the width, or, given `span` (another frame's, at this size),
-        over that span and a margin (`search_window`): SGBM's cost is proportional to the
-        disparities searched. Where this pair's agreed matches crowd the margin, it is matched
-        again over the full range."""
+        Over +-max_disparity of the width, or, `narrow`, over the span a quarter-size match of
+        the pair finds and a margin (`coarse_span`, `search_window`): SGBM's cost is
+        proportional to the disparities searched. Where the pair's agreed matches then crowd
+        the margin, it is matched again over the full range."""
         reach = max(8, int(np.ceil(self.max_disparity * left.shape[1] / 8)) * 8)
         full = (-reach, reach - 1)
+        span = self.coarse_span(left, right, full) if narrow else None
         window = full if span is None else search_window(span, full)
         mirrored = full if window == full else (-window[1], -window[0])
         raw = [self._match(left, right, window), self._match(right, left, mirrored)]
@@ -219,7 +210,24 @@ class SgbmStereo:
             -fill_weak(d, match_support(gray, ok, self.support_texture), gray, other,
                        self.fill_smoothness, self.fill_scale, self.plane_min_area)
             for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
-        return (u_lr, u_rl), matched_span(raw[0], agreed[0], full)
+        return u_lr, u_rl
+
+    def coarse_span(self, left: np.ndarray, right: np.ndarray,
+                    full: tuple[int, int]) -> tuple[float, float]:
+        """The span of a pair's disparities (`matched_span`), at its size, from SGBM at
+        1/_COARSE of it over the full range `full`: a sixteenth of the pixels and a quarter of
+        the disparities of the match itself. `full` where too few matches agree to say."""
+        h, w = left.shape
+        size = (max(16, w // _COARSE), max(8, h // _COARSE))
+        small = [cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (left, right)]
+        reach = max(8, -(-(full[1] + 1) // (8 * _COARSE)) * 8)
+        coarse = (-reach, reach - 1)
+        raw = [self._match(small[0], small[1], coarse), self._match(small[1], small[0], coarse)]
+        agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
+        low, high = matched_span(raw[0], agreed[0], coarse)
+        if (low, high) == coarse:
+            return float(full[0]), float(full[1])
+        return low * w / size[0], high * w / size[0]
 
     def vertical(self, u: tuple[np.ndarray, np.ndarray], rig: Misalignment,
                  to_view: float) -> tuple[np.ndarray, np.ndarray]:
@@ -284,17 +292,9 @@ def _matcher(low: int, count: int, block: int, smoothness: tuple[int, int], mode
     return matchers[key]
 
 
-def split_rig(rig: Rig | None) -> tuple[Misalignment | None, tuple[float, float] | None]:
-    """A shot's `Rig` as its misalignment and its disparity span (None where it has none)."""
-    if rig is None:
-        return None, None
-    misalignment = tuple(rig[:6])
-    return misalignment, (rig[6], rig[7]) if len(rig) >= 8 else None
-
-
 def search_window(span: tuple[float, float], full: tuple[int, int]) -> tuple[int, int]:
-    """The disparities (low, high, in whole pixels) a frame is searched over, given the span
-    another frame of its shot covered: the span and a margin either way, within `full`."""
+    """The disparities (low, high, in whole pixels) a frame is searched over, given the span of
+    its disparities: the span and a margin either way, within `full`."""
     margin = max(_SPAN_MARGIN_PX, _SPAN_MARGIN * (span[1] - span[0]))
     low = max(full[0], int(np.floor(span[0] - margin)))
     high = min(full[1], int(np.ceil(span[1] + margin)))
@@ -303,9 +303,9 @@ def search_window(span: tuple[float, float], full: tuple[int, int]) -> tuple[int
 
 def crowds_window(disparity: np.ndarray, agreed: np.ndarray, span: tuple[float, float],
                   window: tuple[int, int], full: tuple[int, int]) -> bool:
-    """Whether a pair's agreed matches have moved into the outer half of the window's margin
-    (more than _CROWDED of them) on a side where the window does not reach the full range's
-    end: beyond the window, a match would have been cut off."""
+    """Whether a pair's agreed matches lie in the outer half of the window's margin (more than
+    _CROWDED of them) on a side where the window does not reach the full range's end: beyond
+    the window, a match would have been cut off."""
     matches = disparity[agreed]
     if matches.size == 0:
         return False
