@@ -403,9 +403,9 @@ def _text_detector(max_side: int) -> Any:
 
 def preload_text_detector(recipe: Recipe) -> None:
     """Load the text model on a thread of its own while the decode pass runs, where the shots'
-    checks will need it (its imports and model take 3-4 s a process, about a kept frame's
-    cost for every 15 frames of a short clip). A failure here is left to the checks, which load
-    it again and report it."""
+    checks will need it (its imports and model take 3-4 s a process, which the first shot's
+    check would otherwise wait for). A failure here is left to the checks, which load it again
+    and report it."""
     if not recipe.text.enabled or recipe.text.max_side in _TEXT:
         return
 
