@@ -205,10 +205,10 @@ def test_a_frame_whose_matches_leave_the_searched_span_is_searched_over_the_full
     # the coarse match seeing only the far half of the scene (matching px: about 6 to 38)
     span = backend.coarse_span(*(cv2.resize(cv2.cvtColor(v, cv2.COLOR_RGB2GRAY), (400, 225),
                                             interpolation=cv2.INTER_AREA)
-                                 for v in (view.left, view.right)), (-64, 63))
+                                 for v in (view.left, view.right)), 64)
     assert span[1] - span[0] > 20, span
     far_half = (span[0], (span[0] + span[1]) / 2 - 6)
-    monkeypatch.setattr(SgbmStereo, "coarse_span", lambda self, left, right, full: far_half)
+    monkeypatch.setattr(SgbmStereo, "coarse_span", lambda self, left, right, reach: far_half)
     flow_lr, flow_rl, _ = backend.stereo_flows_on_rig(view.left, view.right, rig)
     assert np.array_equal(flow_lr, full_lr) and np.array_equal(flow_rl, full_rl)
 

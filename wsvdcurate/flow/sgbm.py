@@ -77,6 +77,7 @@ _SEARCH_RANGES = ("coarse", "full")
 # window a match would have been cut off.
 _COARSE = 4
 _SPAN_PERCENTILES = (1.0, 99.0)
+_SPAN_MIN_MATCHES = 100  # fewer agreed coarse matches: the full range
 _SPAN_MARGIN_PX = 12
 _SPAN_MARGIN = 0.25
 _CROWDED = 0.005
@@ -198,7 +199,7 @@ class SgbmStereo:
         the margin, it is matched again over the full range."""
         reach = max(8, int(np.ceil(self.max_disparity * left.shape[1] / 8)) * 8)
         full = (-reach, reach - 1)
-        span = self.coarse_span(left, right, full) if narrow else None
+        span = self.coarse_span(left, right, reach) if narrow else None
         window = full if span is None else search_window(span, full)
         mirrored = full if window == full else (-window[1], -window[0])
         raw = [self._match(left, right, window), self._match(right, left, mirrored)]
@@ -213,21 +214,22 @@ class SgbmStereo:
         return u_lr, u_rl
 
     def coarse_span(self, left: np.ndarray, right: np.ndarray,
-                    full: tuple[int, int]) -> tuple[float, float]:
-        """The span of a pair's disparities (`matched_span`), at its size, from SGBM at
-        1/_COARSE of it over the full range `full`: a sixteenth of the pixels and a quarter of
-        the disparities of the match itself. `full` where too few matches agree to say."""
+                    reach: int) -> tuple[float, float] | None:
+        """The span of a pair's disparities at its size (_SPAN_PERCENTILES of the cross-checked
+        matches), from SGBM at 1/_COARSE of it over +-`reach` / _COARSE: a sixteenth of the
+        pixels and a quarter of the disparities of the match itself. None where too few
+        matches agree to say."""
         h, w = left.shape
         size = (max(16, w // _COARSE), max(8, h // _COARSE))
         small = [cv2.resize(x, size, interpolation=cv2.INTER_AREA) for x in (left, right)]
-        reach = max(8, -(-(full[1] + 1) // (8 * _COARSE)) * 8)
-        coarse = (-reach, reach - 1)
+        coarse_reach = max(8, -(-reach // (8 * _COARSE)) * 8)
+        coarse = (-coarse_reach, coarse_reach - 1)
         raw = [self._match(small[0], small[1], coarse), self._match(small[1], small[0], coarse)]
-        agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
-        low, high = matched_span(raw[0], agreed[0], coarse)
-        if (low, high) == coarse:
-            return float(full[0]), float(full[1])
-        return low * w / size[0], high * w / size[0]
+        matches = raw[0][cross_checked(raw[0], raw[1], self.cross_check_px)[0]]
+        if matches.size < _SPAN_MIN_MATCHES:
+            return None
+        low, high = np.percentile(matches, _SPAN_PERCENTILES) * (w / size[0])
+        return float(low), float(high)
 
     def vertical(self, u: tuple[np.ndarray, np.ndarray], rig: Misalignment,
                  to_view: float) -> tuple[np.ndarray, np.ndarray]:
@@ -315,17 +317,6 @@ def crowds_window(disparity: np.ndarray, agreed: np.ndarray, span: tuple[float, 
     if window[1] < full[1]:
         crowded += (matches > (window[1] + span[1]) / 2).sum()
     return bool(crowded > _CROWDED * matches.size)
-
-
-def matched_span(disparity: np.ndarray, agreed: np.ndarray,
-                 full: tuple[int, int]) -> tuple[float, float]:
-    """The span of a pair's cross-checked disparities (`_SPAN_PERCENTILES`); `full` where
-    none agreed."""
-    matches = disparity[agreed]
-    if matches.size < 100:
-        return float(full[0]), float(full[1])
-    low, high = np.percentile(matches, _SPAN_PERCENTILES)
-    return float(low), float(high)
 
 
 def cross_checked(d_ab: np.ndarray, d_ba: np.ndarray,
