@@ -327,11 +327,20 @@ def cross_checked(d_ab: np.ndarray, d_ba: np.ndarray,
     xs, ys = pixel_grid(*d_ab.shape)
     masks = []
     for own, other in ((d_ab, d_ba), (d_ba, d_ab)):
-        back = cv2.remap(np.nan_to_num(other, nan=np.inf), xs - np.nan_to_num(own), ys,
+        back = cv2.remap(nan_to(other, np.inf), xs - nan_to(own, 0.0), ys,
                          cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
         with np.errstate(invalid="ignore"):
             masks.append(np.abs(back + own) <= tolerance_px)
     return masks[0], masks[1]
+
+
+def nan_to(disparity: np.ndarray, value: float) -> np.ndarray:
+    """A copy of a float32 disparity (finite or NaN, as `_match` gives it) with `value` for
+    NaN: what np.nan_to_num gives such an array, 30x faster (1 ms against 0.03 ms at 400x225;
+    it runs several times a frame)."""
+    out = disparity.copy()
+    cv2.patchNaNs(out, value)
+    return out
 
 
 _SUPPORT_WINDOW = 5
@@ -347,7 +356,9 @@ def match_support(gray: np.ndarray, agreed: np.ndarray, texture: float) -> np.nd
     image = gray.astype(np.float32) / 255
     gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3)
     energy = np.maximum(cv2.boxFilter(gx * gx, -1, (_SUPPORT_WINDOW, _SUPPORT_WINDOW)), 0)
-    return np.where(agreed, np.minimum(energy / texture, 1), 0).astype(np.float32)
+    support = np.minimum(energy / texture, 1)
+    support *= agreed  # as np.where(agreed, support, 0) (energy >= 0), without its branches
+    return support
 
 
 _EDGE_CONTRAST = 8.0  # grey levels: neighbours this different are 1/e coupled in the fill
@@ -372,8 +383,8 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, othe
     """
     h, w = disparity.shape
     coarse = (max(4, round(w * fill_scale)), max(4, round(h * fill_scale)))
-    weight = np.where(np.isfinite(disparity), support, 0).astype(np.float32)
-    known = np.nan_to_num(disparity)
+    weight = (support * np.isfinite(disparity)).astype(np.float32, copy=False)  # support >= 0
+    known = nan_to(disparity, 0.0)
     total = cv2.resize(weight * known, coarse, interpolation=cv2.INTER_AREA)
     count = cv2.resize(weight, coarse, interpolation=cv2.INTER_AREA)
     guide = cv2.resize(gray, coarse, interpolation=cv2.INTER_AREA).astype(np.float64)
@@ -587,7 +598,9 @@ def reselect_at_edges(gray_a: np.ndarray, gray_b: np.ndarray, flow: np.ndarray,
                 shifted[:, -k:], shifted[:, :-k] = u[:, :k], u[:, :1]
             cost = _window_cost(a, b, xs + shifted, map_y)
             np.less(cost, best_cost, out=better)
-            np.copyto(best_u, shifted, where=better)
+            # OpenCV's masked copy: numpy's copyto(where=) branches on every pixel of a mask
+            # this irregular and took 0.85 ms against 0.03 ms here (the same values).
+            cv2.copyTo(shifted, better.view(np.uint8), best_u)
             np.minimum(cost, best_cost, out=best_cost)
         step *= 2
     return np.dstack([best_u, v])
