@@ -41,6 +41,7 @@ _DETECTORS: dict[str, type[SceneDetector]] = {
     "adaptive": AdaptiveDetector,
     "hash": HashDetector,
 }
+_AVERAGE_KEY = ThresholdDetector.THRESHOLD_VALUE_KEY
 _FADE_OUT, _FADE_IN = -1.0, 1.0  # ThresholdDetector.fade_bias: cut at the first / last black frame
 
 # How hard a boundary is to drop when it makes a shot too short (higher: kept).
@@ -122,6 +123,10 @@ class ShotSplitter:
     def feed(self, frame_number: int, left_view_rgb: np.ndarray) -> None:
         timecode = FrameTimecode(frame_number, fps=self.fps)
         bgr = cv2.cvtColor(left_view_rgb, cv2.COLOR_RGB2BGR)
+        # The fade detectors' metric (the mean of every channel of every pixel), given to them
+        # through the stats manager as scenedetect allows: OpenCV's channel sums are exact
+        # integers, so this is numpy.mean's value to the bit, in a tenth of its time.
+        self._stats.set_metrics(timecode, {_AVERAGE_KEY: sum(cv2.sumElems(bgr)) / bgr.size})
         self._hard_cuts.update(_frames(self._cut_detector.process_frame(timecode, bgr)))
         # Both threshold detectors report a black stretch on the frame it ends, together.
         went_black = _frames(self._fade_out.process_frame(timecode, bgr))

@@ -128,8 +128,11 @@ def anaglyph_score(image: np.ndarray, cfg: StereoFormatConfig) -> float:
         ncc = box(red * shifted) / np.sqrt(energy * box(shifted * shifted) + 1e-6)
         if shift == 0:
             at_zero = ncc
+        # Keep the first shift of the highest score, as best[ncc > best] = ncc[...] would:
+        # numpy's boolean indexing took a third of what each shift costs here.
         better = ncc > best
-        best[better], best_shift[better] = ncc[better], shift
+        cv2.copyTo(np.full_like(best_shift, shift), better.view(np.uint8), best_shift)
+        best = np.fmax(best, ncc)  # fmax: a NaN score never wins
     margin = cfg.anaglyph_max_shift_px
     textured = energy > max(100.0, float(np.median(energy)))
     textured[:, :margin] = textured[:, -margin:] = False
