@@ -213,6 +213,38 @@ def test_a_frame_whose_matches_leave_the_searched_span_is_searched_over_the_full
     assert np.array_equal(flow_lr, full_lr) and np.array_equal(flow_rl, full_rl)
 
 
+def test_a_shot_whose_middle_frame_crowds_its_span_searches_the_full_range(monkeypatch):
+    """Where the shot's middle frame, searched over its own span, crowds the margin (as 71 of
+    the 75 frames of the real VR180 clip did theirs), every frame of the shot searches the full
+    range at once, and comes out exactly as a full search, without first paying for the narrow
+    one; where it does not, the frames search their own span."""
+    from wsvdcurate.flow.sgbm import SgbmStereo
+
+    view = next(render_views(Pair.middlebury(), VIEW, 1))
+    backend = SgbmStereo()
+    full_lr, full_rl, rig = backend.stereo_flows_on_rig(view.left, view.right)
+    assert len(rig) == 6
+    spanned = backend.rig_for_shot(view.left, view.right, rig)
+    assert spanned == (*rig, 1.0)
+    flow_lr, _, _ = backend.stereo_flows_on_rig(view.left, view.right, spanned)
+    assert not np.array_equal(flow_lr, full_lr)
+
+    real_span = SgbmStereo.coarse_span
+    calls = []
+
+    def far_half(self, left, right, reach):  # the coarse match sees only the far half
+        calls.append(left.shape)
+        low, high = real_span(self, left, right, reach)
+        return low, (low + high) / 2 - 6
+
+    monkeypatch.setattr(SgbmStereo, "coarse_span", far_half)
+    crowded = backend.rig_for_shot(view.left, view.right, rig)
+    assert crowded == (*rig, 0.0) and len(calls) == 1
+    flow_lr, flow_rl, _ = backend.stereo_flows_on_rig(view.left, view.right, crowded)
+    assert np.array_equal(flow_lr, full_lr) and np.array_equal(flow_rl, full_rl)
+    assert len(calls) == 1  # no span measured, nothing searched twice
+
+
 def _pixel_type(path: Path) -> str:
     import OpenImageIO as oiio
 

@@ -442,7 +442,9 @@ def crop_of(bars: Bars, fmt: Format) -> Crop | None:
     return Crop(x=x, y=y, width=w, height=h)
 
 
-Rig = tuple[float, ...]  # a backend's vertical misalignment of the rig (`Disparity.rig`)
+# What a shot's check measured on its middle frame for the shot's frames, where the backend
+# models it (`Disparity.rig`; sgbm: the rig's vertical misalignment and how its frames search).
+Rig = tuple[float, ...]
 
 
 def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
@@ -469,7 +471,8 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
         return _rejected(shot, [reason]), bars, None
     cfg = recipe.stereo_checks
     try:
-        disp = compute_disparity(left, right, flow_backend(recipe.flow), cfg.lr_tolerance_px)
+        backend = flow_backend(recipe.flow)
+        disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
     except FlowModelError as exc:
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
         return _rejected(shot, [flow_error_reason(exc)]), bars, None
@@ -478,9 +481,15 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
     if disp.rig is not None:
         metrics["misalignment_px"] = round(float(np.abs(disp.vertical).max()), 3)
-    shot.metrics.update(metrics)
     reasons = stereo_reasons(metrics, cfg)
-    return (_rejected(shot, reasons) if reasons else shot), bars, disp.rig
+    rig = disp.rig
+    for_shot = getattr(backend, "rig_for_shot", None)  # sgbm: how the shot's frames search
+    if rig is not None and for_shot is not None and not reasons:
+        rig = for_shot(left, right, rig)
+        if len(rig) > 6:
+            metrics["span_search"] = rig[6]
+    shot.metrics.update(metrics)
+    return (_rejected(shot, reasons) if reasons else shot), bars, rig
 
 
 def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:

@@ -40,7 +40,8 @@ it. Each frame measures its own span first, with SGBM at a quarter of the size (
 of the work: a sixteenth of the pixels, a quarter of the disparities), and is searched over
 that span and a margin (option `search_range = "coarse"`). A frame whose agreed matches crowd
 the margin's outer half (a thin near object the coarse match missed) is matched again over the
-full range, so that nothing is cut off. A single pair, and a shot's check, search the full
+full range, so that nothing is cut off; where the shot's middle frame does so, all its frames
+search the full range (`rig_for_shot`). A single pair, and a shot's check, search the full
 range.
 """
 
@@ -48,6 +49,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -67,6 +69,11 @@ _BLAS = ThreadpoolController()
 # and y from -0.5 to 0.5 across it (`fit_misalignment`).
 Misalignment = tuple[float, ...]
 NO_MISALIGNMENT: Misalignment = (0.0,) * 6
+# What a shot's check hands its frames (`rig_for_shot`): the misalignment's 6 coefficients and,
+# with search_range "coarse", a 7th: 1 where the shot's frames search their own span, 0 where its
+# middle frame, searched so, crowded its window and so they search the full range. A rig of 6
+# (measured on a single pair, or cached by an earlier version) lets each frame decide alone.
+Rig = tuple[float, ...]
 _MISALIGNMENT_PER = ("shot", "frame")
 _SEARCH_RANGES = ("coarse", "full")
 
@@ -170,7 +177,7 @@ class SgbmStereo:
         small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
                  for g in gray]
         to_view = w / size[0]  # view pixels per matching pixel
-        narrow = rig is not None and self.search_range == "coarse"
+        narrow = rig is not None and self.search_range == "coarse" and searches_span(rig)
         with _BLAS.limit(limits=1, user_api="blas"):
             u = self.horizontal(small[0], small[1], narrow)
             if rig is None or self.misalignment == "frame":
@@ -178,7 +185,7 @@ class SgbmStereo:
                                            self.vertical_window)
                 fitted = fit_misalignment(measured, small[0], self.vertical_search_px)
                 rig = tuple(c * to_view for c in fitted)
-            v = self.vertical(u, rig, to_view)
+            v = self.vertical(u, rig[:6], to_view)
         reach = round(self.reselect_px * self.scale)
         flows = []
         for i in (0, 1):
@@ -197,14 +204,11 @@ class SgbmStereo:
         the pair finds and a margin (`coarse_span`, `search_window`): SGBM's cost is
         proportional to the disparities searched. Where the pair's agreed matches then crowd
         the margin, it is matched again over the full range."""
-        reach = max(8, int(np.ceil(self.max_disparity * left.shape[1] / 8)) * 8)
-        full = (-reach, reach - 1)
-        span = self.coarse_span(left, right, reach) if narrow else None
-        window = full if span is None else search_window(span, full)
-        mirrored = full if window == full else (-window[1], -window[0])
-        raw = [self._match(left, right, window), self._match(right, left, mirrored)]
-        agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
-        if window != full and crowds_window(raw[0], agreed[0], span, window, full):
+        full = self.full_range(left.shape[1])
+        searched = self.span_search(left, right) if narrow else None
+        if searched is not None and not searched.crowded:
+            raw, agreed = searched.raw, searched.agreed
+        else:
             raw = [self._match(left, right, full), self._match(right, left, full)]
             agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
         u_lr, u_rl = (
@@ -212,6 +216,41 @@ class SgbmStereo:
                        self.fill_smoothness, self.fill_scale, self.plane_min_area)
             for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
         return u_lr, u_rl
+
+    def full_range(self, width: int) -> tuple[int, int]:
+        """The disparities (low, high) a pair `width` px wide is searched over in full."""
+        reach = max(8, int(np.ceil(self.max_disparity * width / 8)) * 8)
+        return -reach, reach - 1
+
+    def span_search(self, left: np.ndarray, right: np.ndarray) -> SpanSearch | None:
+        """Both directions matched over the span of disparities the pair covers (`coarse_span`)
+        and a margin (`search_window`), and whether their agreed matches crowd that window;
+        None where it is the full range (too few coarse matches, or a span that fills it)."""
+        full = self.full_range(left.shape[1])
+        span = self.coarse_span(left, right, full[1] + 1)
+        window = full if span is None else search_window(span, full)
+        if window == full:
+            return None
+        raw = [self._match(left, right, window), self._match(right, left, (-window[1], -window[0]))]
+        agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
+        return SpanSearch(raw, agreed, crowds_window(raw[0], agreed[0], span, window, full))
+
+    def rig_for_shot(self, left: np.ndarray, right: np.ndarray, rig: Rig) -> Rig:
+        """The rig a shot's frames are matched on, from its middle frame (`left`, `right`, and
+        the misalignment `rig` its full match measured): with search_range "coarse", whether the
+        middle frame, searched over its own span as the frames would be, crowded that window. If
+        it did, every frame of the shot searches the full range: on the real VR180 clip 71 of 75
+        frames crowded theirs and each was then matched three times (a third slower than the
+        full search alone), where they now are matched once."""
+        if self.search_range != "coarse":
+            return rig
+        gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) if x.ndim == 3 else x for x in (left, right)]
+        h, w = gray[0].shape
+        size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
+        small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
+                 for g in gray]
+        searched = self.span_search(small[0], small[1])
+        return (*rig[:6], 0.0 if searched is not None and searched.crowded else 1.0)
 
     def coarse_span(self, left: np.ndarray, right: np.ndarray,
                     reach: int) -> tuple[float, float] | None:
@@ -292,6 +331,21 @@ def _matcher(low: int, count: int, block: int, smoothness: tuple[int, int], mode
             speckleWindowSize=0, mode=_MODES[mode],
         )
     return matchers[key]
+
+
+@dataclass(frozen=True)
+class SpanSearch:
+    """A pair's SGBM disparities (both directions) over its own span, where they agree, and
+    whether the agreed ones crowd the window's margin (`crowds_window`)."""
+
+    raw: list[np.ndarray]
+    agreed: tuple[np.ndarray, np.ndarray]
+    crowded: bool
+
+
+def searches_span(rig: Rig) -> bool:
+    """Whether a shot's frames search their own span (`Rig`): a rig of 6 leaves it to each."""
+    return len(rig) < 7 or rig[6] > 0.5
 
 
 def search_window(span: tuple[float, float], full: tuple[int, int]) -> tuple[int, int]:
