@@ -171,12 +171,9 @@ class SgbmStereo:
         if left.shape != right.shape:
             raise ValueError(f"flow needs two images of one size, got {left.shape} and "
                              f"{right.shape}")
-        gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) if x.ndim == 3 else x for x in (left, right)]
-        h, w = gray[0].shape
-        size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
-        small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
-                 for g in gray]
-        to_view = w / size[0]  # view pixels per matching pixel
+        small = self.matching_views(left, right)
+        h, w = left.shape[:2]
+        to_view = w / small[0].shape[1]  # view pixels per matching pixel
         narrow = rig is not None and self.search_range == "coarse" and searches_span(rig)
         with _BLAS.limit(limits=1, user_api="blas"):
             u = self.horizontal(small[0], small[1], narrow)
@@ -194,6 +191,14 @@ class SgbmStereo:
             flow *= to_view
             flows.append(flow)
         return flows[0], flows[1], rig
+
+    def matching_views(self, left: np.ndarray, right: np.ndarray) -> list[np.ndarray]:
+        """The pair in grey at the matching size (`scale` of theirs, area-averaged)."""
+        gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) if x.ndim == 3 else x for x in (left, right)]
+        h, w = gray[0].shape
+        size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
+        return [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
+                for g in gray]
 
     def horizontal(self, left: np.ndarray, right: np.ndarray, narrow: bool = False
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -244,12 +249,7 @@ class SgbmStereo:
         full search alone), where they now are matched once."""
         if self.search_range != "coarse":
             return rig
-        gray = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) if x.ndim == 3 else x for x in (left, right)]
-        h, w = gray[0].shape
-        size = (max(16, round(w * self.scale)), max(8, round(h * self.scale)))
-        small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) if size != (w, h) else g
-                 for g in gray]
-        searched = self.span_search(small[0], small[1])
+        searched = self.span_search(*self.matching_views(left, right))
         return (*rig[:6], 0.0 if searched is not None and searched.crowded else 1.0)
 
     def coarse_span(self, left: np.ndarray, right: np.ndarray,
