@@ -578,9 +578,10 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe, overlap: bool = True) -> Chu
     """Temporal flow, static-frame removal and, for each moving frame, disparity, EXR and image.
 
     A frame's motion is its flow to the next frame, so the chunk decodes one frame past its end
-    (the shot's last frame is never kept: it has no next frame). The next frames decode and the
-    last ones are written on threads of their own while a frame is matched; `overlap=False`
-    does all of it in line, on this thread (the same files: for profiling).
+    (the shot's last frame is never kept: it has no next frame). The next frames decode, with
+    their temporal flow, and the last ones are written on threads of their own while a frame
+    is matched; `overlap=False` does all of it in line, on this thread (the same files: for
+    profiling).
     """
     size = decode_size(chunk.shot, recipe)
     backend = flow_backend(recipe.flow)
@@ -590,18 +591,18 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe, overlap: bool = True) -> Chu
         frames = _chunk_frames(chunk, recipe, size, motion_of)
         if overlap:
             frames = _prefetched(frames, PREFETCH_FRAMES)
-        _match_frames(chunk, recipe, backend, motion_of, frames, writer, result)
+        _match_frames(chunk, recipe, backend, frames, writer, result)
     return result
 
 
 def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
-                  motion_of: _TemporalFlow, frames: Iterator[_ChunkFrame], writer: _FrameWriter,
+                  frames: Iterator[_ChunkFrame], writer: _FrameWriter,
                   result: ChunkResult) -> None:
     task, cfg = chunk.shot, recipe.frames
     previous: _ChunkFrame | None = None
     for current in frames:
-        if previous is not None:
-            motion, max_flow = motion_of(previous.small, current.small)
+        if previous is not None and current.motion is not None:
+            motion, max_flow = current.motion
             result.best_max_flow = max(result.best_max_flow, max_flow)
             result.checked += 1
             if not is_static(max_flow, cfg):
@@ -622,21 +623,28 @@ class _ChunkFrame:
     take: bool  # a frame to keep if it moves (else only the next frame of one)
     left: np.ndarray
     right: np.ndarray
-    small: np.ndarray  # the left view at the temporal flow's size
+    # The temporal flow from the frame before, where that one is taken, and its robust maximum
+    motion: tuple[np.ndarray, float] | None
 
 
 def _chunk_frames(chunk: ChunkTask, recipe: Recipe, size: tuple[int, int],
                   motion_of: _TemporalFlow) -> Iterator[_ChunkFrame]:
-    """The chunk's frames that are taken or follow a taken one, as views at the working size."""
+    """The chunk's frames that are taken or follow a taken one, as views at the working size,
+    each with its temporal flow from the frame before if that one is taken: the static check's
+    flow is computed where the frames are decoded (ahead of the matching, on its thread)."""
     task, stride = chunk.shot, recipe.frames.stride
     follows = False
+    taken: np.ndarray | None = None  # the last frame's view at the flow's size, if taken
     for index, frame in iter_frames(task.path, chunk.start, task.probe.fps):
         if index >= task.end_frame or index > chunk.stop:
             break
         take = index < chunk.stop and (index - task.start_frame) % stride == 0
         if take or follows:
             left, right = _views(task, to_rgb(frame, size), chunk.bars)
-            yield _ChunkFrame(index, take, left, right, motion_of.prepare(left))
+            small = motion_of.prepare(left)
+            motion = motion_of(taken, small) if taken is not None else None
+            yield _ChunkFrame(index, take, left, right, motion)
+            taken = small if take else None
         # else: neither kept nor the next frame of a kept one: decoded, not converted
         follows = take
 
