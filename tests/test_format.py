@@ -241,3 +241,60 @@ def test_large_disparities_score_well_over_the_stereo_threshold(shared, tmp_path
     assert fmt.label == layout, fmt
     assert fmt.layout.half
     assert fmt.scores[layout] >= 2 * recipe.stereo_format.min_stereo_score, fmt.scores
+
+
+def _future(scores: dict[str, float]):
+    from concurrent.futures import Future
+
+    future: Future = Future()
+    future.set_result(scores)
+    return future
+
+
+def test_the_pass_stops_splitting_the_layouts_its_samples_rule_out():
+    from wsvdcurate.pipeline import _LayoutNarrowing
+    from wsvdcurate.recipe import StereoFormatConfig
+
+    cfg = StereoFormatConfig()
+    yes, no = 2 * cfg.min_stereo_score, cfg.min_stereo_score / 2
+    sbs = {"sbs": yes, "top_bottom": no, "anaglyph": 0.0}
+    neither = {"sbs": no, "top_bottom": no, "anaglyph": 0.0}
+
+    stereo = _LayoutNarrowing(("sbs", "top_bottom"), cfg)
+    for scores, live in [(neither, ("sbs", "top_bottom")),  # a black frame decides nothing
+                         (sbs, ("sbs", "top_bottom")), (sbs, ("sbs",)), (neither, ("sbs",))]:
+        stereo.scored(_future(scores))
+        assert stereo.labels == live
+    mono = _LayoutNarrowing(("sbs", "top_bottom"), cfg)
+    for scores, live in [(neither, ("sbs", "top_bottom"))] * 2 + [(neither, ())]:
+        mono.scored(_future(scores))
+        assert mono.labels == live
+    declared = _LayoutNarrowing(("top_bottom",), cfg, settled=True)  # the container's word
+    for _ in range(4):
+        declared.scored(_future(sbs))
+    assert declared.labels == ("top_bottom",)
+
+
+def test_a_layout_dropped_too_early_gets_its_shots_from_a_second_pass(tmp_path, monkeypatch):
+    """The samples decide the format and the shots whatever the narrowing did: here the pass
+    splits only the layout that loses, and the analysis is still the one that splits both to the end,
+    at the cost of decoding the video twice."""
+    from fixtures import cuts_video
+
+    from wsvdcurate import pipeline
+    from wsvdcurate.recipe import Recipe
+    from wsvdcurate.video import probe
+
+    clip, cuts = cuts_video(tmp_path / "cuts.mp4")
+    info, recipe = probe(clip), Recipe()
+    monkeypatch.setattr(pipeline._LayoutNarrowing, "CLEAR_WINS", 10**6)  # never narrows
+    monkeypatch.setattr(pipeline._LayoutNarrowing, "MONO_SAMPLES", 10**6)
+    both = pipeline.analyse_video(clip, info, recipe)
+
+    monkeypatch.setattr(pipeline, "_candidate_layouts", lambda *_: ("top_bottom",))
+    again = pipeline.analyse_video(clip, info, recipe)
+    assert both.format.label == again.format.label == "sbs"
+    assert again.format == both.format and again.bars == both.bars
+    assert again.shots == both.shots and [s for s, _ in again.shots][1:] == cuts
+    assert again.shot_scores == both.shot_scores
+    assert (both.frames_decoded, again.frames_decoded) == (info.frame_count, 2 * info.frame_count)

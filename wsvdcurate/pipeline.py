@@ -127,17 +127,27 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
                                            progress)
         count += decoded
     else:
-        labels = [declared] if declared else PACKED_LABELS  # a declared layout is the one
+        narrowing = _LayoutNarrowing(_candidate_layouts(container, declared), fmt_cfg,
+                                     settled=declared is not None)
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-format") as scorer:
             scoring: list[Future[dict[str, float]]] = []
 
             def score(sample: np.ndarray) -> None:
                 scoring.append(scorer.submit(sample_scores, sample, fmt_cfg))
+                scoring[-1].add_done_callback(narrowing.scored)
 
-            splitters, samples, count = _decode_pass(path, probe, recipe, labels, sample_at,
+            splitters, samples, count = _decode_pass(path, probe, recipe, narrowing, sample_at,
                                                      sample_size, progress, score)
             scored = [future.result() for future in scoring]
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
+        if fmt.label in STEREO_LABELS and fmt.label not in splitters:
+            # The first samples said otherwise and this layout's splitter was dropped: its
+            # shots from a pass of its own, as a long video's are (the result is the same).
+            log.info("%s: the first format samples did not say %s; its shots take a second "
+                     "decode pass", path.name, fmt.label)
+            splitters, _, again = _decode_pass(path, probe, recipe, [fmt.label], [],
+                                               sample_size, progress)
+            count += again
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
         _set_projection(path, probe, fmt, fmt_cfg)
@@ -193,22 +203,74 @@ def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
     return decide_eye_order(votes, declared, cfg)
 
 
+def _candidate_layouts(container: ContainerStereo | None, declared: str | None
+                       ) -> tuple[str, ...]:
+    """The layouts whose shots the decode pass may need: a declared one is the one; a stream
+    whose second view does not decode (H.264 MVC's base view) is labelled mono whatever it
+    shows, so it needs none."""
+    if declared:
+        return (declared,)
+    if container is not None and container.packing == "h264_mvc":
+        return ()
+    return PACKED_LABELS
+
+
+class _LayoutNarrowing:
+    """The layouts the decode pass still splits into shots, narrowed as its format samples are
+    scored: a layout that has lost two samples in a row to one that won them is dropped (the
+    other's splitter goes on alone), and so are all of them once the first three samples are
+    stereo in neither layout (a mono video needs no shots). The format is still decided from
+    every sample; where it comes out a layout whose splitter was dropped, that layout's shots
+    take a second pass (`analyse_video`), so what the pass finds never depends on this, only
+    what it costs: on the 20 s bench clip, one splitter instead of two for all but its first
+    tenth. `settled`: the layouts are known (declared), nothing is dropped.
+    """
+
+    CLEAR_WINS = 2  # samples in a row that one layout wins and the other loses
+    MONO_SAMPLES = 3  # first samples stereo in neither layout: the pass splits none
+
+    def __init__(self, labels: Sequence[str], cfg: StereoFormatConfig, settled: bool = False
+                 ) -> None:
+        self.labels = tuple(labels)  # replaced whole, never changed in place: read lock-free
+        self.threshold, self.settled = cfg.min_stereo_score, settled
+        self.seen: list[dict[str, float]] = []
+
+    def scored(self, future: Future[dict[str, float]]) -> None:
+        """A sample's scores are in (on the scoring thread, in sample order)."""
+        if self.settled or future.cancelled() or future.exception() is not None:
+            return  # a failed scoring raises where its result is read
+        self.seen.append(future.result())
+        stereo = [{k for k in PACKED_LABELS if s[k] >= self.threshold} for s in self.seen]
+        if len(stereo) >= self.MONO_SAMPLES and not any(stereo):
+            self.labels = ()
+            return
+        recent = stereo[-self.CLEAR_WINS:]
+        if len(recent) == self.CLEAR_WINS and all(len(won) == 1 for won in recent) and all(
+                won == recent[0] for won in recent):
+            self.labels = tuple(k for k in self.labels if k in recent[0])
+
+
 def _decode_pass(
-    path: Path, probe: Probe, recipe: Recipe, labels: Sequence[str], sample_at: Sequence[int],
-    sample_size: tuple[int, int], progress: Callable[[int], None] | None = None,
+    path: Path, probe: Probe, recipe: Recipe, labels: Sequence[str] | _LayoutNarrowing,
+    sample_at: Sequence[int], sample_size: tuple[int, int],
+    progress: Callable[[int], None] | None = None,
     on_sample: Callable[[np.ndarray], None] | None = None,
 ) -> tuple[dict[str, ShotSplitter], list[np.ndarray], int]:
     """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded
     (reported to `progress` every PROGRESS_EVERY frames). Each sample goes to `on_sample` as
     it is decoded: the format's scoring of it (ORB matching, the anaglyph search: about a
-    second of CPU a sample) runs beside the rest of the pass instead of after it.
+    third of a second of CPU a sample) runs beside the rest of the pass instead of after it.
 
     While the layout is unknown the left view is split both ways as we go and the caller keeps
-    the splitter of the layout that wins: one pass, memory independent of the length.
+    the splitter of the layout that wins: one pass, memory independent of the length. With a
+    `_LayoutNarrowing`, a layout it drops stops being split, and its splitter is not returned:
+    only a splitter fed every frame is.
     """
     shots_cfg = recipe.shots
     small = scaled_size(probe.width, probe.height, 2 * shots_cfg.analysis_width)
-    splitters = {label: ShotSplitter(shots_cfg, probe.fps) for label in labels}
+    narrowing = labels if isinstance(labels, _LayoutNarrowing) else None
+    splitters = {label: ShotSplitter(shots_cfg, probe.fps)
+                 for label in (narrowing.labels if narrowing else labels)}
     wanted = set(sample_at)
     samples: list[np.ndarray] = []
     last: Any = None
@@ -216,9 +278,13 @@ def _decode_pass(
     # Every shot of the video waits for this pass, so it decodes with FFmpeg's own thread count
     # (one per core) rather than this worker's share: decoder threads sleep when not needed.
     for index, frame in iter_frames(path, fps=probe.fps, threads=0):
-        rgb = to_rgb(frame, small, ANALYSIS_SCALER)
-        for label, splitter in splitters.items():
-            splitter.feed(index, split_views(rgb, label)[0])
+        if narrowing is not None and len(narrowing.labels) < len(splitters):
+            live = narrowing.labels
+            splitters = {label: s for label, s in splitters.items() if label in live}
+        if splitters:
+            rgb = to_rgb(frame, small, ANALYSIS_SCALER)
+            for label, splitter in splitters.items():
+                splitter.feed(index, split_views(rgb, label)[0])
         if index in wanted:
             samples.append(to_rgb(frame, sample_size, ANALYSIS_SCALER))
             if on_sample is not None:
