@@ -277,8 +277,8 @@ def test_the_pass_stops_splitting_the_layouts_its_samples_rule_out():
 
 def test_a_layout_dropped_too_early_gets_its_shots_from_a_second_pass(tmp_path, monkeypatch):
     """The samples decide the format and the shots whatever the narrowing did: here the pass
-    splits only the layout that loses, and the analysis is still the one that splits both to the end,
-    at the cost of decoding the video twice."""
+    splits only the layout that loses, and the analysis is still the one that splits both to
+    the end, at the cost of decoding the video twice."""
     from fixtures import cuts_video
 
     from wsvdcurate import pipeline
