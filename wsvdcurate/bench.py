@@ -27,7 +27,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import av
@@ -220,6 +220,47 @@ def analysis_pass(path: Path, recipe: Recipe | None = None) -> tuple[int, float,
     start = time.perf_counter()
     analysis = analyse_video(path, probe(path), recipe or load_recipe())
     return analysis.frames_decoded, time.perf_counter() - start, len(analysis.shots)
+
+
+def bench_pass(out: Path, scale: Scale, repeat: int = 2) -> None:
+    """The whole-video pass (format, shots, letterbox, eye order) against decoding alone, on the
+    main clip and on a 6 s one (issue 20: at least 0.8x): each measured `repeat` times, the two
+    alternating in one process so that both see the same minute of a machine whose speed drifts.
+    The ratio is in frames of the video a second, whatever the pass decoded."""
+    clips = [make_main_clip(out, scale)[0]]
+    if scale.main_s != SHORT_PASS_S:
+        clips.append(make_main_clip(out, replace(scale, main_s=SHORT_PASS_S))[0])
+    rows = []
+    for clip in clips:
+        decode_s, pass_s, decode_cpu, pass_cpu = [], [], [], []
+        for _ in range(repeat):
+            cpu = _process_cpu()
+            frames, seconds = decode_only(clip)
+            decode_s.append(seconds)
+            decode_cpu.append(_process_cpu() - cpu)
+            cpu = _process_cpu()
+            pass_s.append(analysis_pass(clip)[1])
+            pass_cpu.append(_process_cpu() - cpu)
+        ratios = [ratio(d, a) for d, a in zip(decode_s, pass_s, strict=True)]
+        rows.append((f"{clip.name} ({frames} frames)", _span(decode_s), _span(decode_cpu),
+                     _span(pass_s), _span(pass_cpu), _span(ratios), ">= 0.8x",
+                     verdict(min(ratios), 0.8)))
+    table("the whole-video pass against decoding alone (seconds, CPU s of every thread; "
+          f"{repeat} alternating runs each)",
+          ["clip", "decode only s", "decode CPU s", "pass s", "pass CPU s", "x decode-only",
+           "target", "status"], rows)
+    print("The pass decodes every frame (FFmpeg's threads), splits the left view of each "
+          "candidate layout into shots, scores 8 format samples on a thread beside it and "
+          "votes the eye order on them. Decoding alone keeps most of the cores busy, so what "
+          "the pass adds shows in its CPU seconds.")
+
+
+SHORT_PASS_S = 6.0
+
+
+def _span(values: Sequence[float]) -> str:
+    low, high = min(values), max(values)
+    return f"{low:.2f}" if f"{low:.2f}" == f"{high:.2f}" else f"{low:.2f}-{high:.2f}"
 
 
 def _bin(name: str) -> str:
@@ -612,7 +653,7 @@ def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
     """Decode floor, analysis pass and end to end on the main clip; returns the decode floor."""
     frames, decode_s = decode_only(clip)
     decode_fps = frames / decode_s
-    analysed, analysis_s, _ = analysis_pass(clip)
+    _, analysis_s, _ = analysis_pass(clip)  # per frame of the video, whatever it decoded
     workers = os.cpu_count() or 1
     run = curate([clip], out / "runs" / "main", workers)
     e2e_fps = frames / run.seconds
@@ -623,8 +664,8 @@ def bench_throughput(clip: Path, out: Path) -> tuple[int, float]:
     table(f"throughput on {clip.name} ({frames} frames, 1920x1080 half SBS H.264)",
           ["pass", "seconds", "frames/s", "x decode-only", "target", "status"], [
               ("decode only (PyAV, threads AUTO)", decode_s, decode_fps, 1.0, "", ""),
-              ("analysis pass (format + shots + bars)", analysis_s, analysed / analysis_s,
-               ratio(analysed / analysis_s, decode_fps), "", ""),
+              ("analysis pass (format + shots + bars)", analysis_s, frames / analysis_s,
+               ratio(frames / analysis_s, decode_fps), "", ""),
               (f"end to end, `wsvdcurate run --workers {workers}`", run.seconds, e2e_fps,
                ratio(e2e_fps, decode_fps), ">= 0.5x", verdict(ratio(e2e_fps, decode_fps), 0.5)),
               ("the same with stages/preview.toml (every 10th frame)", preview.seconds,
@@ -646,14 +687,14 @@ def scenedetect_cli(clip: Path) -> tuple[float, int | None]:
 
 
 def bench_shots(clip: Path, frames: int) -> None:
-    ours_frames, ours_s, ours_shots = analysis_pass(clip)
+    _, ours_s, ours_shots = analysis_pass(clip)
     theirs_s, theirs_shots = scenedetect_cli(clip)
     table(f"shot detection on {clip.name} (rendered with {len(MAIN_SHOTS)} shots)",
           ["tool", "seconds", "frames/s", "x scenedetect", "shots found"], [
               ("scenedetect CLI: detect-hist list-scenes -n", theirs_s, frames / theirs_s, 1.0,
                theirs_shots if theirs_shots is not None else "?"),
-              ("wsvdcurate analyse_video (format + shots + bars)", ours_s, ours_frames / ours_s,
-               ratio(ours_frames / ours_s, frames / theirs_s), ours_shots),
+              ("wsvdcurate analyse_video (format + shots + bars)", ours_s, frames / ours_s,
+               ratio(frames / ours_s, frames / theirs_s), ours_shots),
           ])
     print("scenedetect: its defaults (OpenCV backend, automatic downscale, 0.6 s min scene); "
           "its time includes process start. Ours: one pass, also format and letterbox, "
@@ -1017,9 +1058,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         f"workers {QUICK.worker_clips} x {QUICK.worker_s:g} s")
     parser.add_argument("--out", type=Path, default=Path("bench-out"),
                         help="clips and outputs [default: bench-out]")
-    parser.add_argument("--only", choices=["kept-frame"],
+    parser.add_argument("--only", choices=["kept-frame", "pass"],
                         help="one section: kept-frame, the run against decode + DIS medium per "
-                        "kept frame, with where a kept frame's time goes")
+                        "kept frame, with where a kept frame's time goes; pass, the whole-video "
+                        "pass against decoding alone on the main clip and a 6 s one")
     parser.add_argument("--figures", type=Path, default=None,
                         help="also write what it prints to this Markdown file (make bench: "
                         "docs/bench-figures.md, which docs/performance.md links)")
@@ -1035,9 +1077,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     clip, made_s = make_main_clip(out, scale)
     print(f"\nmain clip: {clip} " + (f"(rendered and encoded in {made_s:.1f} s)" if made_s
                                        else "(reused from an earlier run)"))
+    if args.only == "pass":
+        bench_pass(out, scale)
+        return
     bench_kept_frame(clip, out)
     if args.only == "kept-frame":
         return
+    bench_pass(out, scale)
     frames, _ = bench_throughput(clip, out)
     bench_shots(clip, frames)
     bench_mono(out)
