@@ -421,7 +421,7 @@ def _decode_from(
         with _open(path) as container:
             stream = _video_stream(container, threads)
             rate = fps or float(stream.average_rate or stream.guessed_rate)
-            origin = _first_pts(container, stream) if seek else None
+            origin = _first_pts_of(path, container, stream) if seek else None
             if seek and not _seek(container, stream, origin, start_frame / rate):
                 continue
             index = -1
@@ -449,6 +449,23 @@ def _video_stream(container: av.container.InputContainer, threads: int
     if stream.codec_context.name in MULTIVIEW_CODECS:
         stream.codec_context.options = {"view_ids": "-1"}  # both eyes of MV-HEVC, if coded
     return stream
+
+
+_FIRST_PTS: dict[tuple[str, int, int], int | None] = {}  # by path, size and mtime
+
+
+def _first_pts_of(path: Path, container: av.container.InputContainer,
+                  stream: av.video.stream.VideoStream) -> int | None:
+    """`_first_pts`, once per file and process: a worker seeks into the same video for each
+    of its shots' checks and chunks, and finding it decodes the stream's first frames (about
+    0.1 s of a 1080p H.264 file at one thread)."""
+    stat = path.stat()
+    key = (str(path), stat.st_size, stat.st_mtime_ns)
+    if key not in _FIRST_PTS:
+        if len(_FIRST_PTS) >= 256:
+            _FIRST_PTS.clear()
+        _FIRST_PTS[key] = _first_pts(container, stream)
+    return _FIRST_PTS[key]
 
 
 def _first_pts(container: av.container.InputContainer, stream: av.video.stream.VideoStream
