@@ -54,6 +54,7 @@ from .stages.reproject import (
 )
 from .stages.shots import ShotSplitter
 from .stages.stereo_checks import (
+    Disparity,
     compute_disparity,
     stereo_metrics,
     stereo_reasons,
@@ -530,18 +531,23 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
                 status="accepted", crop=crop_of(bars, task.format) if bars != task.bars else None)
     luma, reason = check_brightness(left, recipe.brightness)
     shot.metrics["middle_mean_luma"] = round(luma, 3)
+    matched: Disparity | FlowModelError | None = None
     if reason is None and recipe.text.enabled:
-        reason = _text_reason(left, right, recipe, shot)
+        # The text model and the matcher side by side (about 0.5 and 0.3 s a 1080p shot at one
+        # thread each): a shot the text rejects drops its disparity unused, as if never made.
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-text") as text:
+            coverage = text.submit(_text_reason, left, right, recipe, shot)
+            matched = _middle_disparity(left, right, recipe)
+            reason = coverage.result()
     if reason is not None:
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
         return _rejected(shot, [reason]), bars, None
     cfg = recipe.stereo_checks
-    try:
-        backend = flow_backend(recipe.flow)
-        disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
-    except FlowModelError as exc:
+    disp = matched if matched is not None else _middle_disparity(left, right, recipe)
+    if isinstance(disp, FlowModelError):
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
-        return _rejected(shot, [flow_error_reason(exc)]), bars, None
+        return _rejected(shot, [flow_error_reason(disp)]), bars, None
+    backend = flow_backend(recipe.flow)
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
     write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
@@ -556,6 +562,16 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
             metrics["span_search"] = rig[6]
     shot.metrics.update(metrics)
     return (_rejected(shot, reasons) if reasons else shot), bars, rig
+
+
+def _middle_disparity(left: np.ndarray, right: np.ndarray, recipe: Recipe
+                      ) -> Disparity | FlowModelError:
+    """The check's disparity of the middle frame, or the flow model's error on it."""
+    try:
+        return compute_disparity(left, right, flow_backend(recipe.flow),
+                                 recipe.stereo_checks.lr_tolerance_px)
+    except FlowModelError as exc:
+        return exc
 
 
 def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:
