@@ -261,17 +261,26 @@ def test_the_pass_stops_splitting_the_layouts_its_samples_rule_out():
     neither = {"sbs": no, "top_bottom": no, "anaglyph": 0.0}
 
     stereo = _LayoutNarrowing(("sbs", "top_bottom"), cfg)
-    for scores, live in [(neither, ("sbs", "top_bottom")),  # a black frame decides nothing
-                         (sbs, ("sbs", "top_bottom")), (sbs, ("sbs",)), (neither, ("sbs",))]:
-        stereo.scored(_future(scores))
+    for index, (scores, live) in enumerate([
+            (neither, ("sbs", "top_bottom")),  # a black frame decides nothing
+            (sbs, ("sbs", "top_bottom")), (sbs, ("sbs",)), (neither, ("sbs",))]):
+        stereo.scored(index, _future(scores))
         assert stereo.labels == live
     mono = _LayoutNarrowing(("sbs", "top_bottom"), cfg)
-    for scores, live in [(neither, ("sbs", "top_bottom"))] * 2 + [(neither, ())]:
-        mono.scored(_future(scores))
+    for index, live in enumerate([("sbs", "top_bottom")] * 2 + [()]):
+        mono.scored(index, _future(neither))
         assert mono.labels == live
+    # Scored out of order (a thread per core), weighed in sample order: sample 1 and 2 win
+    # for side by side, but sample 0 is not in yet.
+    late = _LayoutNarrowing(("sbs", "top_bottom"), cfg)
+    late.scored(2, _future(sbs))
+    late.scored(1, _future(sbs))
+    assert late.labels == ("sbs", "top_bottom")
+    late.scored(0, _future(neither))
+    assert late.labels == ("sbs",) and len(late.seen) == 3
     declared = _LayoutNarrowing(("top_bottom",), cfg, settled=True)  # the container's word
-    for _ in range(4):
-        declared.scored(_future(sbs))
+    for index in range(4):
+        declared.scored(index, _future(sbs))
     assert declared.labels == ("top_bottom",)
 
 

@@ -8,6 +8,7 @@ the video once, at a small size (`analyse_video`); a shot's checks run on its mi
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -134,12 +135,13 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
             scoring: list[Future[dict[str, float]]] = []
 
             def score(sample: np.ndarray) -> None:
-                scoring.append(scorer.submit(sample_scores, sample, fmt_cfg))
-                scoring[-1].add_done_callback(narrowing.scored)
+                future = scorer.submit(sample_scores, sample, fmt_cfg)
+                future.add_done_callback(functools.partial(narrowing.scored, len(scoring)))
+                scoring.append(future)
 
             splitters, samples, count = _decode_pass(path, probe, recipe, narrowing, sample_at,
                                                      sample_size, progress, score)
-            scored = [future.result() for future in scoring]
+            scored = _scores(scoring, samples, fmt_cfg)
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
         if fmt.label in STEREO_LABELS and fmt.label not in splitters:
             # The first samples said otherwise and this layout's splitter was dropped: its
@@ -161,6 +163,23 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
             lefts = [split_views(s, fmt.label, fmt.layout.right_first)[0] for s in samples]
             analysis.bars = detect_bars(lefts, recipe.letterbox)
     return analysis
+
+
+def _scores(scoring: list[Future[dict[str, float]]], samples: Sequence[np.ndarray],
+            cfg: StereoFormatConfig) -> list[dict[str, float]]:
+    """The samples' scores once the decode pass is over. While it decodes, one thread scores
+    them as they come; those it has not started by the end are scored on a thread per core:
+    a short video's decoding ends long before 8 samples' scoring (about 0.3 s of CPU each)
+    would on one thread, and every shot of the video waits for this."""
+    waiting = [i for i, future in enumerate(scoring) if future.cancel()]
+    threads = min(len(waiting), os.cpu_count() or 1)
+    if threads > 1:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-format") as pool:
+            for i in waiting:
+                scoring[i] = pool.submit(sample_scores, samples[i], cfg)
+            return [future.result() for future in scoring]
+    return [sample_scores(samples[i], cfg) if i in waiting else future.result()
+            for i, future in enumerate(scoring)]
 
 
 def _set_projection(path: Path, probe: Probe, fmt: Format, cfg: StereoFormatConfig) -> None:
@@ -234,13 +253,22 @@ class _LayoutNarrowing:
                  ) -> None:
         self.labels = tuple(labels)  # replaced whole, never changed in place: read lock-free
         self.threshold, self.settled = cfg.min_stereo_score, settled
-        self.seen: list[dict[str, float]] = []
+        self.seen: list[dict[str, float]] = []  # the first samples' scores, in sample order
+        self._early: dict[int, dict[str, float]] = {}  # scored before a sample ahead of them
+        self._lock = threading.Lock()
 
-    def scored(self, future: Future[dict[str, float]]) -> None:
-        """A sample's scores are in (on the scoring thread, in sample order)."""
+    def scored(self, index: int, future: Future[dict[str, float]]) -> None:
+        """Sample `index`'s scores are in (on a scoring thread). They are weighed in sample
+        order: one scored before an earlier sample waits for it."""
         if self.settled or future.cancelled() or future.exception() is not None:
-            return  # a failed scoring raises where its result is read
-        self.seen.append(future.result())
+            return  # a failed scoring raises where its result is read; nothing passes it here
+        with self._lock:
+            self._early[index] = future.result()
+            while len(self.seen) in self._early:
+                self.seen.append(self._early.pop(len(self.seen)))
+                self._narrow()
+
+    def _narrow(self) -> None:
         stereo = [{k for k in PACKED_LABELS if s[k] >= self.threshold} for s in self.seen]
         if len(stereo) >= self.MONO_SAMPLES and not any(stereo):
             self.labels = ()
