@@ -27,7 +27,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import outputs
-from .flow import FlowBackend, create_backend
+from .flow import FlowBackend, create_backend, stereo_flows
 from .flow.onnx import FlowModelError
 from .manifest import (
     ContainerStereo,
@@ -40,7 +40,7 @@ from .manifest import (
     Shot,
     View,
 )
-from .recipe import FlowConfig, Recipe, StereoFormatConfig
+from .recipe import FlowConfig, FramesConfig, Recipe, StereoFormatConfig
 from .review.thumbs import ShotThumbs, write_check_thumbnails
 from .stages.brightness import check_brightness
 from .stages.eye_order import Votes, decide_eye_order, occlusion_votes
@@ -57,6 +57,7 @@ from .stages.shots import ShotSplitter
 from .stages.stereo_checks import (
     Disparity,
     compute_disparity,
+    lr_consistent,
     stereo_metrics,
     stereo_reasons,
     texture_strength,
@@ -697,17 +698,20 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe, overlap: bool = True) -> Chu
     backend = flow_backend(recipe.flow)
     motion_of = _TemporalFlow(recipe)
     result = ChunkResult(chunk.start, [], 0, 0.0)
+    valid: list[Future[float]] = []  # each kept frame's valid fraction, from the writer
     with _FrameWriter(_FrameWriter.PENDING if overlap else 0) as writer:
         frames = _chunk_frames(chunk, recipe, size, motion_of)
         if overlap:
             frames = _prefetched(frames, PREFETCH_FRAMES)
-        _match_frames(chunk, recipe, backend, frames, writer, result)
+        _match_frames(chunk, recipe, backend, frames, writer, result, valid)
+    for frame, fraction in zip(result.frames, valid, strict=True):
+        frame.valid_fraction = fraction.result()
     return result
 
 
 def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
                   frames: Iterator[_ChunkFrame], writer: _FrameWriter,
-                  result: ChunkResult) -> None:
+                  result: ChunkResult, valid: list[Future[float]]) -> None:
     task, cfg = chunk.shot, recipe.frames
     previous: _ChunkFrame | None = None
     for current in frames:
@@ -717,13 +721,15 @@ def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
             result.checked += 1
             if not is_static(max_flow, cfg):
                 try:
-                    result.frames.append(_write_frame(
+                    frame, fraction = _write_frame(
                         task, recipe, backend, shot_dir(task), previous.index, previous.left,
                         previous.right, motion, max_flow, chunk.rig, writer,
-                    ))
+                    )
                 except FlowModelError as exc:  # the shot fails (finish_shot); the run goes on
                     result.error = str(exc)
                     return
+                result.frames.append(frame)
+                valid.append(fraction)
         previous = current if current.take else None
 
 
@@ -819,16 +825,19 @@ class _FrameWriter:
 
     def __init__(self, pending: int = PENDING) -> None:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-writer")
-        self._pending: deque[Future[None]] = deque()
+        self._pending: deque[Future[Any]] = deque()
         self._limit = pending
 
-    def submit(self, write: Callable[..., None], *args: Any) -> None:
+    def submit(self, write: Callable[..., T], *args: Any) -> Future[T]:
+        """`write(*args)` on the writer's thread (in line if `pending` is 0): its future."""
         if self._limit <= 0:
-            write(*args)
-            return
+            done: Future[T] = Future()
+            done.set_result(write(*args))
+            return done
         while len(self._pending) >= self._limit:
             self._pending.popleft().result()
         self._pending.append(self._pool.submit(write, *args))
+        return self._pending[-1]
 
     def __enter__(self) -> _FrameWriter:
         return self
@@ -908,9 +917,11 @@ def _write_frame(
     task: ShotTask, recipe: Recipe, backend: FlowBackend, shot_dir: Path, frame_number: int,
     left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float, rig: Rig | None,
     writer: _FrameWriter,
-) -> Frame:
+) -> tuple[Frame, Future[float]]:
+    """A kept frame's flows, matched here; its left-right check and files on the writer's
+    thread, which gives its valid fraction (the same as `compute_disparity`'s)."""
     cfg = recipe.frames
-    disp = compute_disparity(left, right, backend, recipe.stereo_checks.lr_tolerance_px, rig)
+    flow_lr, flow_rl, _ = stereo_flows(backend, left, right, rig)
     time = frame_number / task.probe.fps
     stem = shot_dir / f"{frame_number:07d}"
     attributes: dict[str, Any] = {
@@ -928,10 +939,8 @@ def _write_frame(
             "wsvd:view_pitch_deg": task.view.pitch_deg, "wsvd:view_fov_deg": task.view.fov_deg,
             "wsvd:focal_px": task.view.focal_px,
         })
-    writer.submit(outputs.write_exr, stem.with_suffix(".exr"), {
-        "disparity": disp.disparity, "vertical": disp.vertical,
-        "valid": disp.valid.astype(np.float32),
-    }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
+    valid = writer.submit(_write_disparity, stem.with_suffix(".exr"), flow_lr, flow_rl,
+                          recipe.stereo_checks.lr_tolerance_px, attributes, cfg)
     writer.submit(outputs.write_image, stem.with_suffix(f".{cfg.image_format}"), left)
     flow_path = None
     if cfg.write_flow:
@@ -944,5 +953,17 @@ def _write_frame(
         image=str(stem.with_suffix(f".{cfg.image_format}").relative_to(rel)),
         disparity=str(stem.with_suffix(".exr").relative_to(rel)),
         flow=str(flow_path.relative_to(rel)) if flow_path else None,
-        max_flow=round(max_flow, 3), valid_fraction=round(float(disp.valid.mean()), 4),
-    )
+        max_flow=round(max_flow, 3),
+    ), valid
+
+
+def _write_disparity(path: Path, flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float,
+                     attributes: dict[str, Any], cfg: FramesConfig) -> float:
+    """The disparity EXR of a frame's flows, with their left-right check (as
+    `compute_disparity` makes it); the fraction of it that is valid."""
+    valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
+    outputs.write_exr(path, {
+        "disparity": -flow_lr[..., 0], "vertical": flow_lr[..., 1],
+        "valid": valid.astype(np.float32),
+    }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
+    return round(float(valid.mean()), 4)
