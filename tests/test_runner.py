@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -40,8 +41,14 @@ def _snapshot(out: Path) -> dict[Path, tuple[int, int]]:
 
 
 def _children(pid: int) -> list[int]:
-    with open(f"/proc/{pid}/task/{pid}/children") as f:
-        return [int(c) for c in f.read().split()]
+    """The processes `pid` started, from any of its threads."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            found += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue  # a thread that has just ended
+    return found
 
 
 def _gone(pids: list[int], within_s: float) -> bool:
@@ -148,9 +155,25 @@ def test_a_unit_that_kills_its_worker_fails_its_video_only(videos, tmp_path):
     out = tmp_path / "out"
     process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2"),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    rerunning = threading.Event()
+
+    def read() -> None:
+        assert process.stdout is not None
+        for line in process.stdout:
+            lines.append(line)
+            if "took down one at a time" in line:
+                rerunning.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     first_pool = _kill_a_worker(process, after=lambda: len(_workers(process.pid)) == 2)
-    _kill_a_worker(process, after=lambda: True, spare=frozenset(first_pool))  # the new pool's
-    output, _ = process.communicate(timeout=300)
+    # Then the worker of the pool that replaces the broken one, which reruns its units alone.
+    assert rerunning.wait(120), "".join(lines)
+    _kill_a_worker(process, after=lambda: True, spare=frozenset(first_pool))
+    process.wait(timeout=300)
+    reader.join(timeout=10)
+    output = "".join(lines)
     assert process.returncode == 1, output
     found = manifests(out)
     failed = {name: m for name, m in found.items() if m["status"] == "failed"}
