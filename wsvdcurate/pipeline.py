@@ -57,7 +57,7 @@ from .stages.shots import ShotSplitter
 from .stages.stereo_checks import (
     Disparity,
     compute_disparity,
-    lr_consistent,
+    disparity_of,
     stereo_metrics,
     stereo_reasons,
     texture_strength,
@@ -959,11 +959,11 @@ def _write_frame(
 
 def _write_disparity(path: Path, flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float,
                      attributes: dict[str, Any], cfg: FramesConfig) -> float:
-    """The disparity EXR of a frame's flows, with their left-right check (as
-    `compute_disparity` makes it); the fraction of it that is valid."""
-    valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
+    """The disparity EXR of a frame's flows, with their left-right check; the fraction of it
+    that is valid."""
+    disp = disparity_of(flow_lr, flow_rl, tolerance_px)
     outputs.write_exr(path, {
-        "disparity": -flow_lr[..., 0], "vertical": flow_lr[..., 1],
-        "valid": valid.astype(np.float32),
+        "disparity": disp.disparity, "vertical": disp.vertical,
+        "valid": disp.valid.astype(np.float32),
     }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
-    return round(float(valid.mean()), 4)
+    return round(float(disp.valid.mean()), 4)

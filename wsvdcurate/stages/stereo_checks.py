@@ -52,9 +52,17 @@ def compute_disparity(
     """The pair's disparity and its left-right check; `rig`, the misalignment measured on
     another frame of the shot (`Disparity.rig`), for a backend that models one."""
     flow_lr, flow_rl, rig = stereo_flows(backend, left, right, rig)
+    return disparity_of(flow_lr, flow_rl, tolerance_px, rig)
+
+
+def disparity_of(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float,
+                 rig: tuple[float, ...] | None = None) -> Disparity:
+    """The disparity of a pair's two flows (left to right, right to left), with their
+    left-right check."""
     valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
-    match_x = np.arange(left.shape[1], dtype=np.float32)[None, :] + flow_lr[..., 0]
-    in_view = (match_x >= 0) & (match_x <= left.shape[1] - 1)
+    width = flow_lr.shape[1]
+    match_x = np.arange(width, dtype=np.float32)[None, :] + flow_lr[..., 0]
+    in_view = (match_x >= 0) & (match_x <= width - 1)
     return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view, rig)
 
 
