@@ -222,12 +222,15 @@ def analysis_pass(path: Path, recipe: Recipe | None = None) -> tuple[int, float,
     return analysis.frames_decoded, time.perf_counter() - start, len(analysis.shots)
 
 
-def bench_pass(out: Path, scale: Scale, repeat: int = 2) -> None:
+SHORT_PASS_S = 6.0  # the short clip the pass is also measured on
+
+
+def bench_pass(clip: Path, out: Path, scale: Scale, repeat: int = 2) -> None:
     """The whole-video pass (format, shots, letterbox, eye order) against decoding alone, on the
     main clip and on a 6 s one (issue 20: at least 0.8x): each measured `repeat` times, the two
     alternating in one process so that both see the same minute of a machine whose speed drifts.
     The ratio is in frames of the video a second, whatever the pass decoded."""
-    clips = [make_main_clip(out, scale)[0]]
+    clips = [clip]
     if scale.main_s != SHORT_PASS_S:
         clips.append(make_main_clip(out, replace(scale, main_s=SHORT_PASS_S))[0])
     rows = []
@@ -253,9 +256,6 @@ def bench_pass(out: Path, scale: Scale, repeat: int = 2) -> None:
           "candidate layout into shots, scores 8 format samples on a thread beside it and "
           "votes the eye order on them. Decoding alone keeps most of the cores busy, so what "
           "the pass adds shows in its CPU seconds.")
-
-
-SHORT_PASS_S = 6.0
 
 
 def _span(values: Sequence[float]) -> str:
@@ -1078,12 +1078,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"\nmain clip: {clip} " + (f"(rendered and encoded in {made_s:.1f} s)" if made_s
                                        else "(reused from an earlier run)"))
     if args.only == "pass":
-        bench_pass(out, scale)
+        bench_pass(clip, out, scale)
         return
     bench_kept_frame(clip, out)
     if args.only == "kept-frame":
         return
-    bench_pass(out, scale)
+    bench_pass(clip, out, scale)
     frames, _ = bench_throughput(clip, out)
     bench_shots(clip, frames)
     bench_mono(out)
