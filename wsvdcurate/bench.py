@@ -438,7 +438,7 @@ STEPS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
                                      ("sgbm.py", "match_support"))),
     ("membrane fill (with the solve)", (("sgbm.py", "fill_weak"),)),
     ("  of it: plane fit", (("sgbm.py", "fit_flat_surfaces"),)),
-    ("  of it: banded solve", (("sgbm.py", "_solve_membrane"),)),
+    ("  of it: the sparse solve", (("sgbm.py", "_solve_membrane"),)),
     ("vertical search + misalignment fit", (("sgbm.py", "vertical_offset"),
                                             ("sgbm.py", "fit_misalignment"))),
     ("vertical from the misalignment field", (("sgbm.py", "vertical"),)),

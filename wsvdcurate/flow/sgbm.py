@@ -55,14 +55,15 @@ from typing import Any
 
 import cv2
 import numpy as np
-from scipy.linalg import solveh_banded
+import qdldl
+import scipy.sparse
 from threadpoolctl import ThreadpoolController
 
 from . import pixel_grid
 
-# The fill's banded solve and the misalignment fit are small: OpenBLAS's threads only spin on
-# them (a pair took 145 ms with 2 BLAS threads on 2 cores, 63 ms with one), so the backend runs
-# them on one, whatever the process allows elsewhere.
+# The misalignment fit's least squares are small: OpenBLAS's threads only spin on them (a pair
+# took 145 ms with 2 BLAS threads on 2 cores, 63 ms with one, when the fill's solve was LAPACK's
+# too), so the backend runs them on one, whatever the process allows elsewhere.
 _BLAS = ThreadpoolController()
 
 # The rig's vertical misalignment: v = c . (1, x, y, x^2, xy, y^2) px of the view matched, with x
@@ -601,10 +602,17 @@ def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,
 def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,
                     smoothness: float) -> np.ndarray:
     """x of (W + smoothness L) x = weighted, W = diag(weight) and L the coupled grid's
-    Laplacian: a banded SPD system (bandwidth the grid's height, unknowns ordered by column),
-    solved by LAPACK's banded Cholesky."""
+    Laplacian: a sparse SPD system, solved by a sparse LDL' factorisation (qdldl) in a
+    fill-reducing order (AMD). The grid's pattern is the same for every system of its size, so
+    each thread orders it once and then only refactors the values.
+
+    On the 100 x 56 grid of a 400 x 225 match this takes 6-7 ms a system where LAPACK's banded
+    Cholesky (unknowns ordered by column, bandwidth the grid's height) took 12-16 ms: the band
+    fills in whole, the AMD order's factor keeps to a fraction of it. Both solve the same system
+    (their solutions differ by about 1e-12 px; a chunk's EXRs came out the same to the bit)."""
     h, w = weight.shape
-    # coupling to the neighbour above / to the left, 0 at the grid's border
+    # coupling to the neighbour above / to the left, 0 at the grid's border (unknowns ordered by
+    # column: index j = column * h + row)
     up = np.zeros((w, h))
     up[:, 1:] = _coupling(np.diff(guide, axis=0)).T
     left = np.zeros((w, h))
@@ -613,12 +621,62 @@ def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,
     degree = up + left
     degree[:-1] += up[1:]
     degree[:-h] += left[h:]
-    bands = np.zeros((h + 1, h * w))  # upper form: bands[h - k, j] = A[j - k, j]
-    bands[0] = -left
-    bands[h - 1] = -up
-    bands[h] = weight.T.ravel() + degree + 1e-9  # a grid with no support at all stays solvable
-    x = solveh_banded(bands, weighted.T.ravel(), check_finite=False)
+    grid = _membrane_grid(h, w)
+    values = grid.values
+    values[grid.left] = -left[h:]
+    values[grid.up] = -up[grid.below]
+    values[grid.diagonal] = weight.T.ravel() + degree + 1e-9  # no support at all: solvable
+    grid.matrix.data = values
+    if grid.solver is None:
+        grid.solver = qdldl.Solver(grid.matrix, upper=True)
+    else:
+        grid.solver.update(grid.matrix, upper=True)
+    x = grid.solver.solve(weighted.T.ravel())
     return x.reshape(w, h).T
+
+
+@dataclass
+class _MembraneGrid:
+    """The upper triangle of an h x w grid's 5-point system as a CSC matrix whose values are
+    refilled for each system (`values` at `left`, `up` and `diagonal`: each column holds the
+    coupling to the left, the one above, then the diagonal; `below`: the unknowns that have one
+    above), and the factorisation of the last one (its fill-reducing order is the pattern's,
+    kept for the next)."""
+
+    matrix: scipy.sparse.csc_matrix
+    values: np.ndarray
+    left: np.ndarray
+    up: np.ndarray
+    below: np.ndarray
+    diagonal: np.ndarray
+    solver: Any = None
+
+
+_GRIDS = threading.local()  # a factorisation is state: one per thread and grid size
+
+
+def _membrane_grid(h: int, w: int) -> _MembraneGrid:
+    grids = _GRIDS.__dict__.setdefault("by_size", {})
+    if (h, w) not in grids:
+        if len(grids) >= 4:
+            grids.clear()
+        n = h * w
+        j = np.arange(n)
+        # Column j of the upper triangle holds row j - h (the unknown to the left, j >= h), row
+        # j - 1 (the one above, unless j starts a grid column: the pattern is the grid's alone,
+        # which is what the fill-reducing order needs to see) and row j.
+        has_left, has_up = j >= h, j % h > 0
+        count = 1 + has_up + has_left
+        indptr = np.concatenate([[0], np.cumsum(count)])
+        diagonal = indptr[1:] - 1
+        up = diagonal[has_up] - 1
+        left = indptr[:-1][has_left]
+        rows = np.empty(indptr[-1], np.int32)
+        rows[diagonal], rows[up], rows[left] = j, j[has_up] - 1, j[has_left] - h
+        values = np.zeros(indptr[-1])
+        matrix = scipy.sparse.csc_matrix((values, rows, indptr), shape=(n, n))
+        grids[(h, w)] = _MembraneGrid(matrix, values, left, up, j[has_up], diagonal)
+    return grids[(h, w)]
 
 
 def _coupling(step: np.ndarray) -> np.ndarray:
