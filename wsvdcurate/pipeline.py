@@ -514,8 +514,9 @@ def preload_text_detector(recipe: Recipe) -> None:
     threading.Thread(target=load, name="wsvd-text-model", daemon=True).start()
 
 
-def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int) -> np.ndarray:
-    for index, rgb in decode_frames(task.path, size, frame_number, task.probe.fps):
+def _read_frame(task: ShotTask, size: tuple[int, int], frame_number: int,
+                threads: int | None = None) -> np.ndarray:
+    for index, rgb in decode_frames(task.path, size, frame_number, task.probe.fps, threads):
         if index >= frame_number:
             return rgb
     raise VideoError("decode_error", f"frame {frame_number} of {task.path} cannot be reached by "
@@ -548,7 +549,9 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     rig's vertical misalignment measured there, where the flow backend models one (the shot's
     frames are matched on it)."""
     middle = (task.start_frame + task.end_frame - 1) // 2
-    rgb = _read_frame(task, decode_size(task, recipe), middle)
+    # Every frame of the shot waits for its check: the way to its middle frame (from the key
+    # frame before it, a few hundred ms at 1080p) decodes on FFmpeg's own threads.
+    rgb = _read_frame(task, decode_size(task, recipe), middle, threads=0)
     bars = task.bars
     own = (detect_bars([_views(task, rgb, Bars())[0]], recipe.letterbox) if task.view is None
            else Bars())
@@ -560,25 +563,41 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
                 status="accepted", crop=crop_of(bars, task.format) if bars != task.bars else None)
     luma, reason = check_brightness(left, recipe.brightness)
     shot.metrics["middle_mean_luma"] = round(luma, 3)
-    matched: Disparity | FlowModelError | None = None
-    if reason is None and recipe.text.enabled:
-        # The text model and the matcher side by side (about 0.5 and 0.3 s a 1080p shot at one
-        # thread each): a shot the text rejects drops its disparity unused, as if never made.
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-text") as text:
-            coverage = text.submit(_text_reason, left, right, recipe, shot)
-            matched = _middle_disparity(left, right, recipe)
-            reason = coverage.result()
     if reason is not None:
         write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
         return _rejected(shot, [reason]), bars, None
-    cfg = recipe.stereo_checks
-    disp = matched if matched is not None else _middle_disparity(left, right, recipe)
-    if isinstance(disp, FlowModelError):
-        write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, None)
-        return _rejected(shot, [flow_error_reason(disp)]), bars, None
-    backend = flow_backend(recipe.flow)
+    if recipe.text.enabled:
+        # The text model and the stereo side (matching, its checks, the shot's search span:
+        # about 0.5 and 0.4 s a 1080p shot at one thread each) run side by side; a shot the text
+        # rejects drops the stereo side's findings unused, as if never made.
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-text") as text:
+            coverage = text.submit(_text_reason, left, right, recipe, shot)
+            stereo = _stereo_side(left, right, recipe)
+            reason = coverage.result()
+    else:
+        stereo = _stereo_side(left, right, recipe)
+    thumbs = ShotThumbs.of(task.out_root, task.video_id, task.index)
+    if reason is not None or isinstance(stereo, FlowModelError):
+        write_check_thumbnails(thumbs, left, None)
+        reasons = [reason] if reason is not None else [flow_error_reason(stereo)]
+        return _rejected(shot, reasons), bars, None
+    disp, metrics, reasons, rig = stereo
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
-    write_check_thumbnails(ShotThumbs.of(task.out_root, task.video_id, task.index), left, disp)
+    write_check_thumbnails(thumbs, left, disp)
+    shot.metrics.update(metrics)
+    return (_rejected(shot, reasons) if reasons else shot), bars, rig
+
+
+def _stereo_side(left: np.ndarray, right: np.ndarray, recipe: Recipe
+                 ) -> tuple[Disparity, dict[str, float], list[Reason], Rig | None] | FlowModelError:
+    """The check's disparity of the middle frame, its stereo metrics and reasons, and the rig
+    its frames are matched on (where the backend models one, and the shot passes); or the flow
+    model's error on it."""
+    backend, cfg = flow_backend(recipe.flow), recipe.stereo_checks
+    try:
+        disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
+    except FlowModelError as exc:
+        return exc
     metrics = stereo_metrics(disp, cfg, texture_strength(left))
     if disp.rig is not None:
         metrics["misalignment_px"] = round(float(np.abs(disp.vertical).max()), 3)
@@ -589,18 +608,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
         rig = for_shot(left, right, rig)
         if len(rig) > 6:
             metrics["span_search"] = rig[6]
-    shot.metrics.update(metrics)
-    return (_rejected(shot, reasons) if reasons else shot), bars, rig
-
-
-def _middle_disparity(left: np.ndarray, right: np.ndarray, recipe: Recipe
-                      ) -> Disparity | FlowModelError:
-    """The check's disparity of the middle frame, or the flow model's error on it."""
-    try:
-        return compute_disparity(left, right, flow_backend(recipe.flow),
-                                 recipe.stereo_checks.lr_tolerance_px)
-    except FlowModelError as exc:
-        return exc
+    return disp, metrics, reasons, rig
 
 
 def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:

@@ -515,10 +515,12 @@ def to_rgb(frame: av.VideoFrame, size: tuple[int, int], interpolation: str | Non
 
 
 def decode_frames(
-    path: Path, size: tuple[int, int], start_frame: int = 0, fps: float | None = None
+    path: Path, size: tuple[int, int], start_frame: int = 0, fps: float | None = None,
+    threads: int | None = None,
 ) -> Iterator[tuple[int, np.ndarray]]:
-    """Yield (source frame number, RGB frame at size = (width, height)) from start_frame on."""
-    for index, frame in iter_frames(path, start_frame, fps):
+    """Yield (source frame number, RGB frame at size = (width, height)) from start_frame on
+    (`threads`: as `iter_frames`)."""
+    for index, frame in iter_frames(path, start_frame, fps, threads):
         yield index, to_rgb(frame, size)
 
 
