@@ -317,3 +317,35 @@ def planar_scene_scores(folder: Path) -> tuple[list[float], list[float], list[fl
         wrong.append(float((error[disp.valid] > 3).mean()))
         coverage.append(float(scored.sum() / scene.visible.sum()))
     return errors, wrong, coverage
+
+
+def test_the_membrane_is_the_minimiser_of_its_energy_on_every_grid_it_is_refactored_for():
+    """The fill's membrane x minimises sum w (x - d)^2 + s sum c (x_i - x_j)^2 over 4-neighbours:
+    its gradient vanishes. Checked against a dense solve of that system, built here term by
+    term, on a real photograph's grey levels as the guide (edges couple weakly), with matches
+    on a third of the grid: two grid shapes, each solved twice with new values (the sparse
+    factorisation is ordered once per grid and then only refactored)."""
+    from skimage import data
+
+    from wsvdcurate.flow.sgbm import _coupling, _solve_membrane
+
+    photo = cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2GRAY)
+    rng = np.random.default_rng(3)
+    for h, w in ((13, 29), (31, 17), (13, 29), (31, 17)):
+        guide = cv2.resize(photo, (w, h), interpolation=cv2.INTER_AREA).astype(np.float64)
+        weight = (rng.random((h, w)) < 1 / 3) * rng.random((h, w))
+        target = rng.uniform(-40, 40, (h, w))
+        x = _solve_membrane(weight * target, weight, guide, 0.25)
+
+        system = np.diag(weight.ravel() + 1e-9)
+        for (dy, dx) in ((1, 0), (0, 1)):
+            for y in range(h - dy):
+                for x0 in range(w - dx):
+                    i, j = y * w + x0, (y + dy) * w + x0 + dx
+                    c = 0.25 * _coupling(guide[y + dy, x0 + dx] - guide[y, x0])
+                    system[i, i] += c
+                    system[j, j] += c
+                    system[i, j] -= c
+                    system[j, i] -= c
+        expected = np.linalg.solve(system, (weight * target).ravel()).reshape(h, w)
+        assert np.abs(x - expected).max() < 1e-8, (h, w, np.abs(x - expected).max())

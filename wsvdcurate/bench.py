@@ -8,6 +8,7 @@ asserted about wall-clock times: targets are reported as met or not.
     python -m wsvdcurate.bench --quick  # shorter clips everywhere (~2 min); says so in its output
     python -m wsvdcurate.bench --out DIR  # where clips and outputs go [default: bench-out]
     python -m wsvdcurate.bench --only kept-frame  # the run against the matcher alone
+    python -m wsvdcurate.bench --only workers     # one worker against two
 
 Generated clips are kept in the output folder and reused by a later run with the same settings.
 """
@@ -1058,10 +1059,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         f"workers {QUICK.worker_clips} x {QUICK.worker_s:g} s")
     parser.add_argument("--out", type=Path, default=Path("bench-out"),
                         help="clips and outputs [default: bench-out]")
-    parser.add_argument("--only", choices=["kept-frame", "pass"],
+    parser.add_argument("--only", choices=["kept-frame", "pass", "workers"],
                         help="one section: kept-frame, the run against decode + DIS medium per "
                         "kept frame, with where a kept frame's time goes; pass, the whole-video "
-                        "pass against decoding alone on the main clip and a 6 s one")
+                        "pass against decoding alone on the main clip and a 6 s one; workers, "
+                        "one worker against two on a folder of clips")
     parser.add_argument("--figures", type=Path, default=None,
                         help="also write what it prints to this Markdown file (make bench: "
                         "docs/bench-figures.md, which docs/performance.md links)")
@@ -1074,6 +1076,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     out: Path = args.out
     start = time.perf_counter()
     print_environment(scale, out)
+    if args.only == "workers":
+        bench_workers(out, scale)
+        return
     clip, made_s = make_main_clip(out, scale)
     print(f"\nmain clip: {clip} " + (f"(rendered and encoded in {made_s:.1f} s)" if made_s
                                        else "(reused from an earlier run)"))
