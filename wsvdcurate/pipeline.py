@@ -579,8 +579,8 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     thumbs = ShotThumbs.of(task.out_root, task.video_id, task.index)
     if reason is not None or isinstance(stereo, FlowModelError):
         write_check_thumbnails(thumbs, left, None)
-        reasons = [reason] if reason is not None else [flow_error_reason(stereo)]
-        return _rejected(shot, reasons), bars, None
+        failed = reason if reason is not None else flow_error_reason(stereo)
+        return _rejected(shot, [failed]), bars, None
     disp, metrics, reasons, rig = stereo
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
     write_check_thumbnails(thumbs, left, disp)

@@ -622,11 +622,10 @@ def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,
     degree[:-1] += up[1:]
     degree[:-h] += left[h:]
     grid = _membrane_grid(h, w)
-    values = grid.values
+    values = grid.matrix.data  # refilled in place: the pattern stays
     values[grid.left] = -left[h:]
     values[grid.up] = -up[grid.below]
     values[grid.diagonal] = weight.T.ravel() + degree + 1e-9  # no support at all: solvable
-    grid.matrix.data = values
     if grid.solver is None:
         grid.solver = qdldl.Solver(grid.matrix, upper=True)
     else:
@@ -638,13 +637,12 @@ def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,
 @dataclass
 class _MembraneGrid:
     """The upper triangle of an h x w grid's 5-point system as a CSC matrix whose values are
-    refilled for each system (`values` at `left`, `up` and `diagonal`: each column holds the
+    refilled for each system (at `left`, `up` and `diagonal` of its data: each column holds the
     coupling to the left, the one above, then the diagonal; `below`: the unknowns that have one
     above), and the factorisation of the last one (its fill-reducing order is the pattern's,
     kept for the next)."""
 
     matrix: scipy.sparse.csc_matrix
-    values: np.ndarray
     left: np.ndarray
     up: np.ndarray
     below: np.ndarray
@@ -673,9 +671,8 @@ def _membrane_grid(h: int, w: int) -> _MembraneGrid:
         left = indptr[:-1][has_left]
         rows = np.empty(indptr[-1], np.int32)
         rows[diagonal], rows[up], rows[left] = j, j[has_up] - 1, j[has_left] - h
-        values = np.zeros(indptr[-1])
-        matrix = scipy.sparse.csc_matrix((values, rows, indptr), shape=(n, n))
-        grids[(h, w)] = _MembraneGrid(matrix, values, left, up, j[has_up], diagonal)
+        matrix = scipy.sparse.csc_matrix((np.zeros(indptr[-1]), rows, indptr), shape=(n, n))
+        grids[(h, w)] = _MembraneGrid(matrix, left, up, j[has_up], diagonal)
     return grids[(h, w)]
 
 
