@@ -79,6 +79,37 @@ def test_anaglyph_is_rejected_unsupported(format_run):
     assert [r["code"] for r in m["reasons"]] == ["unsupported_format"]
 
 
+def test_only_a_video_that_no_packed_layout_makes_stereo_is_searched_for_an_anaglyph(
+        format_run, shared):
+    # A packed layout that passes is the label whatever the anaglyph score says, so a stereo
+    # video's pass goes without its search (a third of what the format samples cost).
+    for name in ("half_sbs.mp4", "full_sbs.mp4", "top_bottom.mp4", "fox.mp4", "congo.mp4"):
+        assert set(format_run[name]["format"]["scores"]) == {"sbs", "top_bottom", "mono"}, name
+    for name in ("anaglyph.mp4", "mono_astronaut.mp4", "mono_brick.mp4", "testvideo.mp4"):
+        assert "anaglyph" in format_run[name]["format"]["scores"], name
+
+    from wsvdcurate.recipe import StereoFormatConfig
+    from wsvdcurate.stages.stereo_format import anaglyph_score, detect_format, sample_scores
+    from wsvdcurate.video import decode_frames, probe, scaled_size
+
+    cfg = StereoFormatConfig()
+    for clip in (shared / "stereopix_viewer_examples/fox.mp4",
+                 shared / "pyscenedetect_resources/testvideo.mp4"):
+        info = probe(clip)
+        size = scaled_size(info.width, info.height, cfg.analysis_width)
+        samples = []
+        for i, rgb in decode_frames(clip, size):
+            samples += [rgb] if i % 20 == 0 else []
+            if len(samples) == 3:
+                break
+        every = [{**sample_scores(f, cfg), "anaglyph": anaglyph_score(f, cfg)} for f in samples]
+        lazy = detect_format(samples, info.width, info.height, cfg)
+        full = detect_format(samples, info.width, info.height, cfg, scored=every)
+        assert (lazy.label, lazy.confidence, lazy.layout) == (full.label, full.confidence,
+                                                              full.layout), clip.name
+        assert lazy.scores == {k: v for k, v in full.scores.items() if k in lazy.scores}
+
+
 def test_probe_fields_are_recorded(format_run):
     video = format_run["fox.mp4"]["video"]
     assert (video["width"], video["height"], video["frame_count"]) == (3840, 1080, 61)

@@ -65,10 +65,12 @@ from .stages.stereo_checks import (
 from .stages.stereo_format import (
     PACKED_LABELS,
     STEREO_LABELS,
+    anaglyph_score,
     declared_label,
     detect_format,
     layout_for,
     sample_scores,
+    with_anaglyph,
 )
 from .video import (
     SIDE_BY_SIDE,
@@ -123,7 +125,9 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
     sample_size = scaled_size(probe.width, probe.height, fmt_cfg.analysis_width)
     if probe.frame_count >= fmt_cfg.seek_min_frames:
         samples, decoded = _seek_samples(path, probe, sample_at, sample_size)
-        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container)
+        scored = _with_anaglyph(samples, _on_cores(
+            functools.partial(sample_scores, cfg=fmt_cfg), samples), fmt_cfg)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
         if fmt.label not in STEREO_LABELS:
             return VideoAnalysis(format=fmt, frames_decoded=decoded)
         splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size,
@@ -142,7 +146,7 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
 
             splitters, samples, count = _decode_pass(path, probe, recipe, narrowing, sample_at,
                                                      sample_size, progress, score)
-            scored = _scores(scoring, samples, fmt_cfg)
+            scored = _with_anaglyph(samples, _scores(scoring, samples, fmt_cfg), fmt_cfg)
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
         if fmt.label in STEREO_LABELS and fmt.label not in splitters:
             # The first samples said otherwise and this layout's splitter was dropped: its
@@ -168,19 +172,34 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
 
 def _scores(scoring: list[Future[dict[str, float]]], samples: Sequence[np.ndarray],
             cfg: StereoFormatConfig) -> list[dict[str, float]]:
-    """The samples' scores once the decode pass is over. While it decodes, one thread scores
-    them as they come; those it has not started by the end are scored on a thread per core:
-    a short video's decoding ends long before 8 samples' scoring (about 0.3 s of CPU each)
-    would on one thread, and every shot of the video waits for this."""
+    """The samples' layout scores once the decode pass is over. While it decodes, one thread
+    scores them as they come; those it has not started by the end are scored on a thread per
+    core: a short video's decoding ends long before 8 samples' scoring (about 0.2 s of CPU
+    each) would on one thread, and every shot of the video waits for this."""
     waiting = [i for i, future in enumerate(scoring) if future.cancel()]
-    threads = min(len(waiting), os.cpu_count() or 1)
-    if threads > 1:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-format") as pool:
-            for i in waiting:
-                scoring[i] = pool.submit(sample_scores, samples[i], cfg)
-            return [future.result() for future in scoring]
-    return [sample_scores(samples[i], cfg) if i in waiting else future.result()
+    rescored = dict(zip(waiting, _on_cores(functools.partial(sample_scores, cfg=cfg),
+                                           [samples[i] for i in waiting]), strict=True))
+    return [rescored[i] if i in rescored else future.result()
             for i, future in enumerate(scoring)]
+
+
+def _with_anaglyph(samples: Sequence[np.ndarray], scored: Sequence[dict[str, float]],
+                   cfg: StereoFormatConfig) -> list[dict[str, float]]:
+    """`with_anaglyph`, the samples scored on a thread per core: only a video that no packed
+    layout makes stereo is searched for an anaglyph's offset edges (about 0.3 s of CPU a
+    sample), so a stereo video's pass does without it."""
+    return with_anaglyph(samples, scored, cfg,
+                         lambda frames: _on_cores(functools.partial(anaglyph_score, cfg=cfg),
+                                                  frames))
+
+
+def _on_cores(score: Callable[[np.ndarray], T], samples: Sequence[np.ndarray]) -> list[T]:
+    """`score` of each sample, on a thread per core (OpenCV and numpy let go of the GIL)."""
+    threads = min(len(samples), os.cpu_count() or 1)
+    if threads <= 1:
+        return [score(sample) for sample in samples]
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-format") as pool:
+        return list(pool.map(score, samples))
 
 
 def _set_projection(path: Path, probe: Probe, fmt: Format, cfg: StereoFormatConfig) -> None:
@@ -288,8 +307,8 @@ def _decode_pass(
 ) -> tuple[dict[str, ShotSplitter], list[np.ndarray], int]:
     """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded
     (reported to `progress` every PROGRESS_EVERY frames). Each sample goes to `on_sample` as
-    it is decoded: the format's scoring of it (ORB matching, the anaglyph search: about a
-    third of a second of CPU a sample) runs beside the rest of the pass instead of after it.
+    it is decoded: the format's scoring of it (ORB matching of its halves each way: about a
+    quarter of a second of CPU a sample) runs beside the rest of the pass instead of after it.
 
     While the layout is unknown the left view is split both ways as we go and the caller keeps
     the splitter of the layout that wins: one pass, memory independent of the length. With a

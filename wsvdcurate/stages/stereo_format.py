@@ -18,7 +18,7 @@ half-equirectangular) where the aspect heuristic would guess.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -189,12 +189,31 @@ def declared_label(container: ContainerStereo | None, cfg: StereoFormatConfig) -
 
 
 def sample_scores(frame: np.ndarray, cfg: StereoFormatConfig) -> dict[str, float]:
-    """One sampled frame's score for each label the content can tell (RGB, whole frame, at
-    analysis size): its halves' coherent match fraction each way, and its anaglyph score."""
-    scores = {label: coherent_match_fraction(*display_views(frame, label, cfg), cfg)
-              for label in PACKED_LABELS}
-    scores["anaglyph"] = anaglyph_score(frame, cfg)
-    return scores
+    """One sampled frame's score for each packed layout (RGB, whole frame, at analysis size):
+    its halves' coherent match fraction each way. Its anaglyph score is `anaglyph_score`,
+    needed only where no packed layout is stereo (`packed_stereo`)."""
+    return {label: coherent_match_fraction(*display_views(frame, label, cfg), cfg)
+            for label in PACKED_LABELS}
+
+
+def packed_stereo(scored: Sequence[dict[str, float]], cfg: StereoFormatConfig) -> bool:
+    """Whether the samples' scores make the video a packed layout (`detect_format`): then no
+    anaglyph score could change its label, and none is computed."""
+    return bool(scored) and max(float(np.median([s[k] for s in scored]))
+                                for k in PACKED_LABELS) >= cfg.min_stereo_score
+
+
+def with_anaglyph(samples: Sequence[np.ndarray], scored: Sequence[dict[str, float]],
+                  cfg: StereoFormatConfig,
+                  score: Callable[[Sequence[np.ndarray]], list[float]] | None = None,
+                  ) -> list[dict[str, float]]:
+    """The samples' scores, with each one's anaglyph score where the layouts' scores leave the
+    label open (`packed_stereo`). `score`: how a list of samples is scored (by default one after
+    another; the pipeline's runs on a thread per core)."""
+    if packed_stereo(scored, cfg) or all("anaglyph" in s for s in scored):
+        return list(scored)
+    anaglyph = (score or (lambda frames: [anaglyph_score(f, cfg) for f in frames]))(samples)
+    return [{**s, "anaglyph": a} for s, a in zip(scored, anaglyph, strict=True)]
 
 
 def detect_format(
@@ -203,12 +222,16 @@ def detect_format(
     scored: Sequence[dict[str, float]] | None = None,
 ) -> Format:
     """Label a video from frames sampled across it (RGB, whole frame, at analysis size), or
-    from what its container declares; `scored`: the samples' `sample_scores`, where the
-    caller has them already."""
+    from what its container declares; `scored`: the samples' scores (`sample_scores`, and the
+    anaglyph's where `with_anaglyph` adds it), where the caller has them already.
+
+    The anaglyph score is left out of the result where a packed layout is stereo: a packed
+    layout that passes is the label whatever it is, so it is not computed."""
     if scored is None:
         scored = [sample_scores(frame, cfg) for frame in samples]
-    scores = {k: float(np.median([s[k] for s in scored])) if scored else 0.0
-              for k in (*PACKED_LABELS, "anaglyph")}
+    scored = with_anaglyph(samples, scored, cfg)
+    keys = (*PACKED_LABELS, "anaglyph") if not packed_stereo(scored, cfg) else PACKED_LABELS
+    scores = {k: float(np.median([s[k] for s in scored])) if scored else 0.0 for k in keys}
     stereo = max(PACKED_LABELS, key=lambda k: scores[k])
     if scores[stereo] >= cfg.min_stereo_score:
         label = stereo
@@ -220,7 +243,7 @@ def detect_format(
         label, confidence = "mono", 0.0
     # How close the best non-mono label came to its threshold, 1 = at it.
     nearest = min(1.0, max(scores[stereo] / cfg.min_stereo_score,
-                           scores["anaglyph"] / cfg.min_anaglyph_score))
+                           scores.get("anaglyph", 0.0) / cfg.min_anaglyph_score))
     if label == "mono":
         confidence = 1.0 - nearest
     scores["mono"] = 1.0 - nearest
