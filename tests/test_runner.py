@@ -394,3 +394,25 @@ def test_a_long_decode_pass_reports_how_far_it_is(tmp_path, monkeypatch):
     seen = [int(n) for n in re.findall(r"long\.mp4: decode pass at frame (\d+) of 600", output)]
     assert seen and all(n % 100 == 0 and 0 < n <= 600 for n in seen), output
     assert not list((tmp_path / "o" / "cache").rglob("analysis.progress"))
+
+
+def test_a_changed_model_file_redoes_what_it_made_and_only_that(tmp_path):
+    """A model's path says nothing of its weights: the cache keys hash the file. The static
+    check's flow (a frame's motion) decides which frames are kept, not the format or the checks."""
+    from wsvdcurate.recipe import Recipe
+    from wsvdcurate.runner import Keys
+
+    model = tmp_path / "flow.onnx"
+    model.write_bytes(b"weights, first version")
+
+    def keys(**frames: object) -> Keys:
+        return Keys.of(Recipe.model_validate({"frames": frames}))
+
+    dis, onnx = keys(), keys(temporal_flow={"backend": f"onnx:{model}"})
+    assert (onnx.analysis, onnx.checks) == (dis.analysis, dis.checks)
+    assert onnx.shots != dis.shots
+    model.write_bytes(b"weights, second version")
+    retrained = keys(temporal_flow={"backend": f"onnx:{model}"})
+    assert (retrained.analysis, retrained.checks) == (onnx.analysis, onnx.checks)
+    assert retrained.shots != onnx.shots and retrained.video == retrained.shots
+    assert keys() == dis  # a recipe without a model file keeps its keys

@@ -99,11 +99,14 @@ def _digest(data: Any) -> str:
 
 def flow_identity(recipe: Recipe) -> dict[str, Any]:
     """The flow settings and, for a model file, its content hash: a changed model redoes shots."""
-    identity: dict[str, Any] = {"spec": recipe.flow.backend}
-    name, _, model = recipe.flow.backend.partition(":")
+    return {"spec": recipe.flow.backend, **_model_hash(recipe.flow.backend, "model_sha256")}
+
+
+def _model_hash(spec: str, key: str) -> dict[str, str]:
+    name, _, model = spec.partition(":")
     if name == "onnx" and Path(model).is_file():
-        identity["model_sha256"] = sha256_file(Path(model))
-    return identity
+        return {key: sha256_file(Path(model))}
+    return {}
 
 
 @dataclass(frozen=True)
@@ -112,7 +115,7 @@ class Keys:
     with the disparity flow), shots, letterbox. A shot's
     checks: those and the shot filters, stereo checks and flow (so a recipe that changes only
     how frames are kept, such as preview.toml's stride, reuses them). Frames and whole shots:
-    all of the recipe."""
+    all of the recipe, and the content of each model file it names."""
 
     analysis: str
     checks: str
@@ -128,7 +131,10 @@ class Keys:
                             data["flow"], flow])
         checks = _digest([analysis, data["brightness"], data["text"], data["stereo_checks"],
                           data["flow"], flow])
-        shots = _digest([analysis, data, flow])
+        # The static check's flow, where it is a model file: its hash too (a recipe without
+        # one keeps the key it had before it counted).
+        temporal = _model_hash(recipe.frames.temporal_flow.backend, "temporal_model_sha256")
+        shots = _digest([analysis, data, flow, *([temporal] if temporal else [])])
         return cls(analysis=analysis, checks=checks, shots=shots, video=shots)
 
     def of_video(self, overrides: list[Override]) -> Keys:

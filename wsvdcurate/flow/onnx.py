@@ -18,7 +18,6 @@ disparity comes from the mirrored pair (see ``onnx_stereo``).
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
+
+from ..video import sha256_file
 
 if TYPE_CHECKING:  # onnxruntime itself is imported lazily in _open_session
     import onnxruntime as ort
@@ -117,7 +118,7 @@ class OnnxFlow:
         self.signature = _read_signature(self._session, self.options)
         self.max_disparity_px, self.max_disparity_reason = _disparity_range(
             self._session, self.options["max_disparity_px"])
-        self.model_sha256 = _sha256(self.path)
+        self.model_sha256 = sha256_file(self.path)
         self._buffers: list[np.ndarray] | None = None
 
     # ----------------------------------------------------------------- public API
@@ -736,10 +737,3 @@ def _chunks(items: list, size: int) -> list[list]:
             chunks.append([item])
     return chunks
 
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
