@@ -193,13 +193,15 @@ def _with_anaglyph(samples: Sequence[np.ndarray], scored: Sequence[dict[str, flo
                                                   frames))
 
 
-def _on_cores(score: Callable[[np.ndarray], T], samples: Sequence[np.ndarray]) -> list[T]:
-    """`score` of each sample, on a thread per core (OpenCV and numpy let go of the GIL)."""
-    threads = min(len(samples), os.cpu_count() or 1)
+def _on_cores(work: Callable[[np.ndarray], T], samples: Sequence[np.ndarray],
+              threads: int | None = None) -> list[T]:
+    """`work` of each sample, on `threads` threads, by default one per core (OpenCV and numpy
+    let go of the GIL)."""
+    threads = min(len(samples), threads or os.cpu_count() or 1)
     if threads <= 1:
-        return [score(sample) for sample in samples]
-    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-format") as pool:
-        return list(pool.map(score, samples))
+        return [work(sample) for sample in samples]
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-samples") as pool:
+        return list(pool.map(work, samples))
 
 
 def _set_projection(path: Path, probe: Probe, fmt: Format, cfg: StereoFormatConfig) -> None:
@@ -233,13 +235,7 @@ def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
 
         # Like the decode pass, every shot waits for this: a backend that can match on several
         # threads at once matches the samples on one per core (the votes are the same).
-        threads = min(len(samples), os.cpu_count() or 1) if getattr(
-            backend, "THREAD_SAFE", False) else 1
-        if threads > 1:
-            with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wsvd-eyes") as pool:
-                votes = list(pool.map(vote, samples))
-        else:
-            votes = [vote(sample) for sample in samples]
+        votes = _on_cores(vote, samples, None if getattr(backend, "THREAD_SAFE", False) else 1)
     return decide_eye_order(votes, declared, cfg)
 
 
