@@ -70,7 +70,6 @@ from .stages.stereo_format import (
     detect_format,
     layout_for,
     sample_scores,
-    with_anaglyph,
 )
 from .video import (
     SIDE_BY_SIDE,
@@ -125,9 +124,9 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
     sample_size = scaled_size(probe.width, probe.height, fmt_cfg.analysis_width)
     if probe.frame_count >= fmt_cfg.seek_min_frames:
         samples, decoded = _seek_samples(path, probe, sample_at, sample_size)
-        scored = _with_anaglyph(samples, _on_cores(
-            functools.partial(sample_scores, cfg=fmt_cfg), samples), fmt_cfg)
-        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
+        scored = _on_cores(functools.partial(sample_scores, cfg=fmt_cfg), samples)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored,
+                            _anaglyph_on_cores(fmt_cfg))
         if fmt.label not in STEREO_LABELS:
             return VideoAnalysis(format=fmt, frames_decoded=decoded)
         splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size,
@@ -146,8 +145,9 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
 
             splitters, samples, count = _decode_pass(path, probe, recipe, narrowing, sample_at,
                                                      sample_size, progress, score)
-            scored = _with_anaglyph(samples, _scores(scoring, samples, fmt_cfg), fmt_cfg)
-        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored)
+            scored = _scores(scoring, samples, fmt_cfg)
+        fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored,
+                            _anaglyph_on_cores(fmt_cfg))
         if fmt.label in STEREO_LABELS and fmt.label not in splitters:
             # The first samples said otherwise and this layout's splitter was dropped: its
             # shots from a pass of its own, as a long video's are (the result is the same).
@@ -183,14 +183,11 @@ def _scores(scoring: list[Future[dict[str, float]]], samples: Sequence[np.ndarra
             for i, future in enumerate(scoring)]
 
 
-def _with_anaglyph(samples: Sequence[np.ndarray], scored: Sequence[dict[str, float]],
-                   cfg: StereoFormatConfig) -> list[dict[str, float]]:
-    """`with_anaglyph`, the samples scored on a thread per core: only a video that no packed
-    layout makes stereo is searched for an anaglyph's offset edges (about 0.3 s of CPU a
-    sample), so a stereo video's pass does without it."""
-    return with_anaglyph(samples, scored, cfg,
-                         lambda frames: _on_cores(functools.partial(anaglyph_score, cfg=cfg),
-                                                  frames))
+def _anaglyph_on_cores(cfg: StereoFormatConfig
+                       ) -> Callable[[Sequence[np.ndarray]], list[float]]:
+    """How `detect_format` gets the samples' anaglyph scores: on a thread per core (about 0.3 s
+    of CPU a sample, and only for a video that no packed layout makes stereo)."""
+    return lambda samples: _on_cores(functools.partial(anaglyph_score, cfg=cfg), samples)
 
 
 def _on_cores(work: Callable[[np.ndarray], T], samples: Sequence[np.ndarray],

@@ -203,34 +203,28 @@ def packed_stereo(scored: Sequence[dict[str, float]], cfg: StereoFormatConfig) -
                                 for k in PACKED_LABELS) >= cfg.min_stereo_score
 
 
-def with_anaglyph(samples: Sequence[np.ndarray], scored: Sequence[dict[str, float]],
-                  cfg: StereoFormatConfig,
-                  score: Callable[[Sequence[np.ndarray]], list[float]] | None = None,
-                  ) -> list[dict[str, float]]:
-    """The samples' scores, with each one's anaglyph score where the layouts' scores leave the
-    label open (`packed_stereo`). `score`: how a list of samples is scored (by default one after
-    another; the pipeline's runs on a thread per core)."""
-    if packed_stereo(scored, cfg) or all("anaglyph" in s for s in scored):
-        return list(scored)
-    anaglyph = (score or (lambda frames: [anaglyph_score(f, cfg) for f in frames]))(samples)
-    return [{**s, "anaglyph": a} for s, a in zip(scored, anaglyph, strict=True)]
-
-
 def detect_format(
     samples: Sequence[np.ndarray], width: int, height: int, cfg: StereoFormatConfig,
     container: ContainerStereo | None = None,
     scored: Sequence[dict[str, float]] | None = None,
+    score_anaglyph: Callable[[Sequence[np.ndarray]], list[float]] | None = None,
 ) -> Format:
     """Label a video from frames sampled across it (RGB, whole frame, at analysis size), or
-    from what its container declares; `scored`: the samples' scores (`sample_scores`, and the
-    anaglyph's where `with_anaglyph` adds it), where the caller has them already.
+    from what its container declares; `scored`: the samples' `sample_scores`, where the caller
+    has them already.
 
-    The anaglyph score is left out of the result where a packed layout is stereo: a packed
-    layout that passes is the label whatever it is, so it is not computed."""
+    The samples' anaglyph scores are computed only where no packed layout is stereo
+    (`packed_stereo`): a packed layout that passes is the label whatever they say, so the
+    result has none then. `score_anaglyph`: how a list of samples gets them (by default one
+    after another; the pipeline's runs on a thread per core)."""
     if scored is None:
         scored = [sample_scores(frame, cfg) for frame in samples]
-    scored = with_anaglyph(samples, scored, cfg)
-    keys = (*PACKED_LABELS, "anaglyph") if not packed_stereo(scored, cfg) else PACKED_LABELS
+    packed = packed_stereo(scored, cfg)
+    if not packed and not all("anaglyph" in s for s in scored):
+        anaglyph = (score_anaglyph or (lambda frames: [anaglyph_score(f, cfg) for f in frames])
+                    )(samples)
+        scored = [{**s, "anaglyph": a} for s, a in zip(scored, anaglyph, strict=True)]
+    keys = PACKED_LABELS if packed else (*PACKED_LABELS, "anaglyph")
     scores = {k: float(np.median([s[k] for s in scored])) if scored else 0.0 for k in keys}
     stereo = max(PACKED_LABELS, key=lambda k: scores[k])
     if scores[stereo] >= cfg.min_stereo_score:
