@@ -27,11 +27,21 @@ from .fetch import (
 )
 from .fetch import fetch as fetch_sources
 from .ingest import discover
-from .manifest import ReasonCode, read_manifest, write_schema
+from .manifest import ReasonCode, write_schema
 from .overrides import OverridesError, read_overrides
-from .pipeline import CHUNK_FRAMES
 from .recipe import Recipe, RecipeError, load_recipe, recipe_to_toml
-from .runner import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
+from .run import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
+from .store import MANIFESTS, OVERRIDES, VIDEOS, OutError, OutStore
+from .units.tasks import CHUNK_FRAMES
+
+
+def _out_store(out: Path, for_run: bool = False) -> OutStore:
+    """OUT's store, or exit 2 with one line that says what was given and what to pass."""
+    try:
+        return OutStore.for_run(out) if for_run else OutStore.existing(out)
+    except OutError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USAGE)
 
 
 def examples(*lines: str) -> str:
@@ -217,6 +227,7 @@ def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: i
     (as `wsvdcurate fetch` takes them) are fetched into OUT/videos first."""
     if ray_address is not None and executor != "ray":
         raise click.UsageError("--ray-address is for --executor ray")
+    store = _out_store(out, for_run=True)
     try:
         recipe = load_recipe(*recipes)
     except RecipeError as exc:
@@ -228,20 +239,20 @@ def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: i
     fetched = None
     if web:
         _logging(log_level)
-        fetched = _fetch(web, out / "videos", FetchOptions(), 2, False)
+        fetched = _fetch(web, store.path(VIDEOS), FetchOptions(), 2, False)
     inputs = discover((p for p in local if p.exists()), exclude=out)
-    inputs += fetched.files(out / "videos") if fetched else []
+    inputs += fetched.files(store.path(VIDEOS)) if fetched else []
     if not inputs:
         raise click.UsageError("no input videos found: pass video files or folders holding them")
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        summary = _run(out, recipe, workers, threads, chunk_frames, force, log_level, inputs,
+        summary = _run(store, recipe, workers, threads, chunk_frames, force, log_level, inputs,
                        ExecutorSpec(executor, ray_address))
     finally:  # called as a library (the tests), the caller's handler comes back
         signal.signal(signal.SIGTERM, previous)
     counts = Counter(m.status for m in summary.manifests.values())
     click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
-        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {out / 'manifests'}")
+        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {store.path(MANIFESTS)}")
     failed = [m for m in summary.manifests.values() if m.error is not None]
     for m in failed[:FAILURES_SHOWN]:
         click.echo(f"failed: {m.video.path}: {m.error.code}: {m.error.message}", err=True)
@@ -250,12 +261,12 @@ def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: i
     click.echo(f"inspect them with: wsvdcurate inspect {out}")
     if fetched is not None and fetched.retryable:
         click.echo(f"{len(fetched.retryable)} sources are not fetched yet (see "
-                   f"{out / 'videos' / RECORDS_FILE}): run the same command again", err=True)
+                   f"{store.path(VIDEOS) / RECORDS_FILE}): run the same command again", err=True)
         sys.exit(max(summary.exit_code, EXIT_FAILED))
     sys.exit(summary.exit_code)
 
 
-def _run(out: Path, recipe: Recipe, workers: int | None, threads: int | None, chunk_frames: int,
+def _run(out: OutStore, recipe: Recipe, workers: int | None, threads: int | None, chunk_frames: int,
          force: bool, log_level: str, inputs: list[Path], executor: ExecutorSpec) -> RunSummary:
     from .progress import Progress
 
@@ -281,7 +292,7 @@ def _run(out: Path, recipe: Recipe, workers: int | None, threads: int | None, ch
     "wsvdcurate inspect dataset/ --video clip.mp4",
     "wsvdcurate inspect dataset/ --reason lr_consistency --json",
 ))
-@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
 @click.option("--video", "video", default=None, metavar="ID|NAME",
               help="one video in detail: every shot's verdict, with values and thresholds")
 @click.option("--reason", "reason", default=None, type=click.Choice(get_args(ReasonCode)),
@@ -299,7 +310,8 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         summarise,
     )
 
-    manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    store = _out_store(out)
+    manifests = list(store.manifests())
     if reason is not None:
         rows = reason_rows(manifests, reason)
         click.echo(json.dumps(rows, indent=2) if as_json else render_reason(rows, reason))
@@ -310,7 +322,7 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         except LookupError as exc:
             raise click.UsageError(str(exc)) from exc
         try:
-            entries = read_overrides(out)
+            entries = read_overrides(store)
         except OverridesError as exc:
             raise click.UsageError(str(exc)) from exc
         click.echo(m.model_dump_json(indent=2) if as_json else render_video(m, entries))
@@ -326,7 +338,7 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
     "wsvdcurate review dataset/           # then open dataset/review/index.html",
     "wsvdcurate review dataset/ --serve   # http://127.0.0.1:8765, with verdict buttons",
 ))
-@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
 @click.option("--serve", is_flag=True, help="serve the page on 127.0.0.1, with buttons that "
               "give verdicts by hand (written to OUT/overrides.json)")
 @click.option("--port", type=click.IntRange(min=0, max=65535), default=8765, show_default=True,
@@ -338,7 +350,8 @@ def review(out: Path, serve: bool, port: int) -> None:
     from .review.page import read_manifests
     from .review.server import serve as serve_page
 
-    page, stats = build_review(out)
+    store = _out_store(out)
+    page, stats = build_review(store)
     click.echo(f"{page}: {stats.shots} shots; pictures made now: "
                f"{stats.pictures_from_frames} from kept frames, {stats.pictures_decoded} "
                f"decoded again, {stats.strips} strips" + (
@@ -347,7 +360,7 @@ def review(out: Path, serve: bool, port: int) -> None:
     if not serve:
         return
     try:
-        serve_page(out, read_manifests(out), port,
+        serve_page(store, read_manifests(store), port,
                    lambda url: click.echo(f"serving {url} (Ctrl-C to stop)"))
     except OSError as exc:
         raise click.UsageError(f"cannot serve on 127.0.0.1:{port}: {exc}; "
@@ -375,7 +388,7 @@ def _verdict_options(command: Callable[..., None]) -> Callable[..., None]:
     "wsvdcurate override dataset/ clip.mp4 --swap-eyes   # VIDEO: a file name or id prefix",
     "wsvdcurate run videos/ --out dataset/   # the same run again: applies them",
 ))
-@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
 @click.argument("video", metavar="VIDEO")
 @click.option("--shot", type=click.IntRange(min=0), default=None, help="the shot's index")
 @_verdict_options
@@ -388,31 +401,32 @@ def override(out: Path, video: str, shot: int | None, verdict: str | None, note:
 
     if verdict is None:
         raise click.UsageError(f"give one of {', '.join('--' + f for f in VERDICT_FLAGS)}")
-    manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
+    store = _out_store(out)
+    manifests = list(store.manifests())
     try:
         m = find_video(manifests, video)
         if shot is not None and shot not in {s.index for s in m.shots}:
             raise LookupError(f"{m.video.path} has no shot {shot} (it has "
                               f"{len(m.shots)}: `wsvdcurate inspect {out} --video {m.video.id}`)")
-        set_override(out, m.video.id, shot, None if verdict == "clear" else verdict, note)
+        set_override(store, m.video.id, shot, None if verdict == "clear" else verdict, note)
     except (LookupError, OverridesError) as exc:
         raise click.UsageError(str(exc)) from exc
     what = f"{m.video.path} (id {m.video.id})" + (f" shot {shot}" if shot is not None else "")
     done = "cleared" if verdict == "clear" else verdict
-    click.echo(f"{what}: {done}; written to {out / 'overrides.json'}. Rerun into {out} "
+    click.echo(f"{what}: {done}; written to {store.path(OVERRIDES)}. Rerun into {out} "
                "(the same `wsvdcurate run` command) to apply it")
 
 
 @main.command(epilog=examples("wsvdcurate frames dataset/ > train.jsonl"))
-@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
 @click.option("--absolute", is_flag=True, help="absolute paths, not paths relative to OUT")
 def frames(out: Path, absolute: bool) -> None:
     """Every kept frame as a JSON line: its video, shot, frame number and time, the left view and
     disparity EXR (the list a training loader reads)."""
     from .inspect import frame_rows
 
-    manifests = [read_manifest(p) for p in sorted((out / "manifests").glob("*.json"))]
-    for row in frame_rows(manifests, out.resolve() if absolute else None):
+    store = _out_store(out)
+    for row in frame_rows(store.manifests(), store.path().resolve() if absolute else None):
         click.echo(json.dumps(row))
 
 
@@ -420,7 +434,7 @@ def frames(out: Path, absolute: bool) -> None:
     "wsvdcurate export dataset/ --webdataset shards/",
     "wsvdcurate export dataset/ --webdataset shards/val --split val --shard-size 100",
 ))
-@click.argument("out", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
 @click.option("--webdataset", "directory", required=True, type=click.Path(path_type=Path),
               help="folder for the tar shards (WebDataset conventions: KEY.jpg, KEY.next.jpg, "
               "KEY.disparity.npy, KEY.valid.png, KEY.json)")
@@ -433,7 +447,8 @@ def export(out: Path, directory: Path, shard_size: int | None, split: str | None
     manual rejects in OUT/overrides.json) as WebDataset tar shards."""
     from .train.shards import DEFAULT_SHARD_SIZE, write_shards
 
-    shards, samples = write_shards(out, directory, shard_size or DEFAULT_SHARD_SIZE, split)
+    store = _out_store(out)
+    shards, samples = write_shards(store, directory, shard_size or DEFAULT_SHARD_SIZE, split)
     if not shards:
         click.echo(f"no training pairs in {out}: no accepted shot has two kept frames", err=True)
         return

@@ -2,22 +2,20 @@
 
 A video's id is its content's sha256, so a renamed, moved or copied file is recognised. Hashing
 is the one step that reads every byte of every input before any work starts, so the hashes are
-kept in OUT/cache/hashes.json under each file's path, size, modification time and inode: a rerun
+kept in OUT (cache/hashes.json) under each file's path, size, modification time and inode: a rerun
 (resuming after a kill, after a recipe change) hashes only the files that changed. Files are
 hashed a few at a time (hashlib releases the GIL), which overlaps their reads.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from .manifest import atomic_write_text
+from .store import HASHES, OutStore
 from .video import VIDEO_EXTENSIONS, is_video_file, sha256_file
 
 log = logging.getLogger("wsvdcurate")
@@ -55,12 +53,12 @@ class Digest:
     size: int
 
 
-def content_digests(paths: list[Path], out: Path, reuse: bool = True
+def content_digests(paths: list[Path], store: OutStore, reuse: bool = True
                     ) -> dict[Path, Digest | OSError]:
     """Each path's sha256 and size, or the OSError that kept it from being read. With `reuse`,
-    a file whose size, modification time and inode are those hashed before is not read again."""
-    store = out / "cache" / "hashes.json"
-    known = _read_store(store)  # kept for the files not given this time, even without reuse
+    a file whose size, modification time and inode are those hashed before (kept in OUT's
+    store) is not read again."""
+    known = _read_known(store)  # kept for the files not given this time, even without reuse
     results: dict[Path, Digest | OSError] = {}
     todo: dict[Path, tuple[str, list[int]]] = {}
     for path in paths:
@@ -88,7 +86,7 @@ def content_digests(paths: list[Path], out: Path, reuse: bool = True
                 known[key] = [*stamp, value.sha256]
     finally:
         if todo:
-            _write_store(store, known)
+            _write_known(store, known)
     return {path: results[path] for path in paths}
 
 
@@ -99,21 +97,17 @@ def _hash(path: Path) -> Digest | OSError:
         return exc
 
 
-def _read_store(store: Path) -> dict[str, list]:
+def _read_known(store: OutStore) -> dict[str, list]:
     """Path -> [size, mtime_ns, inode, sha256]; empty when missing or unreadable (rebuilt)."""
-    try:
-        data = json.loads(store.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
+    data = store.read_json(HASHES)
     if not isinstance(data, dict):
         return {}
     return {k: v for k, v in data.items()
             if isinstance(v, list) and len(v) == 4 and isinstance(v[3], str)}
 
 
-def _write_store(store: Path, known: dict[str, list]) -> None:
+def _write_known(store: OutStore, known: dict[str, list]) -> None:
     try:
-        os.makedirs(store.parent, exist_ok=True)
-        atomic_write_text(store, json.dumps(known, sort_keys=True) + "\n")
+        store.write_json(HASHES, known, sort_keys=True)
     except OSError as exc:  # only a speed-up: the next run hashes again
-        log.warning("cannot save input hashes to %s: %s", store, exc)
+        log.warning("cannot save input hashes to %s: %s", store.path(HASHES), exc)

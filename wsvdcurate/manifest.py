@@ -6,8 +6,6 @@ Field names and reason codes here are listed in manifests/README.md (the contrac
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
@@ -286,28 +284,7 @@ def manifest_schema() -> dict[str, Any]:
     return schema
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write via a temporary file in the same folder and rename: readers never see half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_manifest(manifest: Manifest, path: Path) -> None:
-    atomic_write_text(path, manifest.model_dump_json(indent=2) + "\n")
-
-
-def read_manifest(path: Path) -> Manifest:
-    return Manifest.model_validate_json(path.read_text(encoding="utf-8"))
-
-
 def write_schema(path: Path) -> None:
+    from .store import atomic_write_text
+
     atomic_write_text(path, json.dumps(manifest_schema(), indent=2) + "\n")

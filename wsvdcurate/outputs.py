@@ -1,9 +1,12 @@
-"""Writers for the per-frame payloads. Every write goes to a temporary name and is renamed."""
+"""The per-frame payloads' codecs: EXR through OpenImageIO, the view as JPEG or PNG through OpenCV.
+
+They write to the path they are given; `store.OutStore` gives them a temporary one and puts it in
+place (`put_exr`, `put_image`).
+"""
 
 from __future__ import annotations
 
 import errno
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -37,17 +40,12 @@ def _oiio() -> Any:
     return oiio
 
 
-def _temporary(path: Path) -> Path:
-    # Keep the extension last: OpenImageIO and OpenCV pick the format from it.
-    return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-
-
 def write_exr(
     path: Path, channels: Mapping[str, np.ndarray], attributes: Mapping[str, str | float | int],
-    compression: str = "zip", pixel_type: str = "float",
+    compression: str = "zip", pixel_type: str = "float", name: Path | None = None,
 ) -> None:
     """An EXR of `pixel_type` ("float" or "half") with the named channels (each (H, W)) and
-    string/number attributes."""
+    string/number attributes, at path (a temporary file of `name`'s: errors name that)."""
     oiio = _oiio()
 
     names = tuple(channels)
@@ -59,15 +57,11 @@ def write_exr(
     spec.attribute("compression", compression)
     for key, value in attributes.items():
         spec.attribute(key, value)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary(path)
-    out = oiio.ImageOutput.create(str(tmp))
-    if out is None or not out.open(str(tmp), spec) or not out.write_image(pixels):
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec) or not out.write_image(pixels):
         message = oiio.geterror() if out is None else out.geterror()
-        tmp.unlink(missing_ok=True)
-        raise OSError(errno.EIO, f"OpenImageIO: {message}", str(path))
+        raise OSError(errno.EIO, f"OpenImageIO: {message}", str(name or path))
     out.close()
-    os.replace(tmp, path)
 
 
 def read_exr(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
@@ -85,11 +79,13 @@ def read_exr(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
     return channels, attributes
 
 
-def write_image(path: Path, rgb: np.ndarray) -> None:
+def write_image(path: Path, rgb: np.ndarray, name: Path | None = None) -> None:
     """The view as JPEG (q95) or PNG, by the path's extension."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary(path)
     params = [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY] if path.suffix == ".jpg" else []
-    if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params):
-        raise OSError(errno.EIO, "OpenCV could not write the image", str(path))
-    os.replace(tmp, path)
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params):
+        raise OSError(errno.EIO, "OpenCV could not write the image", str(name or path))
+
+
+def read_image(path: Path) -> np.ndarray | None:
+    """An image as OpenCV reads it (BGR), or None where it is missing or unreadable."""
+    return cv2.imread(str(path), cv2.IMREAD_COLOR)

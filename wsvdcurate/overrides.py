@@ -14,19 +14,15 @@ One entry per (video, shot); `shot` null is the video itself. Shot verdicts: `ac
 
 from __future__ import annotations
 
-import fcntl
 import json
-from collections.abc import Iterator
-from contextlib import contextmanager
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Literal, get_args
 
 from pydantic import ValidationError
 
-from .manifest import Override, atomic_write_text
+from .manifest import Override
+from .store import OVERRIDES, OutStore
 
-OVERRIDES_FILE = "overrides.json"
 Verdict = Literal["accept", "reject", "swap_eyes", "not_stereo"]
 SHOT_VERDICTS = ("accept", "reject")
 VIDEO_VERDICTS = ("reject", "swap_eyes", "not_stereo")
@@ -46,11 +42,11 @@ def check_entry(verdict: str, shot: int | None) -> None:
         raise OverridesError(f"{verdict} is about one shot: give its index")
 
 
-def read_overrides(out: Path) -> list[Override]:
+def read_overrides(store: OutStore) -> list[Override]:
     """Every entry of OUT/overrides.json, in file order; none when it does not exist."""
-    path = Path(out) / OVERRIDES_FILE
+    path = store.path(OVERRIDES)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(store.read_text(OVERRIDES))
     except FileNotFoundError:
         return []
     except (OSError, ValueError) as exc:
@@ -67,32 +63,23 @@ def read_overrides(out: Path) -> list[Override]:
     return found
 
 
-def write_overrides(out: Path, entries: list[Override]) -> None:
+def write_overrides(store: OutStore, entries: list[Override]) -> None:
     """OUT/overrides.json, atomically (readers never see half a file)."""
-    data = {"overrides": [e.model_dump(mode="json") for e in entries]}
-    atomic_write_text(Path(out) / OVERRIDES_FILE, json.dumps(data, indent=2) + "\n")
+    store.write_json(OVERRIDES, {"overrides": [e.model_dump(mode="json") for e in entries]},
+                     indent=2)
 
 
-@contextmanager
-def _locked(out: Path) -> Iterator[None]:
-    """One writer at a time (the server's threads, a shell `override` beside it)."""
-    Path(out).mkdir(parents=True, exist_ok=True)
-    with open(Path(out) / ".overrides.lock", "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        yield
-
-
-def set_override(out: Path, video: str, shot: int | None, verdict: str | None,
+def set_override(store: OutStore, video: str, shot: int | None, verdict: str | None,
                  note: str = "") -> list[Override]:
     """Set (or with verdict None, clear) the entry of (video, shot); returns every entry."""
     if verdict is not None:
         check_entry(verdict, shot)
-    with _locked(out):
-        entries = [e for e in read_overrides(out) if (e.video, e.shot) != (video, shot)]
+    with store.overrides_lock():  # one writer at a time (the server's threads, `override`)
+        entries = [e for e in read_overrides(store) if (e.video, e.shot) != (video, shot)]
         if verdict is not None:
             entries.append(Override(video=video, shot=shot, verdict=verdict, note=note,
                                     time=datetime.now(UTC).isoformat(timespec="seconds")))
-        write_overrides(out, entries)
+        write_overrides(store, entries)
     return entries
 
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
+from ..store import OutStore
 from .base import Executor, ExecutorError, Unit
 
 __all__ = ["EXECUTORS", "Executor", "ExecutorError", "ExecutorSpec", "Unit", "open_executor"]
@@ -28,7 +28,7 @@ class ExecutorSpec:
     address: str | None = None
 
 
-def open_executor(spec: ExecutorSpec, workers: int | None, threads: int | None, out: Path,
+def open_executor(spec: ExecutorSpec, workers: int | None, threads: int | None, out: OutStore,
                   gpu: bool = False) -> Executor:
     """The executor for spec. `workers`: units at once (default: one per core, the cluster's on
     Ray); `threads`: each unit's (default: cores / workers here, one on Ray); `gpu`: the units

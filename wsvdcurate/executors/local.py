@@ -25,7 +25,7 @@ from concurrent.futures import (
 )
 from typing import Any
 
-from ..pipeline import set_worker_threads
+from ..units.worker import set_worker_threads
 from .base import Backlog, Job, Unit, internal_error, worker_crashed
 
 log = logging.getLogger("wsvdcurate")

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..pipeline import set_worker_threads
+from ..store import OutStore
+from ..units.worker import set_worker_threads
 from .base import Backlog, ExecutorError, Job, Unit, internal_error, worker_crashed
 
 log = logging.getLogger("wsvdcurate")
@@ -56,7 +57,7 @@ def _node_name() -> str:
     return f"node {ray.util.get_node_ip_address()} ({socket.gethostname()}, id {node[:8]})"
 
 
-def storage_problem(cwd: Path, out: Path, source: Path) -> str | None:
+def storage_problem(cwd: Path, out: OutStore, source: Path) -> str | None:
     """Why this node cannot run a unit that reads `source` and writes under `out`, if it
     cannot. Relative paths are the driver's, so they are taken from its working folder."""
     try:
@@ -72,18 +73,15 @@ def storage_problem(cwd: Path, out: Path, source: Path) -> str | None:
         return f"{_node_name()} cannot read the input {source}: {exc.strerror or exc}"
     if out in _WRITABLE:
         return None
-    probe = out / "cache" / f".storage-check.tmp{os.getpid()}"
-    try:
-        probe.parent.mkdir(parents=True, exist_ok=True)
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        return f"{_node_name()} cannot write to {out}: {exc.strerror or exc}"
+    problem = out.storage_problem()
+    if problem is not None:
+        return f"{_node_name()} {problem}"
     _WRITABLE.add(out)
     return None
 
 
-def run_unit(fn: Any, args: tuple, threads: int, cwd: Path, out: Path, source: Path) -> Any:
+def run_unit(fn: Any, args: tuple, threads: int, cwd: Path, out: OutStore, source: Path
+             ) -> Any:
     """A unit in a Ray worker, once the node is known to see the files."""
     problem = storage_problem(cwd, out, source)
     if problem is not None:
@@ -94,7 +92,7 @@ def run_unit(fn: Any, args: tuple, threads: int, cwd: Path, out: Path, source: P
     return fn(*args)
 
 
-def check_node(cwd: Path, out: Path, source: Path) -> str | None:
+def check_node(cwd: Path, out: OutStore, source: Path) -> str | None:
     return storage_problem(cwd, out, source)
 
 
@@ -146,13 +144,13 @@ def _connect(ray: Any, address: str | None) -> None:
 class RayExecutor:
     """Units as Ray tasks; see the module docstring."""
 
-    def __init__(self, workers: int | None, threads: int | None, out: Path,
+    def __init__(self, workers: int | None, threads: int | None, out: OutStore,
                  address: str | None, gpus_per_unit: float = 0.0) -> None:
         self.ray = _import_ray(local=address is None)
         _connect(self.ray, address)
         self.threads = threads or 1
         self.gpus = gpus_per_unit
-        self.out, self.cwd = out.absolute(), Path.cwd()
+        self.out, self.cwd = OutStore(out.root.absolute()), Path.cwd()
         self.backlog = Backlog()
         self.running: dict[Any, Unit] = {}
         self._checked = False

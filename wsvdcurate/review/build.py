@@ -16,11 +16,12 @@ from pathlib import Path
 import cv2
 
 from ..manifest import Manifest, Shot
-from ..outputs import read_exr
-from ..pipeline import ShotTask, write_shot_pictures
 from ..recipe import Recipe
 from ..stages.letterbox import Bars
 from ..stages.stereo_checks import Disparity
+from ..store import OutStore
+from ..units.check import write_shot_pictures
+from ..units.tasks import ShotTask
 from ..video import VideoError, probe
 from .page import read_manifests, write_page
 from .thumbs import ShotThumbs, write_check_thumbnails, write_strip
@@ -45,15 +46,15 @@ def _bars(m: Manifest, shot: Shot) -> Bars:
     return Bars(crop.x / w, crop.y / h, (crop.x + crop.width) / w, (crop.y + crop.height) / h)
 
 
-def _from_kept_frame(out: Path, m: Manifest, shot: Shot, thumbs: ShotThumbs) -> bool:
+def _from_kept_frame(out: OutStore, m: Manifest, shot: Shot, thumbs: ShotThumbs) -> bool:
     """The pictures from the middle frame's own image and EXR, when it was kept."""
     middle = (shot.start_frame + shot.end_frame - 1) // 2
     kept = next((f for f in shot.frames if f.frame == middle), None)
     if kept is None:
         return False
-    left = cv2.imread(str(out / kept.image))
+    left = out.read_image(kept.image)
     try:
-        channels, _ = read_exr(out / kept.disparity)
+        channels, _ = out.read_exr(kept.disparity)
     except OSError:
         return False
     if left is None:
@@ -64,7 +65,7 @@ def _from_kept_frame(out: Path, m: Manifest, shot: Shot, thumbs: ShotThumbs) -> 
     return True
 
 
-def _decoded(out: Path, m: Manifest, shots: list[Shot], stats: ReviewStats) -> None:
+def _decoded(out: OutStore, m: Manifest, shots: list[Shot], stats: ReviewStats) -> None:
     """The pictures of these shots from the video, decoded again."""
     try:
         info = probe(Path(m.video.path))
@@ -85,25 +86,27 @@ def _decoded(out: Path, m: Manifest, shots: list[Shot], stats: ReviewStats) -> N
             stats.pictures_missing += 1
 
 
-def _strip(out: Path, m: Manifest, shot: Shot, thumbs: ShotThumbs, stats: ReviewStats) -> None:
-    images = [out / f.image for f in shot.frames]
+def _strip(out: OutStore, m: Manifest, shot: Shot, thumbs: ShotThumbs, stats: ReviewStats
+           ) -> None:
+    images = [f.image for f in shot.frames]
     if not images:
-        thumbs.strip.unlink(missing_ok=True)
+        out.remove(thumbs.strip)
         return
-    newest = max((p.stat().st_mtime_ns for p in images if p.is_file()), default=0)
-    if thumbs.strip.is_file() and thumbs.strip.stat().st_mtime_ns >= newest:
+    newest = max((out.modified_ns(key) or 0 for key in images), default=0)
+    made = out.modified_ns(thumbs.strip)
+    if made is not None and made >= newest:
         return
-    if write_strip(thumbs.strip, images):
+    if write_strip(thumbs, images):
         stats.strips += 1
 
 
-def video_pictures(out: Path, m: Manifest, stats: ReviewStats) -> None:
+def video_pictures(out: OutStore, m: Manifest, stats: ReviewStats) -> None:
     """Every picture of one video's shots that is missing or stale."""
     to_decode = []
     for shot in m.shots:
         stats.shots += 1
         thumbs = ShotThumbs.of(out, m.video.id, shot.index)
-        if not thumbs.left.is_file():
+        if not thumbs.has(thumbs.left):
             if _from_kept_frame(out, m, shot, thumbs):
                 stats.pictures_from_frames += 1
             else:
@@ -113,9 +116,9 @@ def video_pictures(out: Path, m: Manifest, stats: ReviewStats) -> None:
         _decoded(out, m, to_decode, stats)
 
 
-def build_review(out: Path) -> tuple[Path, ReviewStats]:
+def build_review(out: OutStore | Path) -> tuple[Path, ReviewStats]:
     """Make what pictures are missing and write OUT/review/index.html."""
-    out = Path(out)
+    out = OutStore.of(out)
     manifests = read_manifests(out)
     stats = ReviewStats()
     for m in manifests:

@@ -17,8 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..manifest import Manifest, read_manifest
-from .thumbs import COLORMAP, ShotThumbs, _write_image
+from ..manifest import Manifest
+from ..store import OutStore, atomic_write_bytes
+from .thumbs import COLORMAP, ShotThumbs
 
 GAP = 8  # px between panels
 CAPTION = 26  # px of caption band above each panel
@@ -50,15 +51,15 @@ def _colour_bar(width: int, lo: float, hi: float) -> np.ndarray:
     return band
 
 
-def shot_figure(out: Path, manifest: Manifest, shot: int) -> np.ndarray:
+def shot_figure(out: OutStore, manifest: Manifest, shot: int) -> np.ndarray:
     """The shot's left view, disparity with its scale and valid mask, side by side (BGR)."""
     thumbs = ShotThumbs.of(out, manifest.video.id, shot)
-    left, disparity = cv2.imread(str(thumbs.left)), cv2.imread(str(thumbs.disparity))
-    valid = cv2.imread(str(thumbs.valid))
+    left, disparity = out.read_image(thumbs.left), out.read_image(thumbs.disparity)
+    valid = out.read_image(thumbs.valid)
     if left is None or disparity is None or valid is None:
-        raise FileNotFoundError(f"{thumbs.left.parent} lacks shot {shot}'s pictures: run "
+        raise FileNotFoundError(f"{out} lacks shot {shot}'s pictures: run "
                                 f"`wsvdcurate review {out}` first")
-    meta = json.loads(thumbs.meta.read_text())
+    meta = json.loads(out.read_text(thumbs.meta))
     lo, hi = meta["disparity_min"], meta["disparity_max"]
     height = CAPTION + left.shape[0] + SCALE
     share = meta.get("valid_fraction", float((valid[..., 0] > 127).mean()))
@@ -91,12 +92,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     from ..inspect import find_video
 
-    manifests = [read_manifest(p) for p in sorted((args.out / "manifests").glob("*.json"))]
+    store = OutStore.existing(args.out)
+    manifests = list(store.manifests())
     if args.video is not None:
         manifests = [find_video(manifests, args.video)]
     m, shot = first_accepted(manifests) if args.shot is None else (manifests[0], args.shot)
-    _write_image(args.png, shot_figure(args.out, m, shot), ".png",
-                 [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    ok, png = cv2.imencode(".png", shot_figure(store, m, shot), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    if not ok:
+        raise OSError(f"cannot encode {args.png}")
+    atomic_write_bytes(args.png, png.tobytes())
     print(f"wrote {args.png}: {Path(m.video.path).name} shot {shot}")
 
 

@@ -19,13 +19,13 @@ from pathlib import Path
 from typing import Any
 
 from ..inspect import source_line
-from ..manifest import Manifest, Shot, atomic_write_text, read_manifest
+from ..manifest import Manifest, Shot
 from ..overrides import read_overrides
+from ..store import REVIEW_PAGE, OutStore
 from .thumbs import ShotThumbs, colormap_stops
 
 log = logging.getLogger("wsvdcurate")
 STATIC = Path(__file__).with_name("static")
-PAGE_FILE = Path("review") / "index.html"
 _PLACEHOLDER = re.compile(r"__(NONCE|TOKEN|STYLE|SCRIPT|DATA|OVERRIDES)__")
 
 # metric: (recipe section, setting, reason code, rejects when the value is "below" or "above")
@@ -38,8 +38,8 @@ METRICS = {
 }
 
 
-def read_manifests(out: Path) -> list[Manifest]:
-    return [read_manifest(p) for p in sorted((Path(out) / "manifests").glob("*.json"))]
+def read_manifests(out: OutStore) -> list[Manifest]:
+    return list(out.manifests())
 
 
 def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
@@ -52,16 +52,16 @@ def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
     return found
 
 
-def _pictures(out: Path, video_id: str, shot: Shot) -> dict[str, Any]:
+def _pictures(out: OutStore, video_id: str, shot: Shot) -> dict[str, Any]:
     """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip)
     and the colour map's range."""
     thumbs = ShotThumbs.of(out, video_id, shot.index)
     have = "".join(flag for flag, path in (("l", thumbs.left), ("d", thumbs.disparity),
                                            ("v", thumbs.valid), ("s", thumbs.strip))
-                   if path.is_file())
+                   if thumbs.has(path))
     found: dict[str, Any] = {"p": have}
     try:
-        meta = json.loads(thumbs.meta.read_text())
+        meta = json.loads(out.read_text(thumbs.meta))
         found["lo"], found["hi"] = meta.get("disparity_min"), meta.get("disparity_max")
     except (OSError, ValueError):
         pass
@@ -72,13 +72,13 @@ def _reason(r: Any) -> list[Any]:
     return [r.code, r.stage, r.value, r.threshold, r.message]
 
 
-def shot_data(out: Path, video_id: str, shot: Shot) -> dict[str, Any]:
+def shot_data(out: OutStore, video_id: str, shot: Shot) -> dict[str, Any]:
     return {"i": shot.index, "a": shot.start_frame, "b": shot.end_frame, "s": shot.status,
             "r": [_reason(r) for r in shot.reasons], "m": shot.metrics, "o": shot.override,
             "k": len(shot.frames), **_pictures(out, video_id, shot)}
 
 
-def video_data(out: Path, m: Manifest) -> dict[str, Any]:
+def video_data(out: OutStore, m: Manifest) -> dict[str, Any]:
     fmt = m.format
     return {
         "id": m.video.id, "path": m.video.path, "status": m.status,
@@ -106,9 +106,9 @@ def metric_specs(manifests: list[Manifest]) -> list[dict[str, Any]]:
     return specs
 
 
-def page_data(out: Path, manifests: list[Manifest]) -> dict[str, Any]:
+def page_data(out: OutStore, manifests: list[Manifest]) -> dict[str, Any]:
     return {
-        "title": Path(out).resolve().name,
+        "title": out.path().resolve().name,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
         "colormap": colormap_stops(), "metrics": metric_specs(manifests),
         "videos": [video_data(out, m) for m in manifests],
@@ -140,13 +140,12 @@ def render_page(data_json: str, overrides_json: str, token: str | None) -> str:
     return _PLACEHOLDER.sub(lambda found: parts[found.group(0)], html)
 
 
-def overrides_json(out: Path) -> str:
+def overrides_json(out: OutStore) -> str:
     return script_json([e.model_dump(mode="json") for e in read_overrides(out)])
 
 
-def write_page(out: Path, manifests: list[Manifest]) -> Path:
+def write_page(out: OutStore, manifests: list[Manifest]) -> Path:
     """OUT/review/index.html, the static page (opens from disk, no buttons)."""
-    path = Path(out) / PAGE_FILE
     html = render_page(script_json(page_data(out, manifests)), overrides_json(out), None)
-    atomic_write_text(path, html)
-    return path
+    out.write_text(REVIEW_PAGE, html)
+    return out.path(REVIEW_PAGE)

@@ -19,14 +19,15 @@ from urllib.parse import unquote, urlsplit
 
 from ..manifest import Manifest
 from ..overrides import OverridesError, read_overrides, set_override
-from .page import PAGE_FILE, overrides_json, page_data, render_page, script_json
+from ..store import REVIEW_PAGE, OutStore
+from .page import overrides_json, page_data, render_page, script_json
 
 log = logging.getLogger("wsvdcurate")
 HOST = "127.0.0.1"
 PICTURE_TYPES = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png"}
 MAX_BODY = 64 * 1024
 TOKEN_HEADER = "X-WSVD-Token"
-PAGE_URL = "/" + PAGE_FILE.as_posix()
+PAGE_URL = "/" + REVIEW_PAGE
 API_URL = "/api/overrides"
 SECURITY_HEADERS = {"X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer",
                     "X-Frame-Options": "DENY", "Cache-Control": "no-store"}
@@ -37,9 +38,9 @@ class ReviewServer(ThreadingHTTPServer):
 
     daemon_threads = True
 
-    def __init__(self, out: Path, manifests: list[Manifest], port: int) -> None:
+    def __init__(self, out: OutStore, manifests: list[Manifest], port: int) -> None:
         super().__init__((HOST, port), ReviewHandler)
-        self.out = Path(out).resolve()
+        self.out = out
         self.token = secrets.token_urlsafe(32)
         self.data_json = script_json(page_data(self.out, manifests))
         self.shots = {m.video.id: {s.index for s in m.shots} for m in manifests}
@@ -49,16 +50,16 @@ class ReviewServer(ThreadingHTTPServer):
         return f"http://{HOST}:{self.server_address[1]}{PAGE_URL}"
 
 
-def picture_path(out: Path, url_path: str) -> Path | None:
-    """The picture under OUT that a URL path names, or None (outside OUT, `..`, not a picture,
-    missing)."""
+def picture_key(out: OutStore, url_path: str) -> str | None:
+    """The key of the picture in OUT that a URL path names, or None (outside OUT, `..`, not a
+    picture, missing)."""
     parts = unquote(url_path).split("/")
     if any(p in ("..", ".") or "\\" in p or "\x00" in p for p in parts):
         return None
-    path = (out / "/".join(p for p in parts if p)).resolve()
-    if not path.is_relative_to(out) or path.suffix.lower() not in PICTURE_TYPES:
-        return None
-    return path if path.is_file() else None
+    key = "/".join(p for p in parts if p)
+    if Path(key).suffix.lower() not in PICTURE_TYPES or out.key_of(out.path(key)) != key:
+        return None  # a link that leads out of OUT resolves to another key, or none
+    return key if out.is_file(key) else None
 
 
 class ReviewHandler(BaseHTTPRequestHandler):
@@ -97,11 +98,12 @@ class ReviewHandler(BaseHTTPRequestHandler):
         elif path == "/favicon.ico":  # asked for by every browser; there is none
             self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
         else:
-            picture = picture_path(self.server.out, path)
+            picture = picture_key(self.server.out, path)
             if picture is None:
                 self._not_found()
                 return
-            self._send(HTTPStatus.OK, picture.read_bytes(), PICTURE_TYPES[picture.suffix.lower()])
+            self._send(HTTPStatus.OK, self.server.out.read_bytes(picture),
+                       PICTURE_TYPES[Path(picture).suffix.lower()])
 
     do_HEAD = do_GET
 
@@ -148,7 +150,7 @@ class ReviewHandler(BaseHTTPRequestHandler):
         log.info("review: %s shot %s: %s", video, shot, verdict or "cleared")
 
 
-def serve(out: Path, manifests: list[Manifest], port: int, ready: Any = print) -> None:
+def serve(out: OutStore, manifests: list[Manifest], port: int, ready: Any = print) -> None:
     """Serve until interrupted; `ready(url)` is told where."""
     server = ReviewServer(out, manifests, port)
     ready(server.url)

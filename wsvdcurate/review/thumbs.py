@@ -9,15 +9,14 @@ holds the colour map's range in disparity px. Each is a few tens of KB at most.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..manifest import atomic_write_text
 from ..stages.stereo_checks import Disparity
+from ..store import OutStore
 
 THUMB_WIDTH = 320  # px: a card on the page shows the pictures at about this size
 STRIP_FRAMES = 8  # kept frames shown in an accepted shot's strip
@@ -29,29 +28,34 @@ RANGE_PERCENTILES = (2.0, 98.0)  # as the stereo checks measure the disparity ra
 
 @dataclass(frozen=True)
 class ShotThumbs:
-    """Where one shot's pictures are (or go)."""
+    """Where one shot's pictures are (or go): their keys in OUT's store."""
 
-    left: Path
-    disparity: Path
-    valid: Path
-    meta: Path
-    strip: Path
+    store: OutStore
+    left: str
+    disparity: str
+    valid: str
+    meta: str
+    strip: str
 
     @classmethod
-    def of(cls, out: Path, video_id: str, index: int) -> ShotThumbs:
-        stem = Path(out) / "review" / "thumbs" / video_id / f"shot_{index:04d}"
-        return cls(*(stem.with_name(f"{stem.name}.{s}")
-                     for s in ("left.jpg", "disparity.jpg", "valid.png", "json", "strip.jpg")))
+    def of(cls, store: OutStore, video_id: str, index: int) -> ShotThumbs:
+        return cls(store, *(store.thumbs_key(video_id, index, kind)
+                            for kind in ("left.jpg", "disparity.jpg", "valid.png", "json",
+                                         "strip.jpg")))
+
+    def has(self, key: str) -> bool:
+        return self.store.is_file(key)
+
+    def write(self, key: str, image: np.ndarray, params: list[int]) -> None:
+        """An image encoded by the key's extension."""
+        write_encoded(self.store, key, image, params)
 
 
-def _write_image(path: Path, image: np.ndarray, suffix: str, params: list[int]) -> None:
-    ok, data = cv2.imencode(suffix, image, params)
+def write_encoded(store: OutStore, key: str, image: np.ndarray, params: list[int]) -> None:
+    ok, data = cv2.imencode(Path(key).suffix, image, params)
     if not ok:
-        raise OSError(f"cannot encode {path}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, path)
+        raise OSError(f"cannot encode {key}")
+    store.write_bytes(key, data.tobytes())
 
 
 def _small(image: np.ndarray, width: int, interpolation: int = cv2.INTER_AREA) -> np.ndarray:
@@ -84,23 +88,23 @@ def write_check_thumbnails(thumbs: ShotThumbs, left_rgb: np.ndarray,
     """The middle frame's pictures; without a disparity (the shot was rejected before the
     stereo checks) only the left view."""
     left = _small(cv2.cvtColor(left_rgb, cv2.COLOR_RGB2BGR), THUMB_WIDTH)
-    _write_image(thumbs.left, left, ".jpg", [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    thumbs.write(thumbs.left, left, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     meta: dict[str, float | None] = {"disparity_min": None, "disparity_max": None}
     if disp is not None:
         colours, lo, hi = disparity_colours(disp.disparity, disp.valid)
-        _write_image(thumbs.disparity, _small(colours, THUMB_WIDTH), ".jpg",
+        thumbs.write(thumbs.disparity, _small(colours, THUMB_WIDTH),
                      [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         mask = _small(disp.valid.astype(np.uint8) * 255, THUMB_WIDTH, cv2.INTER_NEAREST)
-        _write_image(thumbs.valid, mask, ".png", [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        thumbs.write(thumbs.valid, mask, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         meta = {"disparity_min": round(lo, 3), "disparity_max": round(hi, 3),
                 "valid_fraction": round(float(disp.valid.mean()), 4)}
     else:
         for stale in (thumbs.disparity, thumbs.valid):
-            stale.unlink(missing_ok=True)
-    atomic_write_text(thumbs.meta, json.dumps(meta) + "\n")
+            thumbs.store.remove(stale)
+    thumbs.store.write_text(thumbs.meta, json.dumps(meta) + "\n")
 
 
-def strip_frames(images: list[Path], count: int = STRIP_FRAMES) -> list[Path]:
+def strip_frames(images: list[str], count: int = STRIP_FRAMES) -> list[str]:
     """Up to `count` of a shot's kept frames, evenly spread from first to last."""
     if len(images) <= count:
         return list(images)
@@ -108,13 +112,14 @@ def strip_frames(images: list[Path], count: int = STRIP_FRAMES) -> list[Path]:
     return [images[i] for i in picks]
 
 
-def write_strip(path: Path, images: list[Path]) -> bool:
-    """The kept frames side by side, each STRIP_FRAME_WIDTH px wide; False when none reads."""
-    tiles = [cv2.imread(str(p)) for p in strip_frames(images)]
+def write_strip(thumbs: ShotThumbs, images: list[str]) -> bool:
+    """The kept frames (their images' keys) side by side, each STRIP_FRAME_WIDTH px wide; False
+    when none reads."""
+    tiles = [thumbs.store.read_image(key) for key in strip_frames(images)]
     tiles = [_small(t, STRIP_FRAME_WIDTH) for t in tiles if t is not None]
     if not tiles:
         return False
     height = min(t.shape[0] for t in tiles)
     strip = np.hstack([t[:height] for t in tiles])
-    _write_image(path, strip, ".jpg", [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    thumbs.write(thumbs.strip, strip, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     return True

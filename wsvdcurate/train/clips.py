@@ -3,7 +3,7 @@
 Read from the manifests through the same listing as `wsvdcurate frames`, less what a person
 rejected by hand in OUT/overrides.json. No torch here: the Dataset and the shard export share it.
 
-overrides.json, as this module reads it (the review tool writes it: issue 11):
+overrides.json, as this module reads it (the review tool writes it):
 
     {"overrides": [{"video": "<video id>", "shot": 3, "verdict": "reject", "note": "...",
                     "time": "..."}, ...]}
@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from ..inspect import frame_rows
-from ..manifest import Manifest, read_manifest
+from ..manifest import Manifest
+from ..store import MANIFESTS, OVERRIDES, OutStore
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT, SPLITS, split_of
 
-OVERRIDES_FILE = "overrides.json"
 _REMOVING = {"reject", "not_stereo"}
 
 
@@ -49,13 +49,14 @@ class Clip:
     split: str
 
 
-def manual_rejects(out: Path) -> set[tuple[str, int | None]]:
+def manual_rejects(out: OutStore | Path) -> set[tuple[str, int | None]]:
     """(video id, shot index) pairs rejected by hand in OUT/overrides.json, (video id, None) for a
     whole video; empty when the file does not exist."""
-    path = Path(out) / OVERRIDES_FILE
-    if not path.is_file():
+    store = OutStore.of(out)
+    path = store.path(OVERRIDES)
+    if not store.is_file(OVERRIDES):
         return set()
-    data = json.loads(path.read_text())
+    data = json.loads(store.read_text(OVERRIDES))
     entries = data.get("overrides") if isinstance(data, dict) else data
     if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
         raise ValueError(f"{path}: expected {{'overrides': [{{'video': ID, 'shot': N, "
@@ -72,32 +73,34 @@ def _is_rejected(row: dict[str, Any], rejects: set[tuple[str, int | None]]) -> b
     return (row["video"], None) in rejects or (row["video"], row["shot"]) in rejects
 
 
-def _clip(out: Path, row: dict[str, Any], following: dict[str, Any], split: str) -> Clip:
+def _clip(out: OutStore, row: dict[str, Any], following: dict[str, Any], split: str) -> Clip:
     # A written flow EXR holds the flow to the next source frame: it is this pair's flow only
     # when the next kept frame is that frame (not after a static frame or with a stride).
     flow = row["flow"] if row["flow"] and following["frame"] == row["frame"] + 1 else None
     return Clip(
         video=row["video"], source=row["source"], shot=row["shot"], frame=row["frame"],
-        next_frame=following["frame"], time=row["time"], image=out / row["image"],
-        next_image=out / following["image"], disparity=out / row["disparity"],
-        flow=out / flow if flow else None, split=split,
+        next_frame=following["frame"], time=row["time"], image=out.path(row["image"]),
+        next_image=out.path(following["image"]), disparity=out.path(row["disparity"]),
+        flow=out.path(flow) if flow else None, split=split,
     )
 
 
-def read_manifests(out: Path) -> list[Manifest]:
-    """Every manifest of a run's output, in file-name order."""
-    folder = Path(out) / "manifests"
-    if not folder.is_dir():
-        raise FileNotFoundError(f"{folder} not found: pass the --out folder of a wsvdcurate run")
-    return [read_manifest(p) for p in sorted(folder.glob("*.json"))]
+def read_manifests(out: OutStore | Path) -> list[Manifest]:
+    """Every manifest of a run's output, in id order."""
+    store = OutStore.of(out)
+    if not store.exists(MANIFESTS):
+        raise FileNotFoundError(f"{store.path(MANIFESTS)} not found: pass the --out folder of "
+                                "a wsvdcurate run")
+    return list(store.manifests())
 
 
-def list_clips(out: Path, split: str | None = None, ratios: Sequence[float] = DEFAULT_RATIOS,
+def list_clips(out: OutStore | Path, split: str | None = None,
+               ratios: Sequence[float] = DEFAULT_RATIOS,
                salt: str = DEFAULT_SALT) -> list[Clip]:
     """Every training pair of OUT (split None), or those of the videos in one split."""
     if split not in (None, *SPLITS):
         raise ValueError(f"split must be None or one of {SPLITS}, not {split!r}")
-    out = Path(out).resolve()
+    out = OutStore(OutStore.of(out).path().resolve())
     rejects = manual_rejects(out)
     rows = [r for r in frame_rows(read_manifests(out)) if not _is_rejected(r, rejects)]
     clips = []

@@ -16,8 +16,9 @@ from torch.utils.data import Dataset, Sampler
 
 from ..flow import FlowBackend
 from ..outputs import read_exr
-from ..pipeline import flow_backend
 from ..recipe import Recipe
+from ..store import OutStore
+from ..units.worker import flow_backend
 from .clips import Clip, list_clips, read_manifests
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 
@@ -25,10 +26,11 @@ from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 def _rewrite_hint(path: Path) -> str:
     """How to get a kept frame's file written again: a plain rerun skips a video that is done,
     and --force alone still takes its shots from the cache."""
-    if len(path.parents) > 3 and path.parents[2].name == "frames":
-        out, video = path.parents[3], path.parents[1].name
-        return (f"remove {out / 'cache' / video} and run `wsvdcurate run` on that video into "
-                f"{out} again with --force to rewrite its frames")
+    owner = OutStore.frame_owner(path)
+    if owner is not None:
+        out, video = owner
+        return (f"remove {out.path(out.cache_key(video))} and run `wsvdcurate run` on that "
+                f"video into {out} again with --force to rewrite its frames")
     return "run `wsvdcurate run` on its video again, into a new --out, to rewrite it"
 
 
@@ -59,9 +61,9 @@ class WSVDDataset(Dataset):
     id (`splits.split_of` with `ratios` and `salt`); None takes them all.
     """
 
-    def __init__(self, out: Path | str, split: str | None = None,
+    def __init__(self, out: OutStore | Path | str, split: str | None = None,
                  ratios: Sequence[float] = DEFAULT_RATIOS, salt: str = DEFAULT_SALT) -> None:
-        self.out = Path(out)
+        self.out = OutStore.of(out)
         self.clips: list[Clip] = list_clips(self.out, split, ratios, salt)
         self._recipes = {m.video.id: m.recipe for m in read_manifests(self.out)}
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..manifest import Manifest
 from ..outputs import read_exr
+from ..store import OutStore
 from .clips import Clip, list_clips, read_manifests
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 
@@ -52,14 +53,14 @@ def _png(mask: np.ndarray) -> bytes:
     return encoded.tobytes()
 
 
-def _provenance(clip: Clip, out: Path, manifest: Manifest, attributes: dict[str, Any],
+def _provenance(clip: Clip, out: OutStore, manifest: Manifest, attributes: dict[str, Any],
                 valid: np.ndarray) -> dict[str, Any]:
-    relative = {name: str(getattr(clip, name).relative_to(out))
+    relative = {name: out.key_of(getattr(clip, name))
                 for name in ("image", "next_image", "disparity")}
     return {
         "video": clip.video, "source": clip.source, "shot": clip.shot, "frame": clip.frame,
         "next_frame": clip.next_frame, "time": clip.time, "split": clip.split, **relative,
-        "flow": str(clip.flow.relative_to(out)) if clip.flow else None,
+        "flow": out.key_of(clip.flow) if clip.flow else None,
         "valid_fraction": round(float(valid.mean()), 4),
         "exr": {k: v for k, v in attributes.items() if k.startswith("wsvd:")},
         "recipe_hash": manifest.recipe_hash, "tool_version": manifest.tool_version,
@@ -67,7 +68,7 @@ def _provenance(clip: Clip, out: Path, manifest: Manifest, attributes: dict[str,
     }
 
 
-def sample_members(clip: Clip, out: Path, manifest: Manifest) -> Iterator[tuple[str, bytes]]:
+def sample_members(clip: Clip, out: OutStore, manifest: Manifest) -> Iterator[tuple[str, bytes]]:
     """(extension, payload) of every member of one pair's sample, in a fixed order."""
     channels, attributes = read_exr(clip.disparity)
     valid = channels["valid"] > 0.5
@@ -89,7 +90,7 @@ def _add(tar: tarfile.TarFile, name: str, payload: bytes) -> None:
     tar.addfile(info, io.BytesIO(payload))
 
 
-def _write_shard(path: Path, clips: Sequence[Clip], out: Path,
+def _write_shard(path: Path, clips: Sequence[Clip], out: OutStore,
                  manifests: dict[str, Manifest]) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     with tarfile.open(tmp, "w", format=tarfile.USTAR_FORMAT) as tar:
@@ -100,7 +101,7 @@ def _write_shard(path: Path, clips: Sequence[Clip], out: Path,
     os.replace(tmp, path)
 
 
-def write_shards(out: Path, directory: Path, shard_size: int = DEFAULT_SHARD_SIZE,
+def write_shards(out: OutStore | Path, directory: Path, shard_size: int = DEFAULT_SHARD_SIZE,
                  split: str | None = None, ratios: Sequence[float] = DEFAULT_RATIOS,
                  salt: str = DEFAULT_SALT) -> tuple[list[Path], int]:
     """Every training pair of OUT (or of one split) into tar shards of `shard_size` samples in
@@ -108,7 +109,7 @@ def write_shards(out: Path, directory: Path, shard_size: int = DEFAULT_SHARD_SIZ
     Returns the shards and the number of samples."""
     if shard_size < 1:
         raise ValueError(f"shard_size must be at least 1, not {shard_size}")
-    out = Path(out).resolve()
+    out = OutStore(OutStore.of(out).path().resolve())
     clips = list_clips(out, split, ratios, salt)
     manifests = {m.video.id: m for m in read_manifests(out)}
     directory.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,10 @@
+"""The run: `schedule.Run` schedules the units (`..units`) through an executor, asks the cache
+(`cache`, with the keys of `keys`) first, and writes each video's manifest (`assemble`,
+`record`) once all its shots are in; `jobs` is the ingest and what the run knows of each video.
+"""
+
+from ..store import RunLockedError
+from .jobs import EXIT_FAILED, EXIT_OK, EXIT_USAGE, RunSummary
+from .schedule import Run
+
+__all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "Run", "RunLockedError", "RunSummary"]

@@ -1,0 +1,373 @@
+"""OUT, the output folder: its layout and every read and write of it.
+
+Everything a run, a unit or a reader keeps under OUT is named here by a key, a POSIX path
+relative to OUT (as a manifest's paths are), and is read and written through an `OutStore`:
+
+    manifests/<id>.json                       one per video, written last (`manifest_key`)
+    frames/<id>/shot_NNNN/NNNNNNN.exr|.jpg    a kept frame's disparity and left view (`frame_key`)
+    review/thumbs/<id>/shot_NNNN.<kind>       the review page's pictures (`thumbs_key`)
+    review/index.html                         the review page
+    cache/<id>/<entry>                        per-unit results (`cache_key`); cache/hashes.json
+    index.json  overrides.json  videos/       inputs of every run; verdicts by hand; fetched files
+    .wsvdcurate.lock  .overrides.lock         the run's and the overrides' file locks
+
+Every write is whole or absent: locally a temporary file in the same folder, renamed into place
+(text is fsynced first); a killed run leaves only temporaries, which the next run sweeps. The
+done markers are the files themselves: a unit's cache entry, and a video's manifest written
+after everything it names. A store pickles to its root, so units carry it to workers.
+
+Only this module touches the files under OUT, and only through `path`, `_replaced` and
+`atomic_write_text`. An object store (an fsspec filesystem) replaces those with whole-object
+puts and gets (and a local staging file for the libraries that write to a path: OpenImageIO,
+OpenCV); the stages, units and readers speak in keys and never see the difference.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import outputs
+from .manifest import Manifest
+
+MANIFESTS = "manifests"
+FRAMES = "frames"
+CACHE = "cache"
+THUMBS = "review/thumbs"
+REVIEW_PAGE = "review/index.html"
+INDEX = "index.json"
+OVERRIDES = "overrides.json"
+HASHES = "cache/hashes.json"
+VIDEOS = "videos"
+RUN_LOCK = ".wsvdcurate.lock"
+OVERRIDES_LOCK = ".overrides.lock"
+STORAGE_CHECK = "cache/.storage-check"
+# What a folder holds once a run has written into it: any of them makes it an OUT.
+MARKERS = (MANIFESTS, INDEX, RUN_LOCK)
+TEMPORARY = ".*.tmp*"  # the names writes go to before they are renamed into place
+
+
+class OutError(ValueError):
+    """A folder given as OUT cannot be one; the message says what was given and what to pass."""
+
+
+class RunLockedError(RuntimeError):
+    """OUT is in use by another run; the message names it."""
+
+
+class OutStore:
+    """One output folder, local today. Keys are POSIX paths relative to it."""
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+
+    def __reduce__(self) -> tuple[type[OutStore], tuple[str]]:
+        return OutStore, (str(self.root),)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, OutStore) and other.root == self.root
+
+    def __hash__(self) -> int:
+        return hash(self.root)
+
+    def __repr__(self) -> str:
+        return f"OutStore({str(self.root)!r})"
+
+    def __str__(self) -> str:
+        return str(self.root)
+
+    # ------------------------------------------------------------ opening
+
+    @classmethod
+    def for_run(cls, root: Path | str) -> OutStore:
+        """The store a run writes into: a new folder, an empty one, or an OUT."""
+        root = Path(root)
+        if root.exists() and not root.is_dir():
+            raise OutError(f"--out {root} is a file, not a folder: pass a new folder, or the "
+                           "--out of an earlier run to add to it")
+        return cls(root)
+
+    @classmethod
+    def existing(cls, root: Path | str) -> OutStore:
+        """The store of an OUT a run wrote, for the commands that read one."""
+        root = Path(root)
+        if not root.exists():
+            raise OutError(f"{root} does not exist: pass the folder a run wrote "
+                           "(`wsvdcurate run VIDEOS --out OUT`)")
+        if not root.is_dir():
+            raise OutError(f"{root} is a file, not a wsvdcurate output folder: pass the folder "
+                           "given to `wsvdcurate run --out`")
+        store = cls(root)
+        if not store.is_out():
+            raise OutError(f"{root} is not a wsvdcurate output folder (it has no {MANIFESTS}/ "
+                           f"or {INDEX}): pass the folder given to `wsvdcurate run --out`")
+        return store
+
+    @classmethod
+    def of(cls, out: OutStore | Path | str) -> OutStore:
+        """A store as the library's functions take OUT: a store, or its folder."""
+        return out if isinstance(out, OutStore) else cls(out)
+
+    def is_out(self) -> bool:
+        return any(self.exists(marker) for marker in MARKERS)
+
+    # ------------------------------------------------------------ layout (pure)
+
+    @staticmethod
+    def manifest_key(video_id: str) -> str:
+        return f"{MANIFESTS}/{video_id}.json"
+
+    @staticmethod
+    def frames_key(video_id: str) -> str:
+        return f"{FRAMES}/{video_id}"
+
+    @staticmethod
+    def shot_key(video_id: str, shot: int) -> str:
+        """The folder of one shot's kept frames."""
+        return f"{FRAMES}/{video_id}/shot_{shot:04d}"
+
+    @staticmethod
+    def frame_key(video_id: str, shot: int, frame: int, suffix: str) -> str:
+        """A kept frame's file: `suffix` "exr" (disparity), the image's format, or "flow.exr"."""
+        stem = f"{OutStore.shot_key(video_id, shot)}/{frame:07d}"
+        return f"{stem}_flow.exr" if suffix == "flow.exr" else f"{stem}.{suffix}"
+
+    @staticmethod
+    def thumbs_key(video_id: str, shot: int, kind: str) -> str:
+        """A review picture of a shot: kind "left.jpg", "disparity.jpg", "valid.png", "json" or
+        "strip.jpg"."""
+        return f"{THUMBS}/{video_id}/shot_{shot:04d}.{kind}"
+
+    @staticmethod
+    def cache_key(video_id: str, entry: str | None = None) -> str:
+        """A video's cache folder, or one entry in it."""
+        return f"{CACHE}/{video_id}" + (f"/{entry}" if entry else "")
+
+    @staticmethod
+    def frame_owner(path: Path) -> tuple[OutStore, str] | None:
+        """The OUT and video id a kept frame's local file belongs to, from its place in the
+        layout (frames/<id>/shot_NNNN/<file>); None for a file elsewhere."""
+        path = Path(path)
+        if len(path.parents) > 3 and path.parents[2].name == FRAMES:
+            return OutStore(path.parents[3]), path.parents[1].name
+        return None
+
+    def path(self, key: str = "") -> Path:
+        """The local file of a key: for what hands a path on (the review server's files, a
+        frame list with absolute paths, fetching into OUT/videos)."""
+        return self.root / key if key else self.root
+
+    def key_of(self, path: Path) -> str | None:
+        """The key of a local path under OUT, or None for a path outside it."""
+        try:
+            return Path(path).resolve().relative_to(self.root.resolve()).as_posix()
+        except ValueError:
+            return None
+
+    # ------------------------------------------------------------ reading
+
+    def exists(self, key: str) -> bool:
+        return self.path(key).exists()
+
+    def is_file(self, key: str) -> bool:
+        return self.path(key).is_file()
+
+    def read_bytes(self, key: str) -> bytes:
+        return self.path(key).read_bytes()
+
+    def read_text(self, key: str) -> str:
+        return self.path(key).read_text(encoding="utf-8")
+
+    def read_json(self, key: str, default: Any = None) -> Any:
+        """The JSON at key; `default` when it is absent or does not parse (callers that must
+        tell the two apart read the text)."""
+        try:
+            return json.loads(self.read_text(key))
+        except (OSError, ValueError):
+            return default
+
+    def modified_ns(self, key: str) -> int | None:
+        try:
+            return self.path(key).stat().st_mtime_ns
+        except OSError:
+            return None
+
+    def list(self, prefix: str, pattern: str = "*") -> list[str]:
+        """The keys directly under prefix whose names match pattern, sorted."""
+        folder = self.path(prefix)
+        if not folder.is_dir():
+            return []
+        return sorted(f"{prefix}/{child.name}" for child in folder.glob(pattern))
+
+    def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+        return outputs.read_exr(self.path(key))
+
+    def read_image(self, key: str) -> np.ndarray | None:
+        """An image as OpenCV reads it (BGR), or None where it is missing or unreadable."""
+        return outputs.read_image(self.path(key))
+
+    # ------------------------------------------------------------ writing (whole or absent)
+
+    def write_text(self, key: str, text: str) -> None:
+        atomic_write_text(self.path(key), text)
+
+    def write_json(self, key: str, value: Any, indent: int | None = None,
+                   sort_keys: bool = False) -> None:
+        self.write_text(key, json.dumps(value, indent=indent, sort_keys=sort_keys) + "\n")
+
+    def write_bytes(self, key: str, data: bytes) -> None:
+        atomic_write_bytes(self.path(key), data)
+
+    def put_exr(self, key: str, channels: Mapping[str, np.ndarray],
+                attributes: Mapping[str, str | float | int], compression: str = "zip",
+                pixel_type: str = "float") -> None:
+        with _replaced(self.path(key)) as tmp:
+            outputs.write_exr(tmp, channels, attributes, compression, pixel_type,
+                              name=self.path(key))
+
+    def put_image(self, key: str, rgb: np.ndarray) -> None:
+        """A view as JPEG (q95) or PNG, by the key's extension."""
+        with _replaced(self.path(key)) as tmp:
+            outputs.write_image(tmp, rgb, name=self.path(key))
+
+    def write_manifest(self, manifest: Manifest) -> None:
+        self.write_text(self.manifest_key(manifest.video.id),
+                        manifest.model_dump_json(indent=2) + "\n")
+
+    # ------------------------------------------------------------ removing
+
+    def remove(self, key: str) -> None:
+        self.path(key).unlink(missing_ok=True)
+
+    def remove_tree(self, key: str) -> None:
+        shutil.rmtree(self.path(key), ignore_errors=True)
+
+    def remove_video(self, video_id: str) -> None:
+        """Everything of one video: its frames, cache and pictures, then its manifest (last: a
+        kill before it leaves the rest to the next run)."""
+        for key in (self.frames_key(video_id), self.cache_key(video_id),
+                    f"{THUMBS}/{video_id}"):
+            self.remove_tree(key)
+        self.remove(self.manifest_key(video_id))
+
+    def sweep_temporaries(self) -> None:
+        """Temporary files a killed run left behind (finished files are never temporary)."""
+        for tmp in self.root.rglob(TEMPORARY):
+            tmp.unlink(missing_ok=True)
+
+    # ------------------------------------------------------------ manifests
+
+    def manifest_ids(self) -> list[str]:
+        return [Path(key).stem for key in self.list(MANIFESTS, "*.json")]
+
+    def read_manifest(self, video_id: str) -> Manifest:
+        """A video's manifest (ValueError where it does not parse, OSError where absent)."""
+        return Manifest.model_validate_json(self.read_text(self.manifest_key(video_id)))
+
+    def manifests(self) -> Iterator[Manifest]:
+        """Every manifest, in id order (ValueError on one that does not parse)."""
+        for video_id in self.manifest_ids():
+            yield self.read_manifest(video_id)
+
+    # ------------------------------------------------------------ the run's files
+
+    def read_index(self) -> list[dict[str, Any]]:
+        """The rows of index.json; none if it is missing or unreadable (it is rebuilt)."""
+        rows = self.read_json(INDEX, [])
+        if not isinstance(rows, list):
+            return []
+        return [r for r in rows if isinstance(r, dict) and isinstance(r.get("path"), str)
+                and isinstance(r.get("id"), str)]
+
+    def write_index(self, rows: list[dict[str, Any]]) -> None:
+        self.write_json(INDEX, rows, indent=2)
+
+    @contextmanager
+    def run_lock(self) -> Iterator[None]:
+        """Refuse a second run on the same OUT while the first is alive."""
+        with self._locked(RUN_LOCK, wait=False) as handle:
+            if handle is None:
+                holder = self.path(RUN_LOCK).read_text().strip() or "another process"
+                raise RunLockedError(f"{self.root} is in use by another wsvdcurate run "
+                                     f"({holder}); wait for it to finish or pass a different "
+                                     "--out")
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"pid {os.getpid()}")
+            handle.flush()
+            yield
+
+    @contextmanager
+    def overrides_lock(self) -> Iterator[None]:
+        """One writer of overrides.json at a time (the server's threads, `override` beside)."""
+        with self._locked(OVERRIDES_LOCK, wait=True):
+            yield
+
+    @contextmanager
+    def _locked(self, key: str, wait: bool) -> Iterator[Any]:
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.path(key), "a+") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            except BlockingIOError:
+                yield None
+                return
+            yield handle
+
+    def storage_problem(self) -> str | None:
+        """Why this machine cannot write into OUT, if it cannot (a Ray node's check)."""
+        key = f"{STORAGE_CHECK}.tmp{os.getpid()}"
+        try:
+            self.write_bytes(key, b"")
+            self.remove(key)
+        except OSError as exc:
+            return f"cannot write to {self.root}: {exc.strerror or exc}"
+        return None
+
+
+# ---------------------------------------------------------------- local files
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """A local text file written whole or not at all: a temporary file in the same folder,
+    fsynced, then renamed over the path (readers never see half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """A local file written whole or not at all (renamed into place)."""
+    with _replaced(path) as tmp:
+        tmp.write_bytes(data)
+
+
+@contextmanager
+def _replaced(path: Path) -> Iterator[Path]:
+    """A temporary path beside `path` (its extension kept last: OpenImageIO and OpenCV pick the
+    format from it), renamed over `path` when the block succeeds, removed when it fails."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}-{os.urandom(3).hex()}{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
