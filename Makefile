@@ -20,7 +20,7 @@ test: install
 	$(BIN)/python -m pytest
 
 lint: install
-	$(BIN)/ruff check wsvdcurate tests
+	$(BIN)/ruff check wsvdcurate tests benchmarks
 
 schema: install
 	$(BIN)/wsvdcurate schema manifests/schema/manifest.schema.json
@@ -36,10 +36,10 @@ endif
 	@echo "results: $(OUT)/manifests (one JSON per video), $(OUT)/frames (EXR + images)"
 	$(BIN)/wsvdcurate inspect $(OUT)
 
-# Speed and memory (docs/performance.md); what it prints also goes to docs/bench-figures.md.
-# BENCH_ARGS=--quick: shorter clips.
+# Speed and memory (benchmarks/, read in docs/performance.md); what it prints also goes to
+# docs/bench-figures.md. BENCH_ARGS=--quick: shorter clips; --only SECTION: one section.
 bench: install
-	$(BIN)/python -m wsvdcurate.bench --figures docs/bench-figures.md $(BENCH_ARGS)
+	$(BIN)/python -m benchmarks --figures docs/bench-figures.md $(BENCH_ARGS)
 
 # docs/recipe-settings.md: every recipe setting and backend option, from the code.
 docs: install

@@ -74,7 +74,8 @@ def test_every_help_gives_an_example(command):
 def test_the_bench_writes_what_it_prints_to_its_figures_file(tmp_path, monkeypatch, capsys):
     """`make bench --figures FILE`: FILE holds the bench's printed tables, as a page includes
     them (the bench itself is stood in for: it takes minutes)."""
-    from wsvdcurate import bench
+    monkeypatch.syspath_prepend(str(ROOT))  # benchmarks/ is the checkout's, not installed
+    from benchmarks import run as bench
 
     monkeypatch.setattr(bench, "main", lambda argv=None: print("table\n1  2"))
     figures = tmp_path / "bench-figures.md"

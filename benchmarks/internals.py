@@ -1,0 +1,57 @@
+"""Everything the bench takes from inside the package's work units, in one place.
+
+The bench profiles and calls work-unit internals that the public API does not offer (a chunk
+run in line, the analysis pass alone, the sizes a unit works at). When those modules move, this
+file is the one to change: the sections import from here, and `STEPS` names the profiled
+functions by the objects themselves, so a moved function is an ImportError here rather than a
+step that silently reads 0 ms.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from wsvdcurate.flow import sgbm
+from wsvdcurate.stages.stereo_checks import lr_consistent
+from wsvdcurate.store import OutStore
+from wsvdcurate.units.analysis import ANALYSIS_SCALER, analyse_video
+from wsvdcurate.units.check import start_shot
+from wsvdcurate.units.chunk import _TemporalFlow, process_chunk
+from wsvdcurate.units.geometry import working_sizes
+from wsvdcurate.units.tasks import CHUNK_FRAMES, ChunkTask, shot_tasks
+from wsvdcurate.units.worker import set_worker_threads
+from wsvdcurate.video import iter_frames, to_rgb
+
+__all__ = [
+    "ANALYSIS_SCALER",
+    "CHUNK_FRAMES",
+    "NESTED",
+    "STEPS",
+    "ChunkTask",
+    "analyse_video",
+    "process_chunk",
+    "set_worker_threads",
+    "shot_tasks",
+    "start_shot",
+    "working_sizes",
+]
+
+# The steps of a kept frame in the profile of a chunk: each row is the cumulative time of the
+# functions it names.
+STEPS: tuple[tuple[str, tuple[Callable[..., object], ...]], ...] = (
+    ("decode (FFmpeg, 1 thread)", (iter_frames,)),
+    ("scale to the working size (swscale)", (to_rgb,)),
+    ("SGBM matching, both directions", (sgbm.SgbmStereo._match,)),
+    ("cross-check + match support", (sgbm.cross_checked, sgbm.match_support)),
+    ("membrane fill (with the solve)", (sgbm.fill_weak,)),
+    ("  of it: plane fit", (sgbm.fit_flat_surfaces,)),
+    ("  of it: the sparse solve", (sgbm._solve_membrane,)),
+    ("vertical search + misalignment fit", (sgbm.vertical_offset, sgbm.fit_misalignment)),
+    ("vertical from the misalignment field", (sgbm.SgbmStereo.vertical,)),
+    ("depth-edge reselection", (sgbm.reselect_at_edges,)),
+    ("left-right check", (lr_consistent,)),
+    ("temporal flow (static check)", (_TemporalFlow.__call__, _TemporalFlow.prepare)),
+    ("EXR write", (OutStore.put_exr,)),
+    ("image write", (OutStore.put_image,)),
+)
+NESTED = "  of it:"  # rows inside the row above: not added to the total

@@ -1,0 +1,47 @@
+"""What the Ray executor costs: the workers section's folder through Ray on a two-node cluster
+on this machine (one CPU a node), against the local pool at the same CPU count."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+from wsvdcurate.executors.loopback_cluster import ADDRESS, LoopbackCluster
+
+from .common import Scale, curate, kept_summary, table, verdict
+from .workers import worker_clips
+
+TARGET = 0.15  # Ray's wall time over the local pool's, at most this much more
+
+
+def bench_ray(out: Path, scale: Scale) -> None:
+    folder = worker_clips(out, scale)[0].parent
+    local = curate([folder], out / "runs" / "ray_local_pool", 2, threads=1)
+    try:
+        cluster = LoopbackCluster(Path(tempfile.mkdtemp(prefix="wsvd-bench-ray-")))
+    except OSError as exc:  # not root, or no unshare: no namespaces for a loopback cluster
+        print(f"\nray: skipped, no loopback cluster here ({exc})")
+        return
+    try:
+        started = time.perf_counter()
+        cluster.start_node(head=True)
+        time.sleep(1)
+        cluster.start_node()
+        cluster.wait_for(2)
+        up_s = time.perf_counter() - started
+        ray = curate([folder], out / "runs" / "ray_cluster", 2, threads=1, cluster=cluster,
+                     extra=["--executor", "ray", "--ray-address", ADDRESS])
+    finally:
+        cluster.stop()
+    overhead = ray.seconds / local.seconds - 1
+    table(f"Ray on a folder of {scale.worker_clips} clips x {scale.worker_s:g} s, 2 CPUs",
+          ["run", "seconds", "overhead", "target", "status", "result"], [
+              ("local pool, --workers 2 --threads 1", local.seconds, "", "", "",
+               kept_summary(out / "runs" / "ray_local_pool")),
+              ("Ray, 2 nodes x 1 CPU, --workers 2 --threads 1", ray.seconds, f"{overhead:+.1%}",
+               f"<= +{TARGET:.0%}", verdict(overhead, TARGET, higher_is_better=False),
+               kept_summary(out / "runs" / "ray_cluster")),
+          ])
+    print(f"The cluster (two `ray start` on 127.0.0.1) was up in {up_s:.1f} s, not counted; the "
+          "Ray run counts its driver's connection to it, and the shared-storage check.")
