@@ -11,9 +11,9 @@ from conftest import manifests, run_cli
 from fixtures import VIEW, stereo_gt_pair
 
 from wsvdcurate.outputs import read_exr
-from wsvdcurate.pipeline import analyse_video
 from wsvdcurate.recipe import Recipe, StereoFormatConfig
 from wsvdcurate.sample import ViewFrame, encode, render_views, side_by_side
+from wsvdcurate.units.analysis import analyse_video
 from wsvdcurate.video import probe
 
 OFFSET = 20.0  # a convergence shift: disparities of both signs, so the sign cannot tell

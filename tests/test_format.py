@@ -120,8 +120,8 @@ def test_probe_fields_are_recorded(format_run):
 
 def _analyses(path: Path, **stereo_format) -> tuple:
     """analyse_video with the decode-everything pass and with seeking first."""
-    from wsvdcurate.pipeline import analyse_video
     from wsvdcurate.recipe import Recipe
+    from wsvdcurate.units.analysis import analyse_video
     from wsvdcurate.video import probe
 
     info = probe(path)
@@ -154,8 +154,8 @@ def test_container_metadata_decides_the_layout_and_each_view_s_aspect(shared):
     """Real 360° clips whose MP4 declares top-bottom and an equirectangular projection: the
     declaration decides, and each eye is un-squeezed to 2:1 (congo stores 1920x540 per eye, so
     1.78, not the 2 a half top-bottom would get; testRoom1 stores 1080x540, already 2:1)."""
-    from wsvdcurate.pipeline import analyse_video
     from wsvdcurate.recipe import Recipe
+    from wsvdcurate.units.analysis import analyse_video
     from wsvdcurate.video import probe
 
     fmt_only = {"shots": {"min_scene_len": 1000}}
@@ -262,8 +262,8 @@ def test_large_disparities_score_well_over_the_stereo_threshold(shared, tmp_path
     min_stereo_score (half SBS scored 0.066 with squeezed halves, just over the 0.06 line)."""
     from fixtures import flyingthings_seq_clip
 
-    from wsvdcurate.pipeline import analyse_video
     from wsvdcurate.recipe import Recipe
+    from wsvdcurate.units.analysis import analyse_video
     from wsvdcurate.video import probe
 
     clip = flyingthings_seq_clip(tmp_path / f"ft_{layout}.mp4", layout)
@@ -283,8 +283,8 @@ def _future(scores: dict[str, float]):
 
 
 def test_the_pass_stops_splitting_the_layouts_its_samples_rule_out():
-    from wsvdcurate.pipeline import _LayoutNarrowing
     from wsvdcurate.recipe import StereoFormatConfig
+    from wsvdcurate.units.analysis import _LayoutNarrowing
 
     cfg = StereoFormatConfig()
     yes, no = 2 * cfg.min_stereo_score, cfg.min_stereo_score / 2
@@ -321,8 +321,8 @@ def test_a_layout_dropped_too_early_gets_its_shots_from_a_second_pass(tmp_path, 
     the end, at the cost of decoding the video twice."""
     from fixtures import cuts_video
 
-    from wsvdcurate import pipeline
     from wsvdcurate.recipe import Recipe
+    from wsvdcurate.units import analysis as pipeline
     from wsvdcurate.video import probe
 
     clip, cuts = cuts_video(tmp_path / "cuts.mp4")

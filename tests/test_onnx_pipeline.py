@@ -14,8 +14,8 @@ try:
 except ImportError:  # tests/ is not a package under pytest's default rootdir import
     import onnx_models
 
-from wsvdcurate import pipeline
 from wsvdcurate.outputs import read_exr
+from wsvdcurate.units import worker as pipeline
 
 
 def test_onnx_backend_runs_the_pipeline_and_is_recorded(tmp_path):

@@ -21,10 +21,10 @@ from fixtures import middlebury_sbs, stereo_gt_pair
 from wsvdcurate.flow.onnx import FlowModelError, OnnxFlow
 from wsvdcurate.flow.onnx_stereo import disparity_window, plan_shifts, shift_columns
 from wsvdcurate.outputs import read_exr
-from wsvdcurate.pipeline import analyse_video
 from wsvdcurate.recipe import Recipe
 from wsvdcurate.sample import Pair, ViewFrame, encode, render_views, side_by_side
 from wsvdcurate.stages.stereo_checks import compute_disparity, stereo_metrics, texture_strength
+from wsvdcurate.units.analysis import analyse_video
 from wsvdcurate.video import probe
 
 try:

@@ -12,17 +12,18 @@ import numpy as np
 from browser import browser_page
 from conftest import run_cli
 
-from wsvdcurate.manifest import write_manifest
 from wsvdcurate.review.page import read_manifests
 from wsvdcurate.review.thumbs import ShotThumbs
+from wsvdcurate.store import OutStore
 
 VIDEOS, SHOTS = 500, 40
 
 
 def _grow(made_dataset: Path, out: Path) -> None:
-    base = read_manifests(made_dataset)[0]
+    made, grown = OutStore(made_dataset), OutStore(out)
+    base = read_manifests(made)[0]
     rng = np.random.default_rng(0)
-    sources = [ShotThumbs.of(made_dataset, base.video.id, s.index) for s in base.shots]
+    sources = [ShotThumbs.of(made, base.video.id, s.index) for s in base.shots]
     for v in range(VIDEOS):
         m = base.model_copy(deep=True)
         m.video.id, m.video.path = f"{v:016x}", f"videos/clip_{v:03d}.mp4"
@@ -33,13 +34,14 @@ def _grow(made_dataset: Path, out: Path) -> None:
             shot.frames = shot.frames[:2]
             shot.metrics = {k: float(x * rng.uniform(0.8, 1.2)) for k, x in shot.metrics.items()}
             shots.append(shot)
-            source, target = sources[i % len(base.shots)], ShotThumbs.of(out, m.video.id, i)
-            target.left.parent.mkdir(parents=True, exist_ok=True)
-            for a, b in zip(vars(source).values(), vars(target).values(), strict=True):
-                if a.is_file():
-                    os.link(a, b)
+            source, target = sources[i % len(base.shots)], ShotThumbs.of(grown, m.video.id, i)
+            grown.path(target.left).parent.mkdir(parents=True, exist_ok=True)
+            for kind in ("left", "disparity", "valid", "meta", "strip"):
+                a, b = getattr(source, kind), getattr(target, kind)
+                if made.is_file(a):
+                    os.link(made.path(a), grown.path(b))
         m.shots = shots
-        write_manifest(m, out / "manifests" / f"{m.video.id}.json")
+        grown.write_manifest(m)
 
 
 def test_the_page_stays_fast_on_500_videos_and_20000_shots(made_dataset, tmp_path, capsys):

@@ -16,7 +16,7 @@ import pytest
 from conftest import manifests, run_cli
 from fixtures import cuts_video, middlebury_sbs
 
-from wsvdcurate.runner import run_lock
+from wsvdcurate.store import OutStore
 
 VOLATILE = {"timing"}
 
@@ -197,7 +197,7 @@ def test_finished_video_is_skipped_unless_forced(videos, tmp_path):
 
 
 def test_second_run_on_same_out_is_refused(videos, tmp_path):
-    with run_lock(tmp_path):
+    with OutStore(tmp_path).run_lock():
         second = subprocess.run(_cli("run", str(videos / "pan.mp4"), "--out", str(tmp_path)),
                                 capture_output=True, text=True)
     assert second.returncode == 2
@@ -383,10 +383,10 @@ def test_a_long_decode_pass_reports_how_far_it_is(tmp_path, monkeypatch):
     import skimage.data as skdata
     from fixtures import mono_video
 
-    import wsvdcurate.runner as runner
+    from wsvdcurate.run import schedule
 
-    monkeypatch.setattr(runner, "ANALYSIS_POLL_S", 0.02)
-    monkeypatch.setattr(runner, "ANALYSIS_LOG_S", 0.0)
+    monkeypatch.setattr(schedule, "POLL_S", 0.02)
+    monkeypatch.setattr(schedule, "PROGRESS_LOG_S", 0.0)
     mono_video(tmp_path / "v" / "long.mp4", skdata.coffee(), frames=600, size=(640, 360))
     code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
                            "--workers", "2")
@@ -400,7 +400,7 @@ def test_a_changed_model_file_redoes_what_it_made_and_only_that(tmp_path):
     """A model's path says nothing of its weights: the cache keys hash the file. The static
     check's flow (a frame's motion) decides which frames are kept, not the format or the checks."""
     from wsvdcurate.recipe import Recipe
-    from wsvdcurate.runner import Keys
+    from wsvdcurate.run.keys import Keys
 
     model = tmp_path / "flow.onnx"
     model.write_bytes(b"weights, first version")

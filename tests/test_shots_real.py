@@ -14,9 +14,9 @@ import pytest
 from conftest import manifests, run_cli
 from fixtures import middlebury_sbs, reencode
 
-from wsvdcurate.pipeline import ANALYSIS_SCALER
 from wsvdcurate.recipe import ShotsConfig
 from wsvdcurate.stages.shots import ShotSplitter, shot_ranges
+from wsvdcurate.units.analysis import ANALYSIS_SCALER
 from wsvdcurate.video import decode_frames, iter_frames, probe, scaled_size, seek_frame, to_rgb
 
 CLIPS = "pyscenedetect_resources"

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Literal, get_args
 
 from pydantic import ValidationError
@@ -42,8 +43,9 @@ def check_entry(verdict: str, shot: int | None) -> None:
         raise OverridesError(f"{verdict} is about one shot: give its index")
 
 
-def read_overrides(store: OutStore) -> list[Override]:
+def read_overrides(out: OutStore | Path) -> list[Override]:
     """Every entry of OUT/overrides.json, in file order; none when it does not exist."""
+    store = OutStore.of(out)
     path = store.path(OVERRIDES)
     try:
         data = json.loads(store.read_text(OVERRIDES))
@@ -63,17 +65,19 @@ def read_overrides(store: OutStore) -> list[Override]:
     return found
 
 
-def write_overrides(store: OutStore, entries: list[Override]) -> None:
+def write_overrides(out: OutStore | Path, entries: list[Override]) -> None:
     """OUT/overrides.json, atomically (readers never see half a file)."""
+    store = OutStore.of(out)
     store.write_json(OVERRIDES, {"overrides": [e.model_dump(mode="json") for e in entries]},
                      indent=2)
 
 
-def set_override(store: OutStore, video: str, shot: int | None, verdict: str | None,
+def set_override(out: OutStore | Path, video: str, shot: int | None, verdict: str | None,
                  note: str = "") -> list[Override]:
     """Set (or with verdict None, clear) the entry of (video, shot); returns every entry."""
     if verdict is not None:
         check_entry(verdict, shot)
+    store = OutStore.of(out)
     with store.overrides_lock():  # one writer at a time (the server's threads, `override`)
         entries = [e for e in read_overrides(store) if (e.video, e.shot) != (video, shot)]
         if verdict is not None:

@@ -38,8 +38,8 @@ METRICS = {
 }
 
 
-def read_manifests(out: OutStore) -> list[Manifest]:
-    return list(out.manifests())
+def read_manifests(out: OutStore | Path) -> list[Manifest]:
+    return list(OutStore.of(out).manifests())
 
 
 def thresholds(recipe: dict[str, Any]) -> dict[str, float]:

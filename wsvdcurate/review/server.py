@@ -38,9 +38,9 @@ class ReviewServer(ThreadingHTTPServer):
 
     daemon_threads = True
 
-    def __init__(self, out: OutStore, manifests: list[Manifest], port: int) -> None:
+    def __init__(self, out: OutStore | Path, manifests: list[Manifest], port: int) -> None:
         super().__init__((HOST, port), ReviewHandler)
-        self.out = out
+        self.out = OutStore.of(out)
         self.token = secrets.token_urlsafe(32)
         self.data_json = script_json(page_data(self.out, manifests))
         self.shots = {m.video.id: {s.index for s in m.shots} for m in manifests}
