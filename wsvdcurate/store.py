@@ -7,7 +7,12 @@ relative to OUT (as a manifest's paths are), and is read and written through an 
     frames/<id>/shot_NNNN/NNNNNNN.exr|.jpg    a kept frame's disparity and left view (`frame_key`)
     review/thumbs/<id>/shot_NNNN.<kind>       the review page's pictures (`thumbs_key`)
     review/index.html                         the review page
-    cache/<id>/<entry>                        per-unit results (`cache_key`); cache/hashes.json
+    cache/<id>/analysis.json                  the decode pass's result (`analysis_key`)
+    cache/<id>/shot_NNNN.check.json           a shot's checks (`check_key`)
+    cache/<id>/shot_NNNN.frames_S_E.json      a chunk of its frames, until the shot is done
+    cache/<id>/shot_NNNN.json                 the finished shot (`shot_result_key`)
+    cache/<id>/analysis.progress              how far the decode pass in flight is
+    cache/hashes.json                         the inputs' sha256 by path, size, mtime, inode
     index.json  overrides.json  videos/       inputs of every run; verdicts by hand; fetched files
     .wsvdcurate.lock  .overrides.lock         the run's and the overrides' file locks
 
@@ -151,6 +156,29 @@ class OutStore:
     def cache_key(video_id: str, entry: str | None = None) -> str:
         """A video's cache folder, or one entry in it."""
         return f"{CACHE}/{video_id}" + (f"/{entry}" if entry else "")
+
+    @staticmethod
+    def analysis_key(video_id: str) -> str:
+        return OutStore.cache_key(video_id, "analysis.json")
+
+    @staticmethod
+    def progress_key(video_id: str) -> str:
+        return OutStore.cache_key(video_id, "analysis.progress")
+
+    @staticmethod
+    def check_key(video_id: str, shot: int) -> str:
+        return OutStore.cache_key(video_id, f"shot_{shot:04d}.check.json")
+
+    @staticmethod
+    def chunk_key(video_id: str, shot: int, start: int | None = None,
+                  stop: int | None = None) -> str:
+        """A chunk of frames [start, stop) of a shot; without them, a glob of all its chunks."""
+        span = "*" if start is None else f"{start:07d}_{stop:07d}"
+        return OutStore.cache_key(video_id, f"shot_{shot:04d}.frames_{span}.json")
+
+    @staticmethod
+    def shot_result_key(video_id: str, shot: int) -> str:
+        return OutStore.cache_key(video_id, f"shot_{shot:04d}.json")
 
     @staticmethod
     def frame_owner(path: Path) -> tuple[OutStore, str] | None:

@@ -67,7 +67,6 @@ from .worker import flow_backend, preload_text_detector
 # format samples): area averaging is the right filter for that, and on a 1080p frame it costs a
 # third of swscale's default bilinear (1.1 against 3.2 ms), which the pass pays on every frame.
 ANALYSIS_SCALER = "AREA"
-PROGRESS_FILE = "analysis.progress"  # the cache entry the pass in flight writes its frame count to
 log = logging.getLogger("wsvdcurate")
 PROGRESS_EVERY = 100  # frames of the decode pass between two progress reports
 
@@ -97,7 +96,7 @@ class Progress:
 
     @property
     def key(self) -> str:
-        return self.store.cache_key(self.video_id, PROGRESS_FILE)
+        return self.store.progress_key(self.video_id)
 
     def __call__(self, frames: int) -> None:
         with contextlib.suppress(OSError):  # only a progress report
