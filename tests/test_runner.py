@@ -383,10 +383,10 @@ def test_a_long_decode_pass_reports_how_far_it_is(tmp_path, monkeypatch):
     import skimage.data as skdata
     from fixtures import mono_video
 
-    from wsvdcurate.run import schedule
+    from wsvdcurate.run import schedule, watch
 
     monkeypatch.setattr(schedule, "POLL_S", 0.02)
-    monkeypatch.setattr(schedule, "PROGRESS_LOG_S", 0.0)
+    monkeypatch.setattr(watch, "PROGRESS_LOG_S", 0.0)
     mono_video(tmp_path / "v" / "long.mp4", skdata.coffee(), frames=600, size=(640, 360))
     code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
                            "--workers", "2")

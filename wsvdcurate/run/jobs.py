@@ -112,3 +112,14 @@ def finished_before(store: OutStore, job: VideoJob, keys: Keys) -> Manifest | No
     same = (old.recipe_hash == keys.video and old.video.duplicates == job.info.duplicates
             and old.overrides == job.overrides)
     return old if same and old.status != "failed" else None
+
+
+def describe(kind: tuple) -> str:
+    """A unit, as a message about it names it."""
+    what = kind[0]
+    if what == "video":
+        return "the whole-video pass"
+    target = kind[1]
+    if what == "check":
+        return f"the checks of shot {target.index}"
+    return f"frames {target.start}-{target.stop - 1} of shot {target.shot.index}"

@@ -83,3 +83,16 @@ def _remove_replaced(store: OutStore, live: set[str], given: set[Path]) -> None:
 
 def _resolved(path: str) -> Path:
     return Path(path).resolve()
+
+
+def log_format(job: VideoJob, recipe: Recipe) -> None:
+    """What the decode pass found, and a container's claim its frames do not bear out."""
+    fmt = job.analysis.format
+    log.info("%s: %s (%s), %d shots", job.path, fmt.label, fmt.source,
+             len(job.analysis.shots))
+    threshold = recipe.stereo_format.min_stereo_score
+    if fmt.source == "container" and fmt.scores.get(fmt.label, 0.0) < threshold:
+        log.warning("%s declares %s, but its halves do not match as views would "
+                    "(score %.3f < %g): mis-tagged? [stereo_format] use_container = "
+                    "false lets the frames decide", job.path, fmt.label,
+                    fmt.scores.get(fmt.label, 0.0), threshold)

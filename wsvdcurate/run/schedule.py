@@ -9,7 +9,6 @@ threshold redoes only the units whose keys changed (`keys.Keys`).
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ from ..overrides import read_overrides
 from ..recipe import Recipe, RecipeError
 from ..stages.stereo_format import STEREO_LABELS
 from ..store import OutStore
-from ..units.analysis import Progress, video_unit
+from ..units.analysis import video_unit
 from ..units.check import check_unit
 from ..units.chunk import chunk_unit, finish_shot
 from ..units.tasks import (
@@ -36,13 +35,13 @@ from ..units.tasks import (
 from ..units.worker import check_flow, flow_uses_gpu
 from ..video import VideoError, probe
 from .cache import Cache
-from .jobs import RunSummary, VideoJob, finished_before, ingest
+from .jobs import RunSummary, VideoJob, describe, finished_before, ingest
 from .keys import Keys
-from .record import frames_exist, write_index, write_video
+from .record import frames_exist, log_format, write_index, write_video
+from .watch import PassWatch
 
 log = logging.getLogger("wsvdcurate")
 POLL_S = 2.0  # how long the run waits for a result before it looks at progress
-PROGRESS_LOG_S = 30.0  # between two progress lines of one video's decode pass
 
 
 class Run:
@@ -56,7 +55,7 @@ class Run:
         self.keys = Keys.of(recipe)
         self.progress = progress
         self.summary = RunSummary()
-        self._analysing: dict[str, tuple[VideoJob, int, float]] = {}  # decode passes in flight
+        self._passes = PassWatch(self.store)  # decode passes in flight
 
     def execute(self, inputs: list[Path]) -> RunSummary:
         for name, cfg in (("flow", self.recipe.flow),
@@ -94,25 +93,12 @@ class Run:
         units = self._units
         while units.busy:
             batch = units.results(timeout=POLL_S)
-            self._poll_analyses()
+            self._passes.poll()
             for unit, result in batch:
                 self._collect(unit, result)
             # Only once the whole batch is in: a result in hand is work not yet counted.
             for job in {id(j): j for j in [u.job for u, _ in batch] + units.dropped()}.values():
                 self._finish_if_done(job)
-
-    def _poll_analyses(self) -> None:
-        """A log line now and then for each decode pass in flight (a long video's takes
-        minutes, and its shots wait for it)."""
-        now = time.monotonic()
-        for key, (job, logged, since) in list(self._analysing.items()):
-            if now - since < PROGRESS_LOG_S:
-                continue
-            frames = Progress(self.store, job.id).read()
-            if frames is not None and frames != logged:
-                total = job.probe.frame_count if job.probe else 0
-                log.info("%s: decode pass at frame %d of %d", job.path, frames, total)
-                self._analysing[key] = (job, frames, now)
 
     def _reuse_or_submit(self, job: VideoJob, kind: tuple, cached: Any,
                          fn: Callable[..., Any], go_on: Callable[[VideoJob, Any, Any], None]
@@ -125,7 +111,7 @@ class Run:
             self._submit(job, kind, fn, kind[1], self.recipe)
 
     def _submit(self, job: VideoJob, kind: tuple, fn: Callable[..., Any], *args: Any) -> None:
-        self._units.add(Unit(job, kind, fn, args, what=_describe(kind)))
+        self._units.add(Unit(job, kind, fn, args, what=describe(kind)))
 
     def _start(self, job: VideoJob) -> None:
         if job.error is None:
@@ -145,25 +131,21 @@ class Run:
         else:
             log.info("%s: %d frames %dx%d, analysing (format, shots: one decode pass)", job.path,
                      job.probe.frame_count, job.probe.width, job.probe.height)
-            progress = Progress(self.store, job.id)
-            progress.clear()
-            self._analysing[job.id] = (job, 0, time.monotonic())
             self._submit(job, ("video",), video_unit, job.path, job.probe, self.recipe,
-                         progress)
+                         self._passes.started(job))
         self._finish_if_done(job)
 
     def _collect(self, unit: Unit, result: Any) -> None:
         job, kind = unit.job, unit.kind
         cache = Cache(self.store, job.id)
         if kind[0] == "video":  # the decode pass is over, whatever came of it
-            self._analysing.pop(job.id, None)
-            Progress(self.store, job.id).clear()
+            self._passes.ended(job)
         if isinstance(result, VideoError):
             job.error = job.error or result
         elif kind[0] == "video":
             job.analysis = result
             cache.store_analysis(self.keys.analysis, result)
-            self._log_format(job)
+            log_format(job, self.recipe)
             self._start_shots(job)
         elif kind[0] == "check":
             cache.store_check(job.keys.checks, result)
@@ -171,17 +153,6 @@ class Run:
         else:
             cache.store_chunk(job.keys.shots, kind[1], result)
             self._chunk_done(job, kind[1], result)
-
-    def _log_format(self, job: VideoJob) -> None:
-        fmt = job.analysis.format
-        log.info("%s: %s (%s), %d shots", job.path, fmt.label, fmt.source,
-                 len(job.analysis.shots))
-        threshold = self.recipe.stereo_format.min_stereo_score
-        if fmt.source == "container" and fmt.scores.get(fmt.label, 0.0) < threshold:
-            log.warning("%s declares %s, but its halves do not match as views would "
-                        "(score %.3f < %g): mis-tagged? [stereo_format] use_container = "
-                        "false lets the frames decide", job.path, fmt.label,
-                        fmt.scores.get(fmt.label, 0.0), threshold)
 
     def _finish_if_done(self, job: VideoJob) -> None:
         if not job.finished and not self._units.has(job):
@@ -262,12 +233,3 @@ class Run:
         if self.progress is not None:
             self.progress(event, amount, **extra)
 
-
-def _describe(kind: tuple) -> str:
-    what = kind[0]
-    if what == "video":
-        return "the whole-video pass"
-    target = kind[1]
-    if what == "check":
-        return f"the checks of shot {target.index}"
-    return f"frames {target.start}-{target.stop - 1} of shot {target.shot.index}"
