@@ -72,6 +72,7 @@ def frame_costs(clip: Path, out: Path,
         channels = {"disparity": disp.disparity, "vertical": disp.vertical,
                     "valid": disp.valid.astype(np.float32)}
         scratch = out / "scratch"
+        scratch.mkdir(parents=True, exist_ok=True)  # the writers take a folder that exists
         costs = [
             ("decode 1080p (FFmpeg, 1 thread)", decode_ms),
             (f"scale to {small[0]}x{small[1]} for the shot split", _per_call_ms(
