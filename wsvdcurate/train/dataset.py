@@ -15,7 +15,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from ..flow import FlowBackend
-from ..outputs import read_exr
+from ..outputs import read_exr, read_image
 from ..recipe import Recipe
 from ..store import OutStore
 from ..units.worker import flow_backend
@@ -34,9 +34,10 @@ def _rewrite_hint(path: Path) -> str:
     return "run `wsvdcurate run` on its video again, into a new --out, to rewrite it"
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as RGB uint8 (H, W, 3)."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+def read_rgb(path: Path, store: OutStore | None = None) -> np.ndarray:
+    """An image file as RGB uint8 (H, W, 3), read through OUT's store where it is in one."""
+    key = store.key_of(path) if store is not None else None
+    bgr = store.read_image(key) if key is not None else read_image(path)
     if bgr is None:
         raise OSError(f"cannot read {path}: {_rewrite_hint(Path(path))}")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -72,10 +73,10 @@ class WSVDDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         clip = self.clips[index]
-        image, next_image = read_rgb(clip.image), read_rgb(clip.next_image)
-        channels, _ = read_exr(clip.disparity)
+        image, next_image = read_rgb(clip.image, self.out), read_rgb(clip.next_image, self.out)
+        channels, _ = self._exr(clip.disparity)
         if clip.flow is not None:
-            flow_exr, _ = read_exr(clip.flow)
+            flow_exr, _ = self._exr(clip.flow)
             flow, source = np.stack([flow_exr["u"], flow_exr["v"]], axis=-1), "written"
         else:
             flow, source = self._flow_backend(clip.video).flow(image, next_image), "computed"
@@ -88,6 +89,10 @@ class WSVDDataset(Dataset):
             "video": clip.video, "shot": clip.shot, "frame": clip.frame,
             "next_frame": clip.next_frame,
         }
+
+    def _exr(self, path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+        key = self.out.key_of(path)
+        return self.out.read_exr(key) if key is not None else read_exr(path)
 
     def _flow_backend(self, video: str) -> FlowBackend:
         """The run's temporal flow backend for this video, as the run makes it (once per

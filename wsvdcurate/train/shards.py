@@ -30,7 +30,6 @@ import cv2
 import numpy as np
 
 from ..manifest import Manifest
-from ..outputs import read_exr
 from ..store import OutStore
 from .clips import Clip, list_clips, read_manifests
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
@@ -70,15 +69,18 @@ def _provenance(clip: Clip, out: OutStore, manifest: Manifest, attributes: dict[
 
 def sample_members(clip: Clip, out: OutStore, manifest: Manifest) -> Iterator[tuple[str, bytes]]:
     """(extension, payload) of every member of one pair's sample, in a fixed order."""
-    channels, attributes = read_exr(clip.disparity)
+    def key(path: Path) -> str:
+        return out.key_of(path) or str(path)
+
+    channels, attributes = out.read_exr(key(clip.disparity))
     valid = channels["valid"] > 0.5
     image_ext = clip.image.suffix.lstrip(".")
-    yield image_ext, clip.image.read_bytes()
-    yield f"next.{image_ext}", clip.next_image.read_bytes()
+    yield image_ext, out.read_bytes(key(clip.image))
+    yield f"next.{image_ext}", out.read_bytes(key(clip.next_image))
     yield "disparity.npy", _npy(channels["disparity"])
     yield "valid.png", _png(valid)
     if clip.flow is not None:
-        flow, _ = read_exr(clip.flow)
+        flow, _ = out.read_exr(key(clip.flow))
         yield "flow.npy", _npy(np.stack([flow["u"], flow["v"]], axis=-1))
     provenance = _provenance(clip, out, manifest, attributes, valid)
     yield "json", json.dumps(provenance, sort_keys=True, default=str).encode()
