@@ -21,10 +21,12 @@ Every write is whole or absent: locally a temporary file in the same folder, ren
 done markers are the files themselves: a unit's cache entry, and a video's manifest written
 after everything it names. A store pickles to its root, so units carry it to workers.
 
-Only this module touches the files under OUT, and only through `path`, `_replaced` and
-`atomic_write_text`. An object store (an fsspec filesystem) replaces those with whole-object
-puts and gets (and a local staging file for the libraries that write to a path: OpenImageIO,
-OpenCV); the stages, units and readers speak in keys and never see the difference.
+The file-system calls are this class's, on `path(key)`, and the writes go through `_replaced`
+and `atomic_write_text`. An object store (an fsspec filesystem) would replace them with
+whole-object puts and gets (and a local staging file for the libraries that write to a path:
+OpenImageIO, OpenCV); the stages, units and readers speak in keys. What still takes a local
+path from `path`: the review server's files, `frames --absolute`, the training side's `Clip`s
+and fetching into OUT/videos.
 """
 
 from __future__ import annotations
