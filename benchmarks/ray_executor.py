@@ -3,6 +3,7 @@ on this machine (one CPU a node), against the local pool at the same CPU count."
 
 from __future__ import annotations
 
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -25,10 +26,14 @@ def bench_ray(out: Path, scale: Scale) -> None:
         return
     try:
         started = time.perf_counter()
-        cluster.start_node(head=True)
-        time.sleep(1)
-        cluster.start_node()
-        cluster.wait_for(2)
+        try:
+            cluster.start_node(head=True)
+            time.sleep(1)
+            cluster.start_node()
+            cluster.wait_for(2)
+        except (AssertionError, subprocess.TimeoutExpired) as exc:  # a machine too busy for it
+            print(f"\nray: skipped, the loopback cluster did not come up ({exc})")
+            return
         up_s = time.perf_counter() - started
         ray = curate([folder], out / "runs" / "ray_cluster", 2, threads=1, cluster=cluster,
                      extra=["--executor", "ray", "--ray-address", ADDRESS])
