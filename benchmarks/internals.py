@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from wsvdcurate.flow import sgbm
+from wsvdcurate.flow import misalignment, sgbm, sgbm_edges, sgbm_fill, sgbm_planes, sgbm_support
 from wsvdcurate.stages.stereo_checks import lr_consistent
 from wsvdcurate.store import OutStore
 from wsvdcurate.units.analysis import ANALYSIS_SCALER, analyse_video
@@ -42,13 +42,14 @@ STEPS: tuple[tuple[str, tuple[Callable[..., object], ...]], ...] = (
     ("decode (FFmpeg, 1 thread)", (iter_frames,)),
     ("scale to the working size (swscale)", (to_rgb,)),
     ("SGBM matching, both directions", (sgbm.SgbmStereo._match,)),
-    ("cross-check + match support", (sgbm.cross_checked, sgbm.match_support)),
-    ("membrane fill (with the solve)", (sgbm.fill_weak,)),
-    ("  of it: plane fit", (sgbm.fit_flat_surfaces,)),
-    ("  of it: the sparse solve", (sgbm._solve_membrane,)),
-    ("vertical search + misalignment fit", (sgbm.vertical_offset, sgbm.fit_misalignment)),
+    ("cross-check + match support", (sgbm_support.cross_checked, sgbm_support.match_support)),
+    ("membrane fill (with the solve)", (sgbm_fill.fill_weak,)),
+    ("  of it: plane fit", (sgbm_planes.fit_flat_surfaces,)),
+    ("  of it: the sparse solve", (sgbm_fill._solve_membrane,)),
+    ("vertical search + misalignment fit",
+     (misalignment.vertical_offset, misalignment.fit_misalignment)),
     ("vertical from the misalignment field", (sgbm.SgbmStereo.vertical,)),
-    ("depth-edge reselection", (sgbm.reselect_at_edges,)),
+    ("depth-edge reselection", (sgbm_edges.reselect_at_edges,)),
     ("left-right check", (lr_consistent,)),
     ("temporal flow (static check)", (_TemporalFlow.__call__, _TemporalFlow.prepare)),
     ("EXR write", (OutStore.put_exr,)),

@@ -245,7 +245,7 @@ def test_a_flat_surface_takes_a_plane_only_where_its_outline_agrees_on_one(case,
     one plane (at least half within 0.5 px) spread across it; a surface seen between four
     others at different depths, or with matches along one side only (a line, which leaves the
     plane's tilt free), keeps the membrane's fill."""
-    from wsvdcurate.flow.sgbm import fit_flat_surfaces
+    from wsvdcurate.flow.sgbm_planes import fit_flat_surfaces
 
     disparity, support, gray, square = _flat_square(disparity_of)
     support[~np.isfinite(disparity)] = 0
@@ -327,7 +327,7 @@ def test_the_membrane_is_the_minimiser_of_its_energy_on_every_grid_it_is_refacto
     factorisation is ordered once per grid and then only refactored)."""
     from skimage import data
 
-    from wsvdcurate.flow.sgbm import _coupling, _solve_membrane
+    from wsvdcurate.flow.sgbm_fill import _coupling, _solve_membrane
 
     photo = cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2GRAY)
     rng = np.random.default_rng(3)

@@ -18,7 +18,7 @@ the strip a shift brings in and the occlusions tripped it on ordinary pairs.)
 The right view's disparity, for the left-right check, is the same model's on the mirrored pair
 (both views flipped and swapped: the right view becomes a left one, with the same disparities).
 A stereo network has no vertical channel: v is the rig's misalignment, measured as the sgbm
-backend measures it (`sgbm.rig_vertical`).
+backend measures it (`misalignment.rig_vertical`).
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def _vertical(left: np.ndarray, right: np.ndarray, u: tuple[np.ndarray, np.ndarr
     if settings.vertical_search_px <= 0:
         zero = np.zeros(left.shape[:2], np.float32)
         return zero, zero
-    from .sgbm import rig_vertical
+    from .misalignment import rig_vertical
 
     # Measured at the sgbm backend's scale (0.625 by default): the field is a smooth quadratic,
     # so a smaller view loses nothing, and the search costs as much as the model at full size.
