@@ -25,8 +25,8 @@ The file-system calls are this class's, on `path(key)`, and the writes go throug
 and `atomic_write_text`. An object store (an fsspec filesystem) would replace them with
 whole-object puts and gets (and a local staging file for the libraries that write to a path:
 OpenImageIO, OpenCV); the stages, units and readers speak in keys. What still takes a local
-path from `path`: the review server's files, `frames --absolute`, the training side's `Clip`s
-and fetching into OUT/videos.
+path from `path`: `frames --absolute`, the paths the training side's `Clip`s list, the review
+page's links to its pictures, and fetching into OUT/videos.
 """
 
 from __future__ import annotations
