@@ -111,17 +111,27 @@ def _wait_for_a_finished_shot(out: Path, process: subprocess.Popen) -> None:
         time.sleep(0.05)
 
 
-def _unit_workers(video: str = "") -> list[int]:
-    """The Ray worker processes running one of our units (named `wsvd NAME: what`)."""
+def _unit_workers(cluster: LoopbackCluster, video: str = "") -> list[int]:
+    """The cluster's Ray worker processes running one of our units (named `wsvd NAME: what`).
+    The cluster's only: another Ray on the machine (a second test run, a bench) has units of
+    the same names, which no run of this cluster stops."""
     found = []
-    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+    for pid in cluster.inside():
         try:
-            text = cmdline.read_bytes()
+            text = Path(f"/proc/{pid}/cmdline").read_bytes()
         except OSError:
             continue
         if text.startswith(f"ray::wsvd {video}".encode()):
-            found.append(int(cmdline.parent.name))
+            found.append(pid)
     return found
+
+
+def _wait_for_a_running_unit(cluster: LoopbackCluster, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 300
+    while not _unit_workers(cluster):
+        assert process.poll() is None, process.communicate()[0]
+        assert time.monotonic() < deadline, "no unit started"
+        time.sleep(0.05)
 
 
 def test_a_ray_cluster_gives_the_local_pools_results(cluster, videos, recipe, reference,
@@ -154,7 +164,7 @@ def test_a_unit_that_keeps_killing_its_worker_fails_its_video(cluster, videos, r
 
     def kill_pan_units() -> None:  # as an out-of-memory kill would, every time it runs
         while not stop.is_set():
-            for pid in _unit_workers("pan.mp4"):
+            for pid in _unit_workers(cluster, "pan.mp4"):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
             time.sleep(0.02)
@@ -183,14 +193,14 @@ def test_ctrl_c_cancels_the_tasks_and_a_killed_driver_resumes(cluster, videos, r
     output, _ = process.communicate(timeout=60)
     assert process.returncode == 130, output
     assert "interrupted: what finished is kept" in output
-    assert _gone(_unit_workers, within_s=20)
-    # Killed outright, the driver takes its tasks with it (they are its own); a rerun resumes.
+    assert _gone(lambda: _unit_workers(cluster), within_s=20)
+    # Killed outright while its units run, the driver takes them with it (they are its own);
+    # a rerun resumes.
     process = _start(cluster, videos, out, recipe, "--chunk-frames", "4")
-    _wait_for_a_finished_shot(out, process)
-    time.sleep(0.5)
+    _wait_for_a_running_unit(cluster, process)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    assert _gone(_unit_workers, within_s=30)
+    assert _gone(lambda: _unit_workers(cluster), within_s=30)
     done = _run(cluster, videos, out, recipe, "--chunk-frames", "4")
     assert done.returncode == 0, done.stderr
     assert_same_results(out, reference)
@@ -231,7 +241,7 @@ def test_a_node_that_dies_mid_run_costs_nothing(cluster, videos, recipe, referen
     _wait_for_a_finished_shot(out, process)
     worker = cluster.nodes[1]
     deadline = time.monotonic() + 60
-    while not set(_unit_workers()) & set(sessions(worker.pid)):  # killed with a unit on it
+    while not set(_unit_workers(cluster)) & set(sessions(worker.pid)):  # killed with a unit on it
         assert time.monotonic() < deadline and process.poll() is None, "no unit to lose"
         time.sleep(0.01)
     cluster.kill_node(worker)

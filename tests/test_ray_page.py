@@ -3,7 +3,8 @@ a head and another node started with it, the driver's run through both; and the 
 without tokens (RAY_AUTH_MODE=disabled).
 
 Each "machine" is a bash shell with a home folder of its own (so ~/.ray is its own), all of them
-in one network namespace with only the loopback interface (`executors.loopback_cluster`).
+in one network namespace with only the loopback interface, with Ray's files in a folder of the
+cluster's instead of /tmp/ray (`executors.loopback_cluster`).
 In the page's commands HEAD becomes 127.0.0.1 and /shared a folder of the test's. Step 6
 (`ray stop`) is the one command not run: it stops every Ray process of the user on the machine,
 other runs' included; the namespace's processes are killed instead.
@@ -54,6 +55,7 @@ class Machines:
         home.mkdir(exist_ok=True)
         env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
         env.update(HOME=str(home), RAY_USAGE_STATS_ENABLED="0",
+                   RAY_TMPDIR=self.cluster.env["RAY_TMPDIR"],  # their /tmp, not the machine's
                    PATH=f"{Path(sys.executable).parent}:{env.get('PATH', '/usr/bin:/bin')}")
         script = "\n".join(blocks).replace("/shared", str(self.shared)).replace(
             "HEAD", "127.0.0.1")

@@ -7,6 +7,9 @@ namespace that has nothing but the loopback interface: they bind to 127.0.0.1 an
 route to anything else, whatever Ray tries. A node can also be given its own mount namespace,
 with a folder hidden under an empty tmpfs: a node that cannot see the inputs.
 Token authentication is on, with the token in a file of the test's own (RAY_AUTH_TOKEN_PATH).
+Ray's own files are the cluster's too (RAY_TMPDIR): the namespace hides the ports, not the
+processes nor /tmp/ray, and there `ray start --head` takes another cluster's GCS at
+127.0.0.1:6379 (a second test run, a bench) for one already running here and refuses to start.
 """
 
 from __future__ import annotations
@@ -14,9 +17,11 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -49,8 +54,11 @@ class LoopbackCluster:
         self.root = root
         token = root / "auth_token"
         token.write_text(secrets.token_hex(32))
+        # Short, not under `root`: a node's socket paths (RAY_TMPDIR/ray/session_.../sockets/...)
+        # must fit in the 107 bytes of a Unix socket address.
+        self.ray_tmp = Path(tempfile.mkdtemp(prefix="wsvd-ray-"))
         self.env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN_PATH=str(token),
-                        RAY_AUTH_MODE="token")
+                        RAY_AUTH_MODE="token", RAY_TMPDIR=str(self.ray_tmp))
         self.env.pop("RAY_ADDRESS", None)
         self.holder = subprocess.Popen(
             ["unshare", "--net", "--", "sh", "-c", "ip link set lo up && exec sleep infinity"],
@@ -131,3 +139,4 @@ class LoopbackCluster:
                 os.kill(pid, signal.SIGKILL)
         self.holder.kill()
         self.holder.wait()
+        shutil.rmtree(self.ray_tmp, ignore_errors=True)
