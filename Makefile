@@ -6,7 +6,7 @@ OUT    ?= dataset
 RECIPE ?= stages/wsvd.toml
 WORKERS ?=
 
-.PHONY: install test lint dataset bench schema docs figure accuracy clean
+.PHONY: install test test-fast lint dataset bench schema docs figure accuracy clean
 
 $(BIN)/wsvdcurate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +16,15 @@ $(BIN)/wsvdcurate: pyproject.toml
 
 install: $(BIN)/wsvdcurate
 
+# The tests on every core (pytest-xdist); test-fast leaves out the `slow` ones (docs/testing.md).
+TEST_WORKERS ?= auto
+PYTEST = $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
+
 test: install
-	$(BIN)/python -m pytest
+	$(PYTEST)
+
+test-fast: install
+	$(PYTEST) -m "not slow"
 
 lint: install
 	$(BIN)/ruff check wsvdcurate tests benchmarks

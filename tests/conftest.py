@@ -1,7 +1,10 @@
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import jsonschema
@@ -66,6 +69,49 @@ def pytest_terminal_summary(terminalreporter):
 
 
 
+# ------------------------------------------------------------------ how the tests are spread
+# `make test` runs them on pytest-xdist workers (`-n auto --dist loadgroup`, docs/testing.md),
+# a group of tests (xdist_group) at a time. Unmarked, a test is in its module's group, so a
+# module's fixtures (a run of its clips) are made on one worker only. SERIAL is the group of the
+# tests that start Ray clusters, send signals or time themselves: one worker runs them one after
+# another, as they wait on processes and clocks that two of them at once would race for.
+SERIAL = pytest.mark.xdist_group("serial")
+
+
+def _group(item: pytest.Item) -> str:
+    return item.get_closest_marker("xdist_group").args[0]
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test in a group; SERIAL's first, then the groups with slow tests, then the rest, so
+    that the longest work starts first and what starts last is short (the Makefile's
+    --no-loadscope-reorder keeps this order)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+    slow = {_group(item) for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: (_group(item) != "serial", _group(item) not in slow))
+
+
+def built_once(factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]
+               ) -> Path:
+    """The folder `build(folder)` makes, made once per session however many xdist workers ask:
+    the first one builds it under a lock, in the folder all the session's workers share, and the
+    others wait for it (pytest-xdist's documented way). Tests read it; `shutil.copytree` it to
+    change it."""
+    root = factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the session's, above each worker's own
+    folder, done = root / name, root / f"{name}.done"
+    with (root / f"{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)  # what a build that failed left
+            build(folder)
+            done.touch()
+    return folder
+
+
 def sample_run_in(root: Path, video_name: str) -> tuple[Path, Path]:
     """The embedded sample made as root/videos/video_name and run into root/out (one worker):
     (videos, out)."""
@@ -80,8 +126,6 @@ def sample_run_in(root: Path, video_name: str) -> tuple[Path, Path]:
 @pytest.fixture
 def run_copy(sample_run: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
     """A copy of the module's `sample_run` output, for a test to change: (videos, out)."""
-    import shutil
-
     videos, out = sample_run
     shutil.copytree(out, tmp_path / "out")
     return videos, tmp_path / "out"

@@ -38,6 +38,7 @@ def _no_text(folder: Path) -> Path:
     return recipe
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "code", "words"), [
     ("empty.mp4", "empty_file", "empty"),
     ("notes.mp4", "not_a_video", "not a video"),
@@ -54,6 +55,7 @@ def test_broken_file_fails_with_code_and_message(broken_run, name, code, words):
     assert m["shots"] == []
 
 
+@pytest.mark.slow
 def test_run_goes_on_and_exit_status_says_some_failed(broken_run):
     exit_code, output, found = broken_run
     assert exit_code == 1, output
@@ -67,6 +69,7 @@ def test_run_goes_on_and_exit_status_says_some_failed(broken_run):
     assert any("empty.mp4: empty_file: " in line for line in failures), failures
 
 
+@pytest.mark.slow
 def test_duplicate_content_is_processed_once_and_recorded(broken_run):
     _, _, found = broken_run
     names = {"good.mp4", "copy_of_good.mp4"}
@@ -81,6 +84,7 @@ def test_help_documents_exit_status():
     assert "Exit status" in output and "failed" in output
 
 
+@pytest.mark.slow
 def test_nothing_is_written_outside_out_whatever_the_names(broken_run, tmp_path):
     _, _, found = broken_run
     odd = found["x ..; rm -rf ~ ünïcode 'quoted'.mp4"]
@@ -106,6 +110,7 @@ def _without_dac_override() -> None:
             raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) failed")
 
 
+@pytest.mark.slow
 def test_unreadable_file_fails_and_the_run_goes_on(tmp_path):
     """A file without read permission: `unreadable`, and the other video is still processed.
 
@@ -141,6 +146,7 @@ def test_unreadable_file_fails_and_the_run_goes_on(tmp_path):
     assert found["fine.mp4"]["status"] == "rejected"  # mono: processed, not stereo
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", ["1", "2"])  # in this process, and back from a worker
 def test_output_that_cannot_be_written_fails_the_video_and_a_rerun_retries_it(tmp_path, workers):
     """A file where the frames folder should be: `write_error` naming it; once it is gone, the
@@ -180,6 +186,7 @@ def test_unusable_flow_backend_stops_the_run_before_any_video(tmp_path, backend,
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_broken_inputs_fail_the_same_in_worker_processes(tmp_path):
     """The default is a pool of workers: errors come back from them with their codes."""
     videos = tmp_path / "videos"
@@ -222,6 +229,7 @@ def test_a_folder_yields_its_videos_not_its_photos_or_text(tmp_path, shared):
         "clip.mp4", "recording"]
 
 
+@pytest.mark.slow
 def test_a_rerun_hashes_only_the_inputs_that_changed(tmp_path, monkeypatch):
     """Content hashes (the video ids) are kept by path, size, mtime and inode: a rerun reads
     no unchanged input again; a changed one, or --force, is hashed anew."""

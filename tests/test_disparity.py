@@ -67,6 +67,7 @@ def bad_stereo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path
     return manifests(out), out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "codes"), [
     ("good.mp4", []),
     ("good_offset.mp4", []),
@@ -90,6 +91,7 @@ def test_stereo_checks_verdicts(bad_stereo_run, name, codes):
         assert reason["value"] is not None and reason["threshold"] is not None
 
 
+@pytest.mark.slow
 def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
     found, out = bad_stereo_run
     m = found["good.mp4"]
@@ -142,6 +144,7 @@ def _scored_frames(manifest: dict, out: Path) -> list[tuple[float, float, float]
     return scores
 
 
+@pytest.mark.slow
 def test_a_shots_frames_are_matched_on_the_misalignment_its_check_measured(tmp_path):
     """The rig's vertical misalignment belongs to the shot: measured once, on its middle frame
     (`misalignment = "shot"`, the default), every kept frame's EXR carries it, and against
@@ -164,6 +167,7 @@ def test_a_shots_frames_are_matched_on_the_misalignment_its_check_measured(tmp_p
         assert vertical <= min(0.3, vertical_f + 0.02), (vertical, vertical_f)
 
 
+@pytest.mark.slow
 def test_a_shots_frames_are_searched_over_the_span_they_cover(tmp_path):
     """SGBM's cost is proportional to the disparities it searches: a shot's frames are matched
     over the span a quarter-size match of each finds, and a margin (`search_range = "coarse"`,
@@ -274,6 +278,7 @@ def test_half_exr_disparity_is_within_rounding_of_float(tmp_path):
     assert (tmp_path / "half.exr").stat().st_size < 0.5 * (tmp_path / "float.exr").stat().st_size
 
 
+@pytest.mark.slow
 def test_static_shot_is_rejected_static(tmp_path):
     """A still stereo frame held for a second: no frame moves 8 px."""
     view = next(render_views(Pair.middlebury(), VIEW, 1))
@@ -287,6 +292,7 @@ def test_static_shot_is_rejected_static(tmp_path):
     assert shot["frames"] == []
 
 
+@pytest.mark.slow
 def test_vertical_check_ignores_flat_areas_of_real_footage(shared, tmp_path):
     """With the DIS backend (its v is the flow's own, per pixel): fox.mp4, a real full-SBS
     render with a depth-of-field-blurred background: in the blur the

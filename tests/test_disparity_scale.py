@@ -21,6 +21,8 @@ from wsvdcurate.outputs import read_exr
 from wsvdcurate.sample import Pair, render_views
 
 SIZE, FRAMES = (960, 540), 14
+pytestmark = pytest.mark.slow
+
 CLIPS = {  # name: (builder, label, display px per stored px horizontally)
     "half_sbs.mp4": (lambda p: middlebury_sbs(p, FRAMES, half=True, size=SIZE), "sbs", 2.0),
     "full_sbs.mp4": (lambda p: middlebury_sbs(p, FRAMES, half=False, size=SIZE), "sbs", 1.0),

@@ -16,6 +16,8 @@ from fixtures import VIEW, equirect_eye, rgb
 from wsvdcurate.outputs import read_exr
 from wsvdcurate.sample import Pair, encode, render_views
 
+pytestmark = pytest.mark.slow
+
 FOV = 90.0
 FRAMES = 18
 

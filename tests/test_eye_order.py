@@ -40,6 +40,7 @@ def test_swapped_halves_are_found_from_the_content(shared, tmp_path, name, swapp
     assert (fmt.eye_order.score < 0) is swapped
 
 
+@pytest.mark.slow
 def test_swapped_clip_gives_the_same_true_disparity(shared, tmp_path):
     """Through the whole run: the swapped copy's EXRs hold the ground truth's disparity (not its
     negative), as the normal copy's do."""

@@ -18,7 +18,7 @@ import av
 import numpy as np
 import pytest
 from browser import browser_page
-from conftest import manifests, run_cli
+from conftest import SERIAL, manifests, run_cli
 from web_site import Route, VideoSite, hls_master_routes, hls_routes, moving_clip
 
 from wsvdcurate.fetch import read_list
@@ -153,6 +153,7 @@ def test_every_source_ends_with_a_status_and_a_rerun_keeps_what_is_done(
     assert code == 0 and path.read_bytes() == site.routes["/videos/short.mp4"].body
 
 
+@SERIAL  # timed by the clock
 def test_a_stalled_server_times_out_and_a_rerun_may_fix_it(site: VideoSite,
                                                            tmp_path: Path) -> None:
     folder = tmp_path / "videos"
@@ -281,6 +282,7 @@ def test_file_names_come_from_the_id_and_stay_inside_the_folder() -> None:
                      Source("dQw4w9WgXcQ", "u")) == "youtube_dQw4w9WgXcQ"
 
 
+@SERIAL
 def test_ctrl_c_leaves_a_state_that_a_rerun_completes(site: VideoSite, tmp_path: Path) -> None:
     folder = tmp_path / "videos"
     command = [sys.executable, "-m", "wsvdcurate.cli", "fetch", site.url("/videos/slow.mp4"),
@@ -308,6 +310,7 @@ def test_ctrl_c_leaves_a_state_that_a_rerun_completes(site: VideoSite, tmp_path:
     assert resumed and int(resumed[-1].range.split("=")[1].split("-")[0]) > 0
 
 
+@pytest.mark.slow
 def test_run_on_a_list_fetches_then_names_each_source(site: VideoSite, tmp_path: Path) -> None:
     listing = tmp_path / "list.txt"
     listing.write_text(site.url("/videos/stereo.mp4") + "\n")

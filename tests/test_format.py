@@ -47,6 +47,7 @@ def format_run(tmp_path_factory: pytest.TempPathFactory, shared: Path) -> dict[s
     return manifests(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "label", "half"), [
     ("half_sbs.mp4", "sbs", True),
     ("full_sbs.mp4", "sbs", False),
@@ -62,6 +63,7 @@ def test_stereo_videos_are_labelled_with_their_layout(format_run, name, label, h
     assert format_run[name]["status"] == "ok"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["mono_astronaut.mp4", "mono_coffee.mp4", "mono_brick.mp4",
                                   "testvideo.mp4"])
 def test_mono_videos_are_rejected_not_stereo(format_run, name):
@@ -72,6 +74,7 @@ def test_mono_videos_are_rejected_not_stereo(format_run, name):
     assert m["reasons"][0]["value"] < m["reasons"][0]["threshold"]
 
 
+@pytest.mark.slow
 def test_anaglyph_is_rejected_unsupported(format_run):
     m = format_run["anaglyph.mp4"]
     assert m["format"]["label"] == "anaglyph", m["format"]
@@ -79,6 +82,7 @@ def test_anaglyph_is_rejected_unsupported(format_run):
     assert [r["code"] for r in m["reasons"]] == ["unsupported_format"]
 
 
+@pytest.mark.slow
 def test_only_a_video_that_no_packed_layout_makes_stereo_is_searched_for_an_anaglyph(
         format_run, shared):
     # A packed layout that passes is the label whatever the anaglyph score says, so a stereo
@@ -110,6 +114,7 @@ def test_only_a_video_that_no_packed_layout_makes_stereo_is_searched_for_an_anag
         assert lazy.scores == {k: v for k, v in full.scores.items() if k in lazy.scores}
 
 
+@pytest.mark.slow
 def test_probe_fields_are_recorded(format_run):
     video = format_run["fox.mp4"]["video"]
     assert (video["width"], video["height"], video["frame_count"]) == (3840, 1080, 61)
@@ -174,6 +179,7 @@ def test_container_metadata_decides_the_layout_and_each_view_s_aspect(shared):
     assert fmt.layout.squeeze_y == 2.0 and fmt.container is not None
 
 
+@pytest.mark.slow
 def test_declared_right_first_packing_gives_true_disparity(tmp_path):
     """The Middlebury pair stored right view first, in Matroska tagged right_left (StereoMode),
     and the same clip untagged. Tagged, the views are swapped back: disparity has the ground
@@ -215,6 +221,7 @@ def test_declared_right_first_packing_gives_true_disparity(tmp_path):
         assert error <= 2.0, (frame["frame"], error)
 
 
+@pytest.mark.slow
 def test_declared_packing_without_left_right_halves_is_unsupported(tmp_path):
     """A Matroska file that declares row-interleaved stereo: its frames have no halves to match,
     so the frames alone would call it mono (not_stereo). The declaration says why it cannot be
@@ -238,6 +245,7 @@ def test_declared_packing_without_left_right_halves_is_unsupported(tmp_path):
     assert [r["code"] for r in found["plain.mkv"]["reasons"]] == ["not_stereo"]
 
 
+@pytest.mark.slow
 def test_a_mono_clip_tagged_stereo_is_taken_at_its_word_with_a_warning(tmp_path):
     """The declaration decides, but a run says when the frames disagree with it."""
     from fixtures import pan

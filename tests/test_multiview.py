@@ -49,6 +49,7 @@ def test_both_eyes_of_mv_hevc_decode_into_one_side_by_side_frame(mvhevc: Path) -
     assert np.array_equal(to_rgb(seeked[1], (320, 120)), frames[7][1])
 
 
+@pytest.mark.slow
 def test_mv_hevc_is_stereo_with_its_rig_in_the_manifest_and_exrs(
         mvhevc: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
@@ -93,6 +94,7 @@ def _edge_mask(image: Path) -> np.ndarray:
     return np.abs(np.gradient(left, axis=1)) > 0.05
 
 
+@pytest.mark.slow
 def test_the_eye_the_side_data_names_decides_and_the_content_checks_it(
         mvhevc: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The side data read the other way (the base view named the right eye), as in files whose
@@ -125,6 +127,7 @@ def test_the_eye_the_side_data_names_decides_and_the_content_checks_it(
     assert order["score"] > 0.3  # the base view is the left eye by its occlusions
 
 
+@pytest.mark.slow
 def test_h264_mvc_is_named_not_misjudged(shared: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     code, output = run_cli("run", str(shared / "mvc" / "MVCSPS-1.264"), "--out", str(out),
@@ -141,6 +144,7 @@ def test_h264_mvc_is_named_not_misjudged(shared: Path, tmp_path: Path) -> None:
     assert "no frame rate" in m["video"]["warnings"][0]
 
 
+@pytest.mark.slow
 def test_a_raw_elementary_stream_gives_what_its_mp4_gives(tmp_path: Path) -> None:
     """The embedded sample (real Middlebury content, H.264 in MP4) and its own stream copied out
     without a container: the same verdicts, frames and disparities."""

@@ -6,6 +6,7 @@ import hashlib
 import warnings
 
 import numpy as np
+import pytest
 from conftest import manifests, run_cli
 from fixtures import middlebury_sbs
 
@@ -18,6 +19,7 @@ from wsvdcurate.outputs import read_exr
 from wsvdcurate.units import worker as pipeline
 
 
+@pytest.mark.slow
 def test_onnx_backend_runs_the_pipeline_and_is_recorded(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -34,8 +36,9 @@ def test_onnx_backend_runs_the_pipeline_and_is_recorded(tmp_path):
     assert code == 0, output
     m = manifests(out)["pan.mp4"]
     # The provenance comes back from the worker that ran the model; this process only built it
-    # once, to check it before the run, and keeps none.
-    assert not any("onnx:" in key for key in pipeline._BACKENDS)
+    # once, to check it before the run, and keeps none (of this model: tests run before this one
+    # in the same process may have kept theirs).
+    assert not any(str(model) in key for key in pipeline._BACKENDS)
     assert m["flow"]["backend"] == "onnx"
     assert m["flow"]["options"]["inputs"]  # read from the model's signature, in the worker
     assert m["flow"]["model_sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()

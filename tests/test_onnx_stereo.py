@@ -227,6 +227,7 @@ def test_a_swapped_clip_is_still_found_swapped(shared, models, tmp_path, swapped
     assert (fmt.eye_order.score < 0) is swapped
 
 
+@pytest.mark.slow
 def test_a_stereo_model_runs_the_pipeline_and_fails_only_the_shot_it_fails_on(shared, models,
                                                                                tmp_path):
     """Two clips in one run, with the stereo model exported so that it runs at the first clip's

@@ -12,6 +12,8 @@ from conftest import manifests, run_cli, sample_run_in
 
 from wsvdcurate.train.clips import manual_rejects
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def sample_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import manifests, run_cli
+from conftest import SERIAL, manifests, run_cli
 from fixtures import cuts_video, middlebury_sbs, mono_video
 
 from wsvdcurate.executors.loopback_cluster import ADDRESS, LoopbackCluster, sessions
 from wsvdcurate.outputs import read_exr
 
+pytestmark = [pytest.mark.slow, SERIAL]
 pytest.importorskip("ray")
 
 FINISHED_SHOTS = "*/shot_[0-9][0-9][0-9][0-9].json"

@@ -20,6 +20,8 @@ from conftest import manifests, run_cli, sample_run_in
 from wsvdcurate.review.page import read_manifests
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
 
+pytestmark = pytest.mark.slow
+
 NAME = "<img src=x onerror=alert(1)>.mp4"
 
 

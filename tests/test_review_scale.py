@@ -9,12 +9,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from browser import browser_page
-from conftest import run_cli
+from conftest import SERIAL, run_cli
 
 from wsvdcurate.review.page import read_manifests
 from wsvdcurate.review.thumbs import ShotThumbs
 from wsvdcurate.store import OutStore
+
+pytestmark = [pytest.mark.slow, SERIAL]
 
 VIDEOS, SHOTS = 500, 40
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import manifests, run_cli
+from conftest import SERIAL, manifests, run_cli
 from fixtures import cuts_video, middlebury_sbs
 
 from wsvdcurate.store import OutStore
@@ -26,6 +26,9 @@ def _stable(manifest: dict) -> dict:
 
 
 FINISHED_SHOTS = "*/shot_[0-9][0-9][0-9][0-9].json"
+# The runs that are killed and resumed, and the run they must equal: 0.6x the CPU of the default
+# recipe's (resuming does not depend on what the units compute).
+QUICK = "[text]\nenabled = false\n[frames]\nstride = 2\n"
 
 
 def _snapshot(out: Path) -> dict[Path, tuple[int, int]]:
@@ -100,18 +103,29 @@ def videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reference(videos: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def quick(videos: Path) -> tuple[str, str]:
+    """`--recipe` with QUICK, for the runs that are killed and resumed and their reference."""
+    recipe = videos.parent / "quick.toml"
+    recipe.write_text(QUICK)
+    return "--recipe", str(recipe)
+
+
+@pytest.fixture(scope="module")
+def reference(videos: Path, quick: tuple[str, str], tmp_path_factory: pytest.TempPathFactory
+              ) -> Path:
     """An uninterrupted run in this process."""
     out = tmp_path_factory.mktemp("reference")
-    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1", *quick)
     assert code == 0, output
     return out
 
 
-def test_killed_run_resumes_to_identical_manifests(videos, reference, tmp_path):
+@pytest.mark.slow
+@SERIAL
+def test_killed_run_resumes_to_identical_manifests(videos, quick, reference, tmp_path):
     killed = tmp_path / "killed"
     # Killed and resumed in chunks of 4 frames; the reference is unchunked: the same result.
-    chunked = ("--workers", "2", "--chunk-frames", "4")
+    chunked = ("--workers", "2", "--chunk-frames", "4", *quick)
     process = subprocess.Popen(_cli("run", str(videos), "--out", str(killed), *chunked),
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -136,11 +150,13 @@ def test_killed_run_resumes_to_identical_manifests(videos, reference, tmp_path):
     assert frames == sorted(p.relative_to(reference) for p in (reference / "frames").rglob("*.exr"))
 
 
-def test_a_worker_killed_mid_run_costs_nothing(videos, reference, tmp_path):
+@pytest.mark.slow
+@SERIAL
+def test_a_worker_killed_mid_run_costs_nothing(videos, quick, reference, tmp_path):
     """The pool is replaced and the units the dead worker took down are run again."""
     out = tmp_path / "out"
     process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2",
-                                    "--chunk-frames", "4"),
+                                    "--chunk-frames", "4", *quick),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     _kill_a_worker(process, after=lambda: bool(list((out / "cache").glob(FINISHED_SHOTS))))
     output, _ = process.communicate(timeout=300)
@@ -150,6 +166,8 @@ def test_a_worker_killed_mid_run_costs_nothing(videos, reference, tmp_path):
     assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
 
 
+@pytest.mark.slow
+@SERIAL
 def test_a_unit_that_kills_its_worker_fails_its_video_only(videos, tmp_path):
     """Killed again when run alone, a unit is the culprit: its video fails, the rest go on."""
     out = tmp_path / "out"
@@ -184,6 +202,7 @@ def test_a_unit_that_kills_its_worker_fails_its_video_only(videos, tmp_path):
     assert all(m["status"] == "ok" for name, m in found.items() if name not in failed)
 
 
+@pytest.mark.slow
 def test_finished_video_is_skipped_unless_forced(videos, tmp_path):
     out = tmp_path / "out"
     assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1")[0] == 0
@@ -205,6 +224,7 @@ def test_second_run_on_same_out_is_refused(videos, tmp_path):
     assert not (tmp_path / "manifests").exists()
 
 
+@pytest.mark.slow
 def test_inspect_counts_reasons(videos, tmp_path):
     out = tmp_path / "out"
     assert run_cli("run", str(videos / "cuts.mp4"), "--out", str(out), "--workers", "1")[0] == 0
@@ -260,6 +280,7 @@ def test_inspect_reason_lists_the_nearest_misses_first():
     assert reason_rows([m], "dark") == []
 
 
+@pytest.mark.slow
 def test_progress_lines_count_videos_shots_and_source_frames(videos, tmp_path):
     out = tmp_path / "out"
     code, output = run_cli("run", str(videos / "cuts.mp4"), "--out", str(out), "--workers", "1")
@@ -290,6 +311,7 @@ def test_progress_eta_from_source_frames(capsys):
     assert "videos 0/2, shots 1/4, frames 100/400 (10.0/s), kept 90, ETA 0:00:30" in line
 
 
+@pytest.mark.slow
 def test_chunked_frames_equal_one_unit_per_shot(videos, tmp_path):
     """Chunks of 3 frames with a stride of 2 (chunks and stride out of step) give the shot that
     one unit would: the same kept frames, metrics and static count."""
@@ -310,6 +332,7 @@ def test_chunked_frames_equal_one_unit_per_shot(videos, tmp_path):
     assert shot["metrics"]["frames_kept"] + shot["metrics"]["frames_static"] == 10
 
 
+@pytest.mark.slow
 def test_a_dataset_grows_run_by_run_and_drops_replaced_content(tmp_path):
     """Two runs into one OUT with different inputs: the index and inspect hold both. A file
     whose content then changes (re-downloaded, re-encoded) is redone, and the results of its old
@@ -347,15 +370,18 @@ def test_a_dataset_grows_run_by_run_and_drops_replaced_content(tmp_path):
     assert json.loads(run_cli("inspect", str(out), "--json")[1])["videos"] == 2
 
 
+@pytest.mark.slow
+@SERIAL
 @pytest.mark.parametrize(("signum", "group"), [(signal.SIGINT, True), (signal.SIGTERM, False)],
                          ids=["ctrl-c on a terminal", "sigterm"])
-def test_interrupted_run_stops_at_once_and_resumes(videos, reference, tmp_path, signum, group):
+def test_interrupted_run_stops_at_once_and_resumes(videos, quick, reference, tmp_path, signum,
+                                                   group):
     """Ctrl-C (SIGINT to the whole process group, workers included) or SIGTERM: the run stops
     without waiting for the units in flight, says how to resume, exits 128 + the signal, and
     fails no video for it; the rerun finishes as an uninterrupted run would."""
     out = tmp_path / "out"
     process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2",
-                                    "--chunk-frames", "4"),
+                                    "--chunk-frames", "4", *quick),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                start_new_session=True)
     deadline = time.monotonic() + 120
@@ -369,12 +395,13 @@ def test_interrupted_run_stops_at_once_and_resumes(videos, reference, tmp_path, 
     assert "interrupted" in output and "run the same command again to resume" in output
     assert _gone(workers, within_s=5)
     assert all(m["status"] != "failed" for m in manifests(out).values())
-    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2")
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2", *quick)
     assert code == 0, output
     want, got = manifests(reference), manifests(out)
     assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
 
 
+@pytest.mark.slow
 def test_a_long_decode_pass_reports_how_far_it_is(tmp_path, monkeypatch):
     """The decode pass of one video holds its shots back: the run logs where it is (here every
     poll; by default every 30 s), from the worker's progress file."""

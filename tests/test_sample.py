@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from conftest import manifests, run_cli
 
+pytestmark = pytest.mark.slow
+
 STAGES = Path(__file__).resolve().parents[1] / "stages"
 VERDICTS = [("accepted", []), ("rejected", ["dark"]), ("rejected", ["text"]),
             ("rejected", ["disparity_range"])]

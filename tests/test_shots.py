@@ -20,6 +20,7 @@ def cuts_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[int],
     return manifests(out)["cuts.mp4"], cuts, out
 
 
+@pytest.mark.slow
 def test_shot_boundaries_are_exact(cuts_run):
     manifest, cuts, _ = cuts_run
     starts = [s["start_frame"] for s in manifest["shots"]]
@@ -31,6 +32,7 @@ def test_shot_boundaries_are_exact(cuts_run):
     assert ends[-1] == sum(n for _, n in CUTS_LAYOUT)
 
 
+@pytest.mark.slow
 def test_each_shot_gets_the_verdict_of_its_content(cuts_run):
     manifest, _, _ = cuts_run
     verdicts = [(s["status"], [r["code"] for r in s["reasons"]]) for s in manifest["shots"]]
@@ -43,6 +45,7 @@ def test_each_shot_gets_the_verdict_of_its_content(cuts_run):
     ]
 
 
+@pytest.mark.slow
 def test_reasons_carry_value_and_threshold(cuts_run):
     manifest, _, _ = cuts_run
     dark = manifest["shots"][1]["reasons"][0]
@@ -52,6 +55,7 @@ def test_reasons_carry_value_and_threshold(cuts_run):
     assert manifest["shots"][3]["metrics"]["disparity_min"] < 0
 
 
+@pytest.mark.slow
 def test_per_frame_detector_scores_are_kept(cuts_run):
     manifest, _, _ = cuts_run
     frames = sum(n for _, n in CUTS_LAYOUT)
@@ -60,6 +64,7 @@ def test_per_frame_detector_scores_are_kept(cuts_run):
     assert any(k.startswith("hist_diff") for k in scores)
 
 
+@pytest.mark.slow
 def test_threshold_change_rerun_equals_fresh_run(cuts_run, tmp_path):
     manifest, _, out = cuts_run
     recipe = tmp_path / "strict.toml"
@@ -85,6 +90,7 @@ def test_recipe_show_prints_effective_recipe(tmp_path):
     assert "min_mean_luma = 33.0" in output and "# recipe hash:" in output
 
 
+@pytest.mark.slow
 def test_letterbox_bars_are_found_cropped_and_recorded(tmp_path):
     """The Middlebury pan letterboxed: 40 px black bars above and below each 640x360 view."""
     import numpy as np

@@ -178,6 +178,7 @@ def test_counter_cuts_fall_on_the_frames_whose_colour_changes(shared, tmp_path, 
     assert {a for a, _ in shots[1:]} <= set(changes.tolist()), (shots, changes)
 
 
+@pytest.mark.slow
 def test_run_on_an_avi_whose_first_frame_has_pts_1(tmp_path):
     """A half-SBS MPEG-4 Part 2 AVI with B-frames (first pts 1): the manifest's shots start at
     frame 0 and end at the stream's frame count; kept frames are stream frames."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import shutil
 from collections import Counter
 from itertools import pairwise
 from pathlib import Path
@@ -34,6 +35,7 @@ def _warp(image: torch.Tensor, flow: torch.Tensor) -> np.ndarray:
     return cv2.remap(rgb, grid_x + flow[0].numpy(), grid_y + flow[1].numpy(), cv2.INTER_LINEAR)
 
 
+@pytest.mark.slow
 def test_one_item_per_kept_frame_with_a_next_kept_frame_in_its_shot(train_out):
     data = WSVDDataset(train_out)
     rows = _listed(train_out)
@@ -56,6 +58,7 @@ def test_one_item_per_kept_frame_with_a_next_kept_frame_in_its_shot(train_out):
     assert item["valid"].float().mean().item() == pytest.approx(row["valid_fraction"], abs=1e-4)
 
 
+@pytest.mark.slow
 def test_flow_is_read_where_the_run_wrote_it_and_computed_where_not(train_out):
     data = WSVDDataset(train_out)
     written = {r["video"] for r in _listed(train_out) if r["flow"]}
@@ -78,23 +81,29 @@ def test_flow_is_read_where_the_run_wrote_it_and_computed_where_not(train_out):
     assert (computed["flow"] - read).norm(dim=0).median().item() < 0.5
 
 
-def test_manual_rejects_in_overrides_json_are_left_out(train_out):
-    everything = WSVDDataset(train_out)
+@pytest.fixture
+def train_copy(train_out: Path, tmp_path: Path) -> Path:
+    """A copy of the session's `train_out`, for a test to change."""
+    shutil.copytree(train_out, tmp_path / "dataset")
+    return tmp_path / "dataset"
+
+
+@pytest.mark.slow
+def test_manual_rejects_in_overrides_json_are_left_out(train_copy):
+    everything = WSVDDataset(train_copy)
     videos = sorted(set(everything.videos()))
-    overrides = train_out / "overrides.json"
+    overrides = train_copy / "overrides.json"
     entries = [{"video": videos[0], "shot": 0, "verdict": "reject", "note": "radial distortion",
                 "time": "2026-01-01T00:00:00Z"},
                {"video": videos[1], "shot": None, "verdict": "not_stereo", "note": ""},
                {"video": videos[2], "shot": 0, "verdict": "accept", "note": "fine"}]
     overrides.write_text(json.dumps({"overrides": entries}))
-    try:
-        kept = WSVDDataset(train_out)
-    finally:
-        overrides.unlink()
+    kept = WSVDDataset(train_copy)
     assert set(kept.videos()) == {videos[2]}
     assert len(kept) == everything.videos().count(videos[2])
 
 
+@pytest.mark.slow
 def test_splits_partition_the_videos_by_id_whatever_the_ratios(train_out):
     everything = WSVDDataset(train_out)
     by_split = {s: WSVDDataset(train_out, split=s) for s in SPLITS}
@@ -120,6 +129,7 @@ def test_split_of_is_deterministic_stable_and_in_proportion():
         split_of(ids[0], ratios=(0.9, 0.1))
 
 
+@pytest.mark.slow
 def test_sampler_draws_one_clip_per_video_per_epoch(train_out):
     data = WSVDDataset(train_out)
     sampler = VideoSampler(data, seed=3)
@@ -140,16 +150,13 @@ def test_sampler_draws_one_clip_per_video_per_epoch(train_out):
     assert batch["image"].shape == (3, 3, 360, 640) and sorted(batch["video"]) == videos
 
 
-def test_errors_say_what_to_pass(train_out, tmp_path):
+@pytest.mark.slow
+def test_errors_say_what_to_pass(train_copy, tmp_path):
     with pytest.raises(FileNotFoundError, match="--out folder of a wsvdcurate run"):
         WSVDDataset(tmp_path)
-    overrides = train_out / "overrides.json"
-    overrides.write_text(json.dumps({"overrides": {"a": "reject"}}))
-    try:
-        with pytest.raises(ValueError, match="'verdict': 'reject'"):
-            WSVDDataset(train_out)
-    finally:
-        overrides.unlink()
+    (train_copy / "overrides.json").write_text(json.dumps({"overrides": {"a": "reject"}}))
+    with pytest.raises(ValueError, match="'verdict': 'reject'"):
+        WSVDDataset(train_copy)
 
 
 def test_an_unreadable_frame_names_the_rerun_that_rewrites_it(tmp_path):

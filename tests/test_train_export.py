@@ -7,11 +7,14 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 import webdataset as wds
 from conftest import run_cli
 
 from wsvdcurate.outputs import read_exr
 from wsvdcurate.train import WSVDDataset
+
+pytestmark = pytest.mark.slow
 
 
 def _export(out: Path, directory: Path, *options: str) -> str:

@@ -1,4 +1,5 @@
-"""The datasets wsvdcurate.train's tests read, made once per session as a user would make them.
+"""The datasets wsvdcurate.train's tests read, made once per session (however many xdist workers)
+as a user would make them.
 
 `made_dataset`: exactly what `make dataset` makes (the embedded sample, `run` with
 stages/wsvd.toml): one video, one accepted shot. `train_out`: a copy of it grown by two more runs
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from conftest import built_once
 from fixtures import middlebury_sbs
 
 from wsvdcurate.cli import main
@@ -32,21 +34,23 @@ def _run(inputs: Path, out: Path, *options: str) -> None:
 
 @pytest.fixture(scope="session")
 def made_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("make_dataset")
-    _cli("sample", str(root / "sample" / "wsvd_sample_sbs.mp4"))
-    _run(root / "sample", root / "dataset", "--recipe", str(STAGES / "wsvd.toml"))
-    return root / "dataset"
+    def build(root: Path) -> None:
+        _cli("sample", str(root / "sample" / "wsvd_sample_sbs.mp4"))
+        _run(root / "sample", root / "dataset", "--recipe", str(STAGES / "wsvd.toml"))
+
+    return built_once(tmp_path_factory, "make_dataset", build) / "dataset"
 
 
 @pytest.fixture(scope="session")
 def train_out(made_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("train_out")
-    out = root / "dataset"
-    shutil.copytree(made_dataset, out)
-    middlebury_sbs(root / "offset" / "offset.mp4", frames=12, offset_px=12.0)
-    _run(root / "offset", out)
-    middlebury_sbs(root / "flow" / "with_flow.mp4", frames=10, offset_px=-6.0)
-    recipe = root / "write_flow.toml"
-    recipe.write_text("[frames]\nwrite_flow = true\n")
-    _run(root / "flow", out, "--recipe", str(recipe))
-    return out
+    def build(root: Path) -> None:
+        out = root / "dataset"
+        shutil.copytree(made_dataset, out)
+        middlebury_sbs(root / "offset" / "offset.mp4", frames=12, offset_px=12.0)
+        _run(root / "offset", out)
+        middlebury_sbs(root / "flow" / "with_flow.mp4", frames=10, offset_px=-6.0)
+        recipe = root / "write_flow.toml"
+        recipe.write_text("[frames]\nwrite_flow = true\n")
+        _run(root / "flow", out, "--recipe", str(recipe))
+
+    return built_once(tmp_path_factory, "train_out", build) / "dataset"
