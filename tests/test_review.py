@@ -120,7 +120,7 @@ def test_the_server_serves_only_the_page_and_pictures(server):
 
 
 def test_a_verdict_changes_only_with_the_page_token(server):
-    out, token = server.out, server.token
+    out, token = server.out.path(), server.token
     video = read_manifests(out)[0].video.id
     entry = {"video": video, "shot": 0, "verdict": "reject", "note": "no"}
     host = f"127.0.0.1:{server.server_address[1]}"
