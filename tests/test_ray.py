@@ -11,7 +11,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -104,12 +104,19 @@ def _start(cluster: LoopbackCluster, videos: Path, out: Path, recipe: Path, *ext
                             stderr=subprocess.STDOUT, text=True)
 
 
-def _wait_for_a_finished_shot(out: Path, process: subprocess.Popen) -> None:
+def _wait_while_it_runs(process: subprocess.Popen, until: Callable[[], object], what: str
+                        ) -> None:
+    """Until `until()` holds, as long as the run goes on (300 s at most)."""
     deadline = time.monotonic() + 300
-    while not list((out / "cache").glob(FINISHED_SHOTS)):
+    while not until():
         assert process.poll() is None, process.communicate()[0]
-        assert time.monotonic() < deadline, "no shot finished"
+        assert time.monotonic() < deadline, f"no {what}"
         time.sleep(0.05)
+
+
+def _wait_for_a_finished_shot(out: Path, process: subprocess.Popen) -> None:
+    _wait_while_it_runs(process, lambda: list((out / "cache").glob(FINISHED_SHOTS)),
+                        "shot finished")
 
 
 def _unit_workers(cluster: LoopbackCluster, video: str = "") -> list[int]:
@@ -128,11 +135,7 @@ def _unit_workers(cluster: LoopbackCluster, video: str = "") -> list[int]:
 
 
 def _wait_for_a_running_unit(cluster: LoopbackCluster, process: subprocess.Popen) -> None:
-    deadline = time.monotonic() + 300
-    while not _unit_workers(cluster):
-        assert process.poll() is None, process.communicate()[0]
-        assert time.monotonic() < deadline, "no unit started"
-        time.sleep(0.05)
+    _wait_while_it_runs(process, lambda: _unit_workers(cluster), "unit started")
 
 
 def test_a_ray_cluster_gives_the_local_pools_results(cluster, videos, recipe, reference,

@@ -54,11 +54,8 @@ class LoopbackCluster:
         self.root = root
         token = root / "auth_token"
         token.write_text(secrets.token_hex(32))
-        # Short, not under `root`: a node's socket paths (RAY_TMPDIR/ray/session_.../sockets/...)
-        # must fit in the 107 bytes of a Unix socket address.
-        self.ray_tmp = Path(tempfile.mkdtemp(prefix="wsvd-ray-"))
         self.env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN_PATH=str(token),
-                        RAY_AUTH_MODE="token", RAY_TMPDIR=str(self.ray_tmp))
+                        RAY_AUTH_MODE="token")
         self.env.pop("RAY_ADDRESS", None)
         self.holder = subprocess.Popen(
             ["unshare", "--net", "--", "sh", "-c", "ip link set lo up && exec sleep infinity"],
@@ -69,6 +66,10 @@ class LoopbackCluster:
             if self.holder.poll() is not None or time.monotonic() > deadline:
                 raise OSError("cannot make a network namespace (unshare --net needs root)")
             time.sleep(0.05)
+        # Short, not under `root`: a node's socket paths (RAY_TMPDIR/ray/session_.../sockets/...)
+        # must fit in the 107 bytes of a Unix socket address.
+        self.ray_tmp = Path(tempfile.mkdtemp(prefix="wsvd-ray-"))
+        self.env["RAY_TMPDIR"] = str(self.ray_tmp)
 
     def _loopback_up(self) -> bool:
         probe = subprocess.run(self.enter(["ip", "-brief", "link", "show", "lo"]),
