@@ -124,6 +124,10 @@ class OutStore:
         """A store as the library's functions take OUT: a store, or its folder."""
         return out if isinstance(out, OutStore) else cls(out)
 
+    def resolved(self) -> OutStore:
+        """The same OUT with its root made absolute and free of links (as `key_of` compares)."""
+        return OutStore(self.root.resolve())
+
     def is_out(self) -> bool:
         return any(self.exists(marker) for marker in MARKERS)
 

@@ -100,7 +100,7 @@ def list_clips(out: OutStore | Path, split: str | None = None,
     """Every training pair of OUT (split None), or those of the videos in one split."""
     if split not in (None, *SPLITS):
         raise ValueError(f"split must be None or one of {SPLITS}, not {split!r}")
-    out = OutStore(OutStore.of(out).path().resolve())
+    out = OutStore.of(out).resolved()
     rejects = manual_rejects(out)
     rows = [r for r in frame_rows(read_manifests(out)) if not _is_rejected(r, rejects)]
     clips = []

@@ -111,7 +111,7 @@ def write_shards(out: OutStore | Path, directory: Path, shard_size: int = DEFAUL
     Returns the shards and the number of samples."""
     if shard_size < 1:
         raise ValueError(f"shard_size must be at least 1, not {shard_size}")
-    out = OutStore(OutStore.of(out).path().resolve())
+    out = OutStore.of(out).resolved()
     clips = list_clips(out, split, ratios, salt)
     manifests = {m.video.id: m for m in read_manifests(out)}
     directory.mkdir(parents=True, exist_ok=True)
