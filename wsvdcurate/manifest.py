@@ -213,6 +213,15 @@ class Frame(_Model):
     flow: str | None = Field(None, description="temporal flow EXR, when written")
     max_flow: float | None = Field(None, description="robust max temporal flow, px")
     valid_fraction: float | None = None
+    disparity_min: float | None = Field(
+        None, description="smallest disparity of the valid pixels, px at the working width")
+    disparity_median: float | None = Field(
+        None, description="median disparity of the valid pixels, px at the working width")
+    disparity_max: float | None = Field(
+        None, description="largest disparity of the valid pixels, px at the working width")
+    vertical_fraction: float | None = Field(
+        None, description="fraction of the valid pixels with |vertical| > "
+        "stereo_checks.vertical_px")
 
 
 class View(_Model):

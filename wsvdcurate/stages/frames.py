@@ -6,6 +6,7 @@ import numpy as np
 
 from ..manifest import Reason
 from ..recipe import FramesConfig
+from .stereo_checks import Disparity
 
 
 def robust_max_flow(flow: np.ndarray, percentile: float) -> float:
@@ -24,3 +25,21 @@ def static_shot_reason(frames_checked: int, best_max_flow: float, cfg: FramesCon
         message=f"all {frames_checked} frames are static: the largest robust max flow is "
         f"{best_max_flow:.2f} px < {cfg.static_max_flow_px:g} px (at the working resolution)",
     )
+
+
+def frame_statistics(disp: Disparity, vertical_px: float) -> dict[str, float | None]:
+    """A kept frame's valid fraction, and the disparity (minimum, median, maximum) and vertical
+    misalignment (the share over `vertical_px`) of its valid pixels: the manifest's frame
+    fields, the frames table's columns. None where no pixel is valid."""
+    valid = disp.valid
+    stats: dict[str, float | None] = {"valid_fraction": round(float(valid.mean()), 4)}
+    if not valid.any():
+        return stats | dict.fromkeys(
+            ("disparity_min", "disparity_median", "disparity_max", "vertical_fraction"))
+    d = disp.disparity[valid]
+    low, median, high = np.percentile(d, [0.0, 50.0, 100.0])
+    return stats | {
+        "disparity_min": round(float(low), 3), "disparity_median": round(float(median), 3),
+        "disparity_max": round(float(high), 3),
+        "vertical_fraction": round(float((np.abs(disp.vertical[valid]) > vertical_px).mean()), 4),
+    }

@@ -24,8 +24,8 @@ from ..manifest import (
     Frame,
     Shot,
 )
-from ..recipe import FramesConfig, Recipe
-from ..stages.frames import is_static, robust_max_flow, static_shot_reason
+from ..recipe import FramesConfig, Recipe, StereoChecksConfig
+from ..stages.frames import frame_statistics, is_static, robust_max_flow, static_shot_reason
 from ..stages.stereo_checks import (
     disparity_of,
 )
@@ -51,20 +51,21 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe, overlap: bool = True) -> Chu
     backend = flow_backend(recipe.flow)
     motion_of = _TemporalFlow(recipe)
     result = ChunkResult(chunk.start, [], 0, 0.0)
-    valid: list[Future[float]] = []  # each kept frame's valid fraction, from the writer
+    stats: list[Future[dict[str, float | None]]] = []  # each kept frame's, from the writer
     with FrameWriter(FrameWriter.PENDING if overlap else 0) as writer:
         frames = _chunk_frames(chunk, recipe, size, motion_of)
         if overlap:
             frames = prefetched(frames, PREFETCH_FRAMES)
-        _match_frames(chunk, recipe, backend, frames, writer, result, valid)
-    for frame, fraction in zip(result.frames, valid, strict=True):
-        frame.valid_fraction = fraction.result()
+        _match_frames(chunk, recipe, backend, frames, writer, result, stats)
+    for frame, measured in zip(result.frames, stats, strict=True):
+        for name, value in measured.result().items():
+            setattr(frame, name, value)
     return result
 
 
 def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
                   frames: Iterator[_ChunkFrame], writer: FrameWriter,
-                  result: ChunkResult, valid: list[Future[float]]) -> None:
+                  result: ChunkResult, stats: list[Future[dict[str, float | None]]]) -> None:
     task, cfg = chunk.shot, recipe.frames
     previous: _ChunkFrame | None = None
     for current in frames:
@@ -74,7 +75,7 @@ def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
             result.checked += 1
             if not is_static(max_flow, cfg):
                 try:
-                    frame, fraction = _write_frame(
+                    frame, measured = _write_frame(
                         task, recipe, backend, previous.index, previous.left,
                         previous.right, motion, max_flow, chunk.rig, writer,
                     )
@@ -82,7 +83,7 @@ def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
                     result.error = str(exc)
                     return
                 result.frames.append(frame)
-                valid.append(fraction)
+                stats.append(measured)
         previous = current if current.take else None
 
 
@@ -169,9 +170,10 @@ def _write_frame(
     task: ShotTask, recipe: Recipe, backend: FlowBackend, frame_number: int,
     left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float, rig: Rig | None,
     writer: FrameWriter,
-) -> tuple[Frame, Future[float]]:
+) -> tuple[Frame, Future[dict[str, float | None]]]:
     """A kept frame's flows, matched here; its left-right check and files on the writer's
-    thread, which gives its valid fraction (the same as `compute_disparity`'s)."""
+    thread, which gives its valid fraction (the same as `compute_disparity`'s) and
+    statistics (`frame_statistics`)."""
     cfg = recipe.frames
     flow_lr, flow_rl, _ = stereo_flows(backend, left, right, rig)
     time = frame_number / task.probe.fps
@@ -195,8 +197,8 @@ def _write_frame(
             "wsvd:view_pitch_deg": task.view.pitch_deg, "wsvd:view_fov_deg": task.view.fov_deg,
             "wsvd:focal_px": task.view.focal_px,
         })
-    valid = writer.submit(_write_disparity, store, key("exr"), flow_lr, flow_rl,
-                          recipe.stereo_checks.lr_tolerance_px, attributes, cfg)
+    measured = writer.submit(_write_disparity, store, key("exr"), flow_lr, flow_rl,
+                             recipe.stereo_checks, attributes, cfg)
     writer.submit(store.put_image, key(cfg.image_format), left)
     flow_key = None
     if cfg.write_flow:
@@ -206,20 +208,20 @@ def _write_frame(
     return Frame(
         frame=frame_number, time=round(time, 6), image=key(cfg.image_format),
         disparity=key("exr"), flow=flow_key, max_flow=round(max_flow, 3),
-    ), valid
+    ), measured
 
 
 def _write_disparity(store: OutStore, key: str, flow_lr: np.ndarray, flow_rl: np.ndarray,
-                     tolerance_px: float, attributes: dict[str, Any], cfg: FramesConfig
-                     ) -> float:
-    """The disparity EXR of a frame's flows, with their left-right check; the fraction of it
-    that is valid."""
-    disp = disparity_of(flow_lr, flow_rl, tolerance_px)
+                     checks: StereoChecksConfig, attributes: dict[str, Any], cfg: FramesConfig
+                     ) -> dict[str, float | None]:
+    """The disparity EXR of a frame's flows, with their left-right check; its valid fraction
+    and statistics (the kept frame's fields)."""
+    disp = disparity_of(flow_lr, flow_rl, checks.lr_tolerance_px)
     store.put_exr(key, {
         "disparity": disp.disparity, "vertical": disp.vertical,
         "valid": disp.valid.astype(np.float32),
     }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
-    return round(float(disp.valid.mean()), 4)
+    return frame_statistics(disp, checks.vertical_px)
 
 
 def chunk_unit(chunk: ChunkTask, recipe: Recipe) -> ChunkResult | VideoError:
