@@ -68,7 +68,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     if recipe.text.enabled:
         # The text model and the stereo side (matching, its checks, the shot's search span:
         # about 0.5 and 0.4 s a 1080p shot at one thread each) run side by side; a shot the text
-        # rejects drops the stereo side's findings unused, as if never made.
+        # rejects keeps the stereo side's metrics, not its reasons.
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wsvd-text") as text:
             coverage = text.submit(_text_reason, left, right, recipe, shot)
             stereo = _stereo_side(left, right, recipe)
@@ -79,6 +79,9 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     if reason is not None or isinstance(stereo, FlowModelError):
         write_check_thumbnails(thumbs, left, None)
         failed = reason if reason is not None else flow_error_reason(stereo)
+        if not isinstance(stereo, FlowModelError):
+            # Measured, so kept: `inspect --what-if` of a text threshold needs them
+            shot.metrics.update(stereo[1])
         return rejected(shot, [failed]), bars, None
     disp, metrics, reasons, rig = stereo
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
