@@ -13,6 +13,8 @@ relative to OUT (as a manifest's paths are), and is read and written through an 
     cache/<id>/shot_NNNN.json                 the finished shot (`shot_result_key`)
     cache/<id>/analysis.progress              how far the decode pass in flight is
     cache/hashes.json                         the inputs' sha256 by path, size, mtime, inode
+    tables/<name>.parquet                     videos, shots, reasons, frames, recipes (`table_key`)
+    tables/parts/<name>/<id>.parquet          a video's rows until the run compacts them
     index.json  overrides.json  videos/       inputs of every run; verdicts by hand; fetched files
     .wsvdcurate.lock  .overrides.lock         the run's and the overrides' file locks
 
@@ -32,6 +34,7 @@ page's links to its pictures, and fetching into OUT/videos.
 from __future__ import annotations
 
 import fcntl
+import fnmatch
 import json
 import os
 import shutil
@@ -39,7 +42,7 @@ import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -58,6 +61,8 @@ VIDEOS = "videos"
 RUN_LOCK = ".wsvdcurate.lock"
 OVERRIDES_LOCK = ".overrides.lock"
 STORAGE_CHECK = "cache/.storage-check"
+TABLES = "tables"
+TABLE_PARTS = "tables/parts"
 # What a folder holds once a run has written into it: any of them makes it an OUT.
 MARKERS = (MANIFESTS, INDEX, RUN_LOCK)
 TEMPORARY = ".*.tmp*"  # the names writes go to before they are renamed into place
@@ -187,6 +192,16 @@ class OutStore:
         return OutStore.cache_key(video_id, f"shot_{shot:04d}.json")
 
     @staticmethod
+    def table_key(name: str) -> str:
+        """A table of OUT (videos, shots, reasons, frames, recipes), compacted."""
+        return f"{TABLES}/{name}.parquet"
+
+    @staticmethod
+    def table_part_key(name: str, video_id: str) -> str:
+        """One video's rows of a table, written with its manifest until the run compacts them."""
+        return f"{TABLE_PARTS}/{name}/{video_id}.parquet"
+
+    @staticmethod
     def frame_owner(path: Path) -> tuple[OutStore, str] | None:
         """The OUT and video id a kept frame's local file belongs to, from its place in the
         layout (frames/<id>/shot_NNNN/<file>); None for a file elsewhere."""
@@ -242,6 +257,22 @@ class OutStore:
             return []
         return sorted(f"{prefix}/{child.name}" for child in folder.glob(pattern))
 
+    def open(self, key: str) -> BinaryIO:
+        """A binary file to read the object at key from (seekable: Parquet reads its footer)."""
+        return self.path(key).open("rb")
+
+    def modified(self, prefix: str, pattern: str = "*") -> dict[str, int]:
+        """The keys directly under prefix whose names match pattern, with their modification
+        times (ns): one listing, for checking many objects at once."""
+        folder = self.path(prefix)
+        if not folder.is_dir():
+            return {}
+        found = {}
+        for entry in os.scandir(folder):
+            if fnmatch.fnmatchcase(entry.name, pattern):
+                found[f"{prefix}/{entry.name}"] = entry.stat().st_mtime_ns
+        return dict(sorted(found.items()))
+
     def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
         return outputs.read_exr(self.path(key))
 
@@ -260,6 +291,13 @@ class OutStore:
 
     def write_bytes(self, key: str, data: bytes) -> None:
         atomic_write_bytes(self.path(key), data)
+
+    @contextmanager
+    def writing(self, key: str) -> Iterator[Path]:
+        """A local path to write the object at key to (by a library that wants a path); put in
+        place whole when the block succeeds, dropped when it fails."""
+        with _replaced(self.path(key)) as tmp:
+            yield tmp
 
     def put_exr(self, key: str, channels: Mapping[str, np.ndarray],
                 attributes: Mapping[str, str | float | int], compression: str = "zip",
