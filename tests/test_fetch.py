@@ -233,7 +233,7 @@ def test_bad_arguments_exit_2_and_say_what_to_pass(tmp_path: Path) -> None:
     video = moving_clip(tmp_path / "clip.mp4", 0.5)
     for argument, said in ((str(video), "not a source list"),
                            ("ftp://example.invalid/v.mp4", "only http(s)"),
-                           ("not an id!", "neither an http(s) URL nor a YouTube video id")):
+                           ("not an id!", "nor a yt-dlp search (ytsearch50:QUERY)")):
         code, output = run_cli("fetch", argument, "--to", str(tmp_path / "v"))
         assert code == 2 and said in output, output
     assert not (tmp_path / "v").exists()

@@ -78,6 +78,9 @@ class SourceInfo(_Model):
     clip_start_s: float | None = Field(
         None, description="where the file starts in the source video, seconds (a clip is cut "
         "at the key frame at or before `start`): source time = this + the frame's time")
+    site_says_stereo: bool | None = Field(
+        None, description="the site marks the video 3D/VR (its title, tags or formats); true "
+        "with format `mono` means the format fetched carries one eye: fetch another")
 
 
 class VideoInfo(_Model):

@@ -1,13 +1,15 @@
-"""One source through yt-dlp's Python API: find the video, choose its format, download, record.
+"""One source through yt-dlp's Python API: find the video, choose its format, screen it, download,
+record. A source that turns out to be a list (a playlist, a channel, a page of several videos, a
+search) is answered with its videos instead, from yt-dlp's flat extraction.
 
-The format is the best single file with video at up to `max_height` (yt-dlp's own ordering
-among those), so nothing is merged or re-encoded and a side-by-side frame stays as it was
-uploaded; audio is not needed. Downloads go to DIR/.partial/ and reach their final name only when
-complete (yt-dlp resumes a `.part` file there with an HTTP range request on the next try or
-rerun). A clip range is read from the site from its nearest key frame (clips.py): only that
-part is transferred, where the format can be read from a point (HTTP, HLS); other formats are
-downloaded whole and cut here. Every failure becomes a status (records.py) and the site's or
-server's message.
+The format is the best single file with video at up to `max_height` (yt-dlp's own ordering among
+those; evidence.py), one the site marks as carrying both eyes first, so nothing is merged or
+re-encoded and a side-by-side frame stays as it was uploaded; audio is not needed. Downloads go to
+DIR/.partial/ and reach their final name only when complete (yt-dlp resumes a `.part` file there
+with an HTTP range request on the next try or rerun). A clip range is read from the site from
+its nearest key frame (clips.py): only that part is transferred, where the format can be read
+from a point (HTTP, HLS); other formats are downloaded whole and cut here. Every failure becomes
+a status (records.py) and the site's or server's message.
 """
 
 from __future__ import annotations
@@ -17,21 +19,30 @@ import logging
 import os
 import re
 import threading
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import av
 
+from ..recipe import StereoFormatConfig
 from ..video import sha256_file
 from .clips import ClipCancelled, Cut, cut_clip
-from .records import ChosenFormat, FetchStatus, SourceRecord, now_utc
+from .evidence import format_selector, says_stereo, site_evidence
+from .ranges import ReadCancelled, serves_ranges
+from .records import ChosenFormat, FetchStatus, Screen, SourceRecord, now_utc
+from .screen import ScreenError, is_stereo, screen_file, screen_remote
 from .sources import Source
 
 log = logging.getLogger("wsvdcurate")
 PARTIAL_DIR = ".partial"
-SEEKABLE_PROTOCOLS = {"http", "https", "m3u8", "m3u8_native"}
+HTTP_PROTOCOLS = {"http", "https"}
 HLS_PROTOCOLS = {"m3u8", "m3u8_native"}
+SEEKABLE_PROTOCOLS = HTTP_PROTOCOLS | HLS_PROTOCOLS
+LIST_TYPES = {"playlist", "multi_video"}
+BOT_CHECK_HINT = ("the site asks for a bot check: pass --cookies FILE or --cookies-from-browser "
+                  "BROWSER, slow down (--sleep 10, --max-per-hour 60), and run it again later")
 MAX_STEM = 80
 
 
@@ -47,22 +58,54 @@ class FetchOptions:
     retries: int = 5
     timeout_s: float = 30.0
     backoff_s: float = 1.0              # first retry's wait; doubles, at most 60 s
+    max_per_source: int | None = None   # videos taken from one playlist, channel or search
+    screen: bool = False                # judge a few seconds before fetching a video whole
+    screen_seconds: float = 4.0
+    stereo_format: StereoFormatConfig = field(default_factory=StereoFormatConfig)
+    cookies: Path | None = None         # a Netscape cookies.txt, as yt-dlp's --cookies
+    cookies_from_browser: tuple | None = None  # yt-dlp's (browser, profile, keyring, container)
+    sleep_s: float = 0.0                # between requests to a site, and before each download
+    max_per_hour: int | None = None     # videos started an hour (fetch/__init__ paces them)
+    extractors: tuple[type, ...] = ()   # yt-dlp extractors tried first (tests' fixtures)
+    on_bytes: Callable[[str, dict], None] | None = field(default=None, compare=False)
+    # hears yt-dlp's progress of each download: (source key, yt-dlp's progress dict)
+
+
+@dataclass(frozen=True)
+class Listed:
+    """A source that is a list: its videos, in order (at most max_per_source)."""
+
+    sources: list[Source]
+    title: str | None = None
 
 
 def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threading.Event,
-              attempts: int = 1) -> SourceRecord:
-    """Fetch `source` into `folder`; always returns its record, whatever happened."""
+              attempts: int = 1) -> SourceRecord | Listed:
+    """Fetch `source` into `folder`: its record, whatever happened, or, for a list, its
+    videos."""
     record = SourceRecord(source=source.given, where=source.where, url=source.url,
                           status="error", start=source.start, end=source.end,
-                          fetched_at=now_utc(), attempts=attempts)
+                          fetched_at=now_utc(), attempts=attempts, from_=source.from_,
+                          position=source.position)
     try:
-        info = _extract(source.url, options, stop)
-        if info.get("_type") in {"playlist", "multi_video"}:
-            entries = len(list(info.get("entries") or []))
-            return _failed(record, "not_video", f"{source.url} is a playlist of {entries} "
-                           "videos, not one video: list the videos' own URLs instead")
+        info = _extract(source, options, stop)
+        if info.get("_type") in LIST_TYPES:
+            listed = listed_videos(source, info, options.max_per_source)
+            if not listed.sources:
+                return _failed(record, "not_video", f"{source.url} lists no videos")
+            return listed
         record = _described(record, info)
+        if options.screen:
+            record = _screened(record, info, folder, options, stop)
+            if record.status == "not_stereo":
+                return record
         fetched = _download(source, info, folder, options, stop)
+        if options.screen and record.screen is None:
+            record = _verdict(record, screen_file(fetched.path, options.stereo_format,
+                                                  options.screen_seconds))
+            if record.status == "not_stereo":
+                fetched.path.unlink()
+                return record
     except FetchCancelled:
         raise
     except Exception as exc:
@@ -71,26 +114,78 @@ def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threadi
     return _finished(record, fetched, folder)
 
 
-def _extract(url: str, options: FetchOptions, stop: threading.Event) -> dict[str, Any]:
+def listed_videos(source: Source, info: dict[str, Any], limit: int | None) -> Listed:
+    """The videos of a list that yt-dlp's flat extraction gave, as Sources `from` it."""
+    sources: list[Source] = []
+    for position, entry in enumerate(info.get("entries") or [], 1):
+        if limit is not None and len(sources) >= limit:
+            break
+        if not isinstance(entry, dict):
+            continue
+        url = _entry_url(entry, source, position)
+        full = entry if entry.get("formats") or entry.get("_type") not in {"url", None} else None
+        sources.append(Source(url, url, source.start, source.end, source.where,
+                              from_=source.given, position=position,
+                              info=full if full else ({"ie_key": entry.get("ie_key")}
+                                                      if entry.get("ie_key") else None)))
+    return Listed(sources, info.get("title"))
+
+
+def _entry_url(entry: dict[str, Any], source: Source, position: int) -> str:
+    """An entry's own URL: a flat entry's `url`, a page's video the one file it offers."""
+    formats = entry.get("formats") or []
+    if entry.get("_type") == "url" and entry.get("url"):
+        return str(entry["url"])
+    if len(formats) == 1 and formats[0].get("url"):
+        return str(formats[0]["url"])
+    return str(entry.get("webpage_url") or entry.get("url") or f"{source.url}#{position}")
+
+
+def _extract(source: Source, options: FetchOptions, stop: threading.Event) -> dict[str, Any]:
+    """yt-dlp's info of a source, its format chosen: a page's video as the list gave it, a
+    flat entry through the extractor that listed it, anything else as yt-dlp finds it."""
+    given = source.info or {}
+    with _ydl(_params(options, stop), options) as ydl:
+        if given.get("formats"):
+            return ydl.process_ie_result(dict(given), download=False)
+        ie_key = given.get("ie_key") or next(
+            (ie.ie_key() for ie in options.extractors if ie.suitable(source.url)), None)
+        return ydl.extract_info(source.url, download=False, ie_key=ie_key)
+
+
+def _ydl(params: dict[str, Any], options: FetchOptions):
     import yt_dlp
 
-    with yt_dlp.YoutubeDL(_params(options, stop)) as ydl:
-        return ydl.extract_info(url, download=False)
+    ydl = yt_dlp.YoutubeDL(params)
+    for extractor in options.extractors:
+        ydl.add_info_extractor(extractor())
+    return ydl
 
 
 def _params(options: FetchOptions, stop: threading.Event, **extra: Any) -> dict[str, Any]:
-    def progress(_: dict) -> None:
+    def progress(status: dict) -> None:
         if stop.is_set():
             raise FetchCancelled
+        if options.on_bytes is not None:
+            options.on_bytes(extra.get("_key", ""), status)
 
     h = options.max_height
 
     def backoff(n: int) -> float:
         return min(options.backoff_s * 2 ** n, 60.0)
 
+    politeness = {
+        "cookiefile": str(options.cookies) if options.cookies else None,
+        "cookiesfrombrowser": options.cookies_from_browser,
+        "sleep_interval_requests": options.sleep_s or None,
+        "sleep_interval": options.sleep_s or None,
+    }
+    extra = dict(extra)
     return {
-        # One file with video, as uploaded (no merging, no re-encoding); below the cap if any.
-        "format": f"bv*[height<=?{h}]/b[height<=?{h}]/wv*/w",
+        # One file with video, as uploaded (no merging, no re-encoding), stereo first.
+        "format": format_selector(h),
+        # A list's videos as the list gives them; each is then extracted on its own.
+        "extract_flat": "in_playlist", "playlistend": options.max_per_source,
         "quiet": True, "no_warnings": True, "noprogress": True, "logger": _YtdlpLog(),
         "noplaylist": True, "socket_timeout": options.timeout_s,
         "retries": options.retries, "fragment_retries": options.retries,
@@ -98,7 +193,8 @@ def _params(options: FetchOptions, stop: threading.Event, **extra: Any) -> dict[
         "retry_sleep_functions": {"http": backoff, "fragment": backoff, "extractor": backoff},
         "ratelimit": options.rate_bytes_s, "continuedl": True, "overwrites": False,
         "progress_hooks": [progress], "updatetime": False,
-        **extra,
+        **{k: v for k, v in politeness.items() if v is not None},
+        **{k: v for k, v in extra.items() if not k.startswith("_")},
     }
 
 
@@ -118,7 +214,9 @@ class _YtdlpLog:
 
 
 def _described(record: SourceRecord, info: dict[str, Any]) -> SourceRecord:
+    evidence = site_evidence(info)
     return record.model_copy(update={
+        "site_evidence": evidence, "site_says_stereo": says_stereo(evidence) or None,
         "id": info.get("id"), "extractor": info.get("extractor_key") or info.get("extractor"),
         "webpage_url": info.get("webpage_url"), "title": info.get("title"),
         "uploader": info.get("uploader"), "upload_date": info.get("upload_date"),
@@ -129,6 +227,37 @@ def _described(record: SourceRecord, info: dict[str, Any]) -> SourceRecord:
             acodec=info.get("acodec"), protocol=info.get("protocol"),
             note=info.get("format")),
     })
+
+
+def _screened(record: SourceRecord, info: dict[str, Any], folder: Path, options: FetchOptions,
+              stop: threading.Event) -> SourceRecord:
+    """The record with `--screen`'s verdict on the chosen format: `not_stereo` where the format
+    stage would not take it as stereo. Where no part of it can be read alone (an HLS stream of
+    one segment, an index at the end of a file without ranges), it is judged once fetched."""
+    cfg, seconds = options.stereo_format, options.screen_seconds
+    try:
+        screen = screen_remote(info, cfg, seconds, options.timeout_s, stop)
+    except ReadCancelled:
+        raise FetchCancelled from None
+    except ScreenError as exc:
+        log.info("%s: the screen could not judge what it read (%s): judged once fetched",
+                 record.url, exc)
+        return record.model_copy(update={"screen": None})
+    return _verdict(record, screen)
+
+
+def _verdict(record: SourceRecord, screen: Screen) -> SourceRecord:
+    update: dict[str, Any] = {"screen": screen}
+    if not is_stereo(screen):
+        scores = ", ".join(f"{k} {v:g}" for k, v in screen.scores.items())
+        kept = "removed" if screen.method == "whole_file" else "not downloaded"
+        message = (f"judged {screen.label} on {screen.seconds:g} s from {screen.start_s:g} s "
+                   f"({scores}; {screen.bytes_read} bytes read): {kept}")
+        if record.site_says_stereo:
+            message += ("; the site says it is 3D (site_evidence): the format chosen may carry "
+                        "one eye, try another (--max-height, or yt-dlp -F to list them)")
+        update |= {"status": "not_stereo", "error": message, "fetched_at": now_utc()}
+    return record.model_copy(update=update)
 
 
 def file_stem(info: dict[str, Any], source: Source) -> str:
@@ -166,11 +295,15 @@ def _download(source: Source, info: dict[str, Any], folder: Path, options: Fetch
     partial.mkdir(parents=True, exist_ok=True)
     protocol = str(info.get("protocol") or "")
     clip = source.start is not None or source.end is not None
+    if clip and protocol in HTTP_PROTOCOLS and not serves_ranges(
+            info["url"], info.get("http_headers"), options.timeout_s):
+        protocol = "no-ranges"  # a server that answers a range with the whole body: cut here
     if clip and protocol in SEEKABLE_PROTOCOLS:
         final = folder / f"{stem}.mp4"
         cut = _cut(info["url"], partial / f"{stem}.mp4", final, source, info, options, stop)
         return Fetched(final, "remote", cut.start_s)
-    whole = _ytdlp_download(info, partial, f"{stem}.{info.get('ext') or 'mp4'}", options, stop)
+    whole = _ytdlp_download(info, partial, f"{stem}.{info.get('ext') or 'mp4'}", options, stop,
+                            source.key)
     if clip or protocol in HLS_PROTOCOLS:
         # An HLS download is MPEG-TS whatever its name: copied into a real MP4 here.
         final = folder / f"{stem}.mp4"
@@ -183,13 +316,11 @@ def _download(source: Source, info: dict[str, Any], folder: Path, options: Fetch
 
 
 def _ytdlp_download(info: dict[str, Any], partial: Path, name: str, options: FetchOptions,
-                    stop: threading.Event) -> Path:
-    import yt_dlp
-
+                    stop: threading.Event, key: str = "") -> Path:
     # The name is literal (the template's `%` is escaped), in .partial/ until complete.
     params = _params(options, stop, outtmpl=name.replace("%", "%%"),
-                     paths={"home": str(partial), "temp": str(partial)})
-    with yt_dlp.YoutubeDL(params) as ydl:
+                     paths={"home": str(partial), "temp": str(partial)}, _key=key)
+    with _ydl(params, options) as ydl:
         done = ydl.process_ie_result(dict(info), download=True)
     downloads = done.get("requested_downloads") or [{}]
     return Path(downloads[0].get("filepath") or partial / name)
@@ -237,6 +368,8 @@ def _failed(record: SourceRecord, status: FetchStatus, message: str) -> SourceRe
 # -- what a failure means: the site's words, yt-dlp's, the server's status, FFmpeg's error
 _PATTERNS: list[tuple[FetchStatus, re.Pattern[str]]] = [(status, re.compile(p, re.I)) for
                                                         status, p in [
+    ("blocked", r"confirm you.?re not a (bot|robot)|http error 429|too many requests"
+                r"|rate[- ]limit"),
     ("not_video", r"unsupported url|no video formats found|no suitable formats"
                   r"|requested format is not available"),
     ("forbidden", r"http error 40[13]|http error 451|sign in to confirm your age|age[- ]restrict"
@@ -244,7 +377,7 @@ _PATTERNS: list[tuple[FetchStatus, re.Pattern[str]]] = [(status, re.compile(p, r
                   r"|join this channel"),
     ("unavailable", r"http error 40[4]|http error 410|video unavailable|private video"
                     r"|has been removed|no longer available|account .* terminated"),
-    ("server_error", r"http error (5\d\d|429)"),
+    ("server_error", r"http error 5\d\d"),
     ("truncated", r"bytes read, \d+ more expected|content too short|incomplete ?read"
                   r"|downloaded file is empty|did not get any data"),
     ("timeout", r"timed? ?out"),
@@ -253,11 +386,18 @@ _PATTERNS: list[tuple[FetchStatus, re.Pattern[str]]] = [(status, re.compile(p, r
 ]]
 _HTTP_STATUS: dict[int, FetchStatus] = {401: "forbidden", 403: "forbidden", 451: "forbidden",
                                         404: "unavailable", 410: "unavailable",
-                                        429: "server_error"}
+                                        429: "blocked"}
 
 
 def classify(exc: BaseException) -> tuple[FetchStatus, str]:
-    """A status and a message for a failed fetch."""
+    """A status and a message for a failed fetch; a bot check's says what to do."""
+    status, message = _classified(exc)
+    if status == "blocked":
+        message = f"{message} -- {BOT_CHECK_HINT}"
+    return status, message
+
+
+def _classified(exc: BaseException) -> tuple[FetchStatus, str]:
     message = _clean(str(getattr(exc, "msg", None) or exc))
     cause = getattr(exc, "exc_info", None)
     cause = cause[1] if cause else exc

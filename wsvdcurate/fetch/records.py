@@ -8,6 +8,8 @@ run` reads it to name each video's source in its manifest.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import threading
@@ -25,21 +27,29 @@ from .sources import source_key
 log = logging.getLogger("wsvdcurate")
 RECORDS_FILE = "sources.jsonl"
 
-FetchStatus = Literal["ok", "unavailable", "forbidden", "not_video", "invalid", "refused",
-                      "timeout", "network_error", "server_error", "truncated", "error"]
-# A rerun will not change these (without --retry-unavailable for the first three)...
-REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video"}
+LOCK_FILE = ".sources.lock"
+
+FetchStatus = Literal["ok", "not_stereo", "unavailable", "forbidden", "not_video", "invalid",
+                      "refused", "blocked", "timeout", "network_error", "server_error",
+                      "truncated", "error"]
+# A rerun will not change these (without --retry-unavailable for the remote ones)...
+REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video", "not_stereo"}
 PERMANENT = {"ok", "invalid", "refused", *REMOTE_PERMANENT}
 # ... and may fix these: exit status 1 while any is left.
-RETRYABLE = {"timeout", "network_error", "server_error", "truncated", "error"}
+RETRYABLE = {"blocked", "timeout", "network_error", "server_error", "truncated", "error"}
 
 STATUS_MEANING = {
     "ok": "fetched: `file` is complete (its bytes and sha256 are recorded)",
+    "not_stereo": "--screen judged a few seconds of it mono (or anaglyph): not downloaded, "
+                  "not retried; `screen` has the format scores",
     "unavailable": "removed, private or not found (HTTP 404/410): not retried",
     "forbidden": "refused by the site (HTTP 403, geo- or age-restricted): not retried",
     "not_video": "the page holds no video yt-dlp can find: not retried",
     "invalid": "a list entry that is not an http(s) URL or a video id, or a bad clip range",
     "refused": "a scheme other than http(s) (file://, ftp://, ...): never fetched",
+    "blocked": "the site asked for a bot check (\"Sign in to confirm you're not a bot\", HTTP "
+               "429) and was asked nothing more this run: pass --cookies or "
+               "--cookies-from-browser, slow down (--sleep, --max-per-hour) and run it again",
     "timeout": "the server stopped answering: a rerun tries again",
     "network_error": "the connection failed: a rerun tries again",
     "server_error": "the server failed (HTTP 5xx): a rerun tries again",
@@ -64,13 +74,36 @@ class ChosenFormat(BaseModel):
     note: str | None = Field(None, description="yt-dlp's description of the format")
 
 
-class SourceRecord(BaseModel):
-    """One line of sources.jsonl."""
+class Screen(BaseModel):
+    """What `--screen` read of a video and what the stereo-format stage made of it."""
 
     model_config = ConfigDict(extra="forbid")
 
+    method: Literal["range", "from_start", "hls_segments", "whole_file"] = Field(
+        description="range: a clip from the middle through range requests; from_start: the "
+        "first seconds (the server ignores range requests); hls_segments: the middle segments "
+        "of an HLS stream; whole_file: downloaded whole first (nothing less could be read)")
+    start_s: float = Field(description="where the screened seconds start in the video")
+    seconds: float = Field(description="how much of the video was decoded")
+    bytes_read: int = Field(description="bytes transferred for the screen")
+    file_bytes: int | None = Field(None, description="the whole format's size, where known")
+    label: str = Field(description="the format stage's label: sbs, top_bottom, anaglyph, mono")
+    confidence: float
+    scores: dict[str, float] = Field(description="the format stage's scores per label")
+    frames_sampled: int
+    decided_by: str = Field(description="content, or container (its declared packing)")
+
+
+class SourceRecord(BaseModel):
+    """One line of sources.jsonl."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
     source: str = Field(description="the URL or id as given")
     where: str = Field("", description="list file and line it came from; empty: command line")
+    from_: str | None = Field(None, alias="from", description="the playlist, channel, page or "
+                              "search this video was listed by, as given")
+    position: int | None = Field(None, description="the video's place in `from`, from 1")
     url: str = Field("", description="what was asked of yt-dlp")
     status: FetchStatus
     error: str | None = Field(None, description="the site's, the server's or our message")
@@ -94,6 +127,13 @@ class SourceRecord(BaseModel):
     section: Literal["remote", "local"] | None = Field(
         None, description="remote: only the clip's range was downloaded; local: the whole "
         "video was, then cut (a format that cannot be read from a point)")
+    screen: Screen | None = Field(None, description="--screen's verdict before the download")
+    site_evidence: list[str] = Field(
+        default_factory=list, description="what the site says of stereo: words of the title, "
+        "tags and description (`title: 3D`), format fields (`format 137: 1080s`)")
+    site_says_stereo: bool | None = Field(
+        None, description="true: the site marks the video 3D/VR; with a mono verdict, the "
+        "format fetched carries one eye: choose another")
     fetched_at: str = Field(description="when it ended, ISO 8601 UTC")
     attempts: int = Field(1, description="fetches of this source so far, reruns included")
 
@@ -105,26 +145,42 @@ class SourceRecord(BaseModel):
         return SourceInfo(url=self.webpage_url or self.url, id=self.id, extractor=self.extractor,
                           title=self.title, uploader=self.uploader, license=self.license,
                           upload_date=self.upload_date, start=self.start, end=self.end,
-                          clip_start_s=self.clip_start_s)
+                          clip_start_s=self.clip_start_s, site_says_stereo=self.site_says_stereo)
+
+    def line(self) -> str:
+        empty = {"site_evidence"} if not self.site_evidence else None
+        return self.model_dump_json(exclude_none=True, by_alias=True, exclude=empty)
 
 
 class RecordStore:
-    """sources.jsonl in memory, by source key; every `put` rewrites the file atomically."""
+    """sources.jsonl by source key; every `put` merges one record into the file as it is now,
+    under a lock, and rewrites it atomically: two fetches into one folder lose no line."""
 
     def __init__(self, folder: Path) -> None:
         self.path = folder / RECORDS_FILE
-        self.records: dict[str, SourceRecord] = dict(
-            (r.key, r) for r in read_records(self.path))
+        self._lock_path = folder / LOCK_FILE
         self._lock = threading.Lock()
+        with self._locked():
+            self.records: dict[str, SourceRecord] = {r.key: r for r in read_records(self.path)}
 
     def get(self, key: str) -> SourceRecord | None:
         return self.records.get(key)
 
     def put(self, record: SourceRecord) -> None:
-        with self._lock:
+        with self._lock, self._locked():
+            self.records = {r.key: r for r in read_records(self.path)}  # another fetch's too
             self.records[record.key] = record
-            atomic_write_text(self.path, "".join(
-                r.model_dump_json(exclude_none=True) + "\n" for r in self.records.values()))
+            atomic_write_text(self.path, "".join(r.line() + "\n" for r in self.records.values()))
+
+    @contextlib.contextmanager
+    def _locked(self):
+        """An exclusive flock on DIR/.sources.lock, held for one read-merge-write."""
+        with open(self._lock_path, "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def read_records(path: Path) -> list[SourceRecord]:

@@ -4,8 +4,10 @@ A released list (WSVD's, VDW's, Stereo4D's) is a table of video ids, often with 
 here: plain text (one URL or id a line, optionally with start and end; `#` comments), CSV or
 TSV with a header, JSON Lines; a column `url` or `id` (also `video_id`, `youtube_id`), and
 optional `start`/`end` (also `start_time`, `end_time`) in seconds or `HH:MM:SS.mmm`. Only
-http(s) URLs and ids are taken: a line that is neither becomes an `invalid` entry naming its
-file and line, a `file://` or other scheme a `refused` one, and the other lines go on.
+http(s) URLs, ids and yt-dlp searches (`ytsearch50:vr180 3d`, `ytsearchdate20:sbs 3d`) are
+taken: a line that is none of them becomes an `invalid` entry naming its file and line, a
+`file://` or other scheme a `refused` one, and the other lines go on. A playlist, a channel, a
+page of several videos or a search is expanded into its videos when it is fetched (fetch/__init__).
 """
 
 from __future__ import annotations
@@ -14,11 +16,18 @@ import csv
 import io
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
 YOUTUBE_ID = re.compile(r"^[A-Za-z0-9_-]{11}$")
+# yt-dlp's search prefixes: KEY[N|all]:QUERY, KEY one of its search extractors' (ytsearch,
+# ytsearchdate, scsearch, nicosearch, ...); yt-dlp says whether it knows the key.
+SEARCH = re.compile(r"^(?P<key>[a-z]+search[a-z]*?)(?P<count>\d+|all)?:(?P<query>\S.*)$", re.I)
+# The site a search asks, for its politeness limits (a blocked site is asked nothing more).
+SEARCH_SITES = {"ytsearch": "youtube.com", "ytsearchdate": "youtube.com",
+                "ytsearchall": "youtube.com", "scsearch": "soundcloud.com",
+                "nicosearch": "nicovideo.jp", "bilisearch": "bilibili.com"}
 URL_COLUMNS = ("url", "id", "video_id", "youtube_id")
 START_COLUMNS = ("start", "start_time", "clip_start")
 END_COLUMNS = ("end", "end_time", "clip_end")
@@ -42,9 +51,28 @@ class Source:
     where: str = ""                    # "list.csv line 7", or "" for a command-line argument
     problem: tuple[str, str] | None = None
 
+    from_: str | None = None           # the playlist or search that listed it, as given
+    position: int | None = None        # its place there, from 1
+    info: dict | None = field(default=None, compare=False, hash=False, repr=False)
+    # what yt-dlp said of it while expanding its list, where that is a whole video's info
+
     @property
     def key(self) -> str:
         return source_key(self.url or self.given, self.start, self.end)
+
+    @property
+    def is_search(self) -> bool:
+        return bool(SEARCH.match(self.url))
+
+    @property
+    def site(self) -> str:
+        """The site it asks: a search's, or the URL's host without www./m."""
+        match = SEARCH.match(self.url)
+        if match:
+            return SEARCH_SITES.get(match["key"].lower(), match["key"].lower())
+        host = (urlsplit(self.url).netloc or self.url).lower()
+        host = re.sub(r"^(www|m|music)\.", "", host)
+        return "youtube.com" if host == "youtu.be" else host
 
 
 def source_key(url: str, start: float | None, end: float | None) -> str:
@@ -84,6 +112,8 @@ def source_from_text(given: str, start: float | None = None, end: float | None =
     label = f"{where}: " if where else ""
     if YOUTUBE_ID.match(text):
         url = f"https://www.youtube.com/watch?v={text}"
+    elif SEARCH.match(text):
+        url = text
     else:
         scheme = urlsplit(text).scheme.lower()
         if scheme in ALLOWED_SCHEMES:
@@ -94,8 +124,9 @@ def source_from_text(given: str, start: float | None = None, end: float | None =
                 f"not {scheme}:// (a local file is an input of `wsvdcurate run` as it is)"))
         else:
             return Source(given, where=where, problem=(
-                "invalid", f"{label}{text!r} is neither an http(s) URL nor a YouTube video id "
-                "(11 characters of letters, digits, - and _)"))
+                "invalid", f"{label}{text!r} is neither an http(s) URL, a YouTube video id "
+                "(11 characters of letters, digits, - and _) nor a yt-dlp search "
+                "(ytsearch50:QUERY)"))
     if start is not None and end is not None and end <= start:
         return Source(given, url, start, end, where, problem=(
             "invalid", f"{label}the clip ends ({end:g} s) before it starts ({start:g} s)"))
@@ -125,10 +156,14 @@ def _plain(text: str, name: str):
     """One URL or id a line, optionally followed by a clip's start and end; `#` starts a
     comment at the start of a line or after a space (a URL's own fragment is kept)."""
     for number, line in enumerate(text.splitlines(), 1):
-        fields = COMMENT.split(line, maxsplit=1)[0].split()
+        text = COMMENT.split(line, maxsplit=1)[0].strip()
+        fields = text.split()
         if not fields:
             continue
         where = f"{name} line {number}"
+        if SEARCH.match(text):  # a search's query has spaces, and no clip times
+            yield Source(text, text, where=where)
+            continue
         if len(fields) > 3:
             yield Source(line.strip(), where=where, problem=(
                 "invalid", f"{where}: expected a URL or id, then optionally start and end"))

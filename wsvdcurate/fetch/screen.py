@@ -1,0 +1,155 @@
+"""`--screen`: judge a few seconds of a video with the run's own stereo-format stage before
+fetching it whole.
+
+Most of what a search or a channel finds is not stereo. The screen reads a short stretch of the
+format yt-dlp chose: from the middle through range requests (ranges.py), the first seconds where
+the server gives no ranges, the middle segments of an HLS stream. It samples frames across that
+stretch as the run samples them across a video (at the recipe's analysis width, with the same
+scaler) and labels them with `detect_format` and the recipe's thresholds, so a VR180, 360 or
+anaglyph video is judged by the rules the run would apply, and a file's declared packing counts
+as it does there.
+"""
+
+from __future__ import annotations
+
+import io
+import threading
+from pathlib import Path
+from typing import Any
+from urllib.parse import urljoin
+
+import av
+import numpy as np
+
+from ..recipe import StereoFormatConfig
+from ..stages.stereo_format import STEREO_LABELS, detect_format
+from ..units.analysis import ANALYSIS_SCALER
+from ..video import frame_container_stereo, scaled_size, to_rgb
+from .ranges import RangeReader, open_remote, read_all
+from .records import Screen
+
+HLS_PROTOCOLS = {"m3u8", "m3u8_native"}
+
+
+class ScreenError(Exception):
+    """Nothing could be decoded from what the screen read."""
+
+
+def is_stereo(screen: Screen) -> bool:
+    """Whether the run would take the video as stereo (sbs, top-bottom, multiview)."""
+    return screen.label in STEREO_LABELS
+
+
+def screen_remote(info: dict[str, Any], cfg: StereoFormatConfig, seconds: float,
+                  timeout_s: float, stop: threading.Event | None = None) -> Screen:
+    """Screen the format yt-dlp chose (`info`'s url, protocol and headers)."""
+    url, headers = info["url"], info.get("http_headers")
+    if str(info.get("protocol") or "") in HLS_PROTOCOLS:
+        return _screen_hls(url, headers, cfg, seconds, timeout_s)
+    reader = open_remote(url, headers, timeout_s, stop)
+    try:
+        method = "range" if isinstance(reader, RangeReader) else "from_start"
+        start, decoded, fmt = _judge(reader, cfg, seconds, middle=method == "range")
+    finally:
+        reader.close()
+    return _screen(method, start, decoded, reader.bytes_read, reader.size, fmt)
+
+
+def screen_file(path: Path, cfg: StereoFormatConfig, seconds: float) -> Screen:
+    """Screen a file downloaded whole (no part of it could be read alone)."""
+    with open(path, "rb") as file:
+        start, decoded, fmt = _judge(file, cfg, seconds, middle=True)
+    size = path.stat().st_size
+    return _screen("whole_file", start, decoded, size, size, fmt)
+
+
+def _screen(method: str, start: float, decoded: float, bytes_read: int, size: int | None,
+            fmt: Any) -> Screen:
+    return Screen(method=method, start_s=round(start, 3), seconds=round(decoded, 3),
+                  bytes_read=bytes_read, file_bytes=size, label=fmt.label,
+                  confidence=fmt.confidence, scores=fmt.scores,
+                  frames_sampled=fmt.frames_sampled, decided_by=fmt.source)
+
+
+def _judge(file: Any, cfg: StereoFormatConfig, seconds: float, middle: bool
+           ) -> tuple[float, float, Any]:
+    """(where the decoded stretch starts, its length, the format) of `seconds` of `file`,
+    from its middle where it can seek, else from its start."""
+    try:
+        with av.open(file, metadata_errors="ignore") as container:
+            if not container.streams.video:
+                raise ScreenError("no video stream")
+            stream = container.streams.video[0]
+            duration = container.duration / 1e6 if container.duration else None
+            start = max(0.0, duration / 2 - seconds / 2) if middle and duration else 0.0
+            if start:
+                container.seek(int(start * 1e6), backward=True)
+            frames, first, t0, t1 = _sampled(container, stream, cfg, seconds, start)
+    except av.error.FFmpegError as exc:
+        raise ScreenError(f"cannot decode what was read: {exc}") from exc
+    if not frames:
+        raise ScreenError("no frame decoded from what was read")
+    fmt = detect_format(frames, stream.width, stream.height, cfg, frame_container_stereo(first))
+    return t0, t1 - t0, fmt
+
+
+def _sampled(container: Any, stream: Any, cfg: StereoFormatConfig, seconds: float,
+             start: float) -> tuple[list[np.ndarray], Any, float, float]:
+    """`cfg.sample_frames` frames spread over `seconds` from the first frame at or after
+    `start` (decoding from the key frame before it), at the run's analysis size."""
+    size = scaled_size(stream.width, stream.height, cfg.analysis_width)
+    count = cfg.sample_frames
+    samples: list[np.ndarray] = []
+    first, t0, t = None, None, start
+    zero = float(stream.start_time * stream.time_base) if stream.start_time else 0.0
+    for frame in container.decode(stream):
+        t = float(frame.time - zero if frame.time is not None else t)
+        if first is None and t < start - 1e-3:
+            continue
+        if first is None:
+            first, t0 = frame, t
+        if t - t0 >= seconds:
+            break
+        if len(samples) < count and t - t0 >= seconds * len(samples) / count:
+            samples.append(to_rgb(frame, size, ANALYSIS_SCALER))
+    return samples, first, t0 if t0 is not None else start, max(t, t0 or start)
+
+
+def _screen_hls(url: str, headers: dict[str, str] | None, cfg: StereoFormatConfig,
+                seconds: float, timeout_s: float) -> Screen:
+    """The segments of an HLS media playlist that cover `seconds` at its middle, fetched and
+    decoded as one stream (MPEG-TS segments concatenate; an fMP4 stream's init comes first)."""
+    playlist = read_all(url, headers, timeout_s)
+    segments, init = _segments(playlist.decode("utf-8", "replace"), url)
+    if not segments:
+        raise ScreenError(f"{url}: an HLS playlist without segments")
+    total = sum(d for d, _ in segments)
+    begin = max(0.0, total / 2 - seconds / 2)
+    chosen, at, start = [], 0.0, None
+    for duration, segment in segments:
+        if at + duration > begin and at < begin + seconds:
+            chosen.append(segment)
+            start = at if start is None else start
+        at += duration
+    data = bytearray(read_all(init, headers, timeout_s) if init else b"")
+    for segment in chosen:
+        data += read_all(segment, headers, timeout_s)
+    _, decoded, fmt = _judge(io.BytesIO(bytes(data)), cfg, seconds, middle=False)
+    return _screen("hls_segments", start or 0.0, decoded, len(playlist) + len(data), None, fmt)
+
+
+def _segments(text: str, base: str) -> tuple[list[tuple[float, str]], str | None]:
+    segments: list[tuple[float, str]] = []
+    init, duration = None, None
+    for line in (line.strip() for line in text.splitlines()):
+        if line.startswith("#EXTINF:"):
+            duration = float(line[8:].split(",")[0] or 0)
+        elif line.startswith("#EXT-X-MAP:") and 'URI="' in line:
+            init = urljoin(base, line.split('URI="', 1)[1].split('"', 1)[0])
+        elif line and not line.startswith("#") and duration is not None:
+            segments.append((duration, urljoin(base, line)))
+            duration = None
+    return segments, init
+
+
+__all__ = ["ScreenError", "is_stereo", "screen_file", "screen_remote"]
