@@ -104,7 +104,11 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
         assert _pixel_type(out / frame["disparity"]) == "half"  # the recipe's default
         assert channels["disparity"].shape == (VIEW[1], VIEW[0])
         assert set(np.unique(channels["valid"])) <= {0.0, 1.0}
+        assert set(np.unique(channels["matched"])) <= {0.0, 1.0}
         assert channels["valid"].mean() > 0.7
+        assert frame["valid_fraction"] == round(float(channels["valid"].mean()), 4)
+        assert frame["matched_fraction"] == round(float(channels["matched"].mean()), 4)
+        assert 0.3 < frame["matched_fraction"] < frame["valid_fraction"], frame
         assert attributes["wsvd:video"] == m["video"]["id"]
         assert attributes["wsvd:frame"] == frame["frame"]
         assert attributes["wsvd:flow_backend"] == "sgbm"

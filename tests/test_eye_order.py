@@ -35,7 +35,7 @@ def test_swapped_halves_are_found_from_the_content(shared, tmp_path, name, swapp
     fmt = analyse_video(clip, probe(clip), Recipe()).format
     assert fmt.eye_order is not None
     assert fmt.layout.right_first is swapped, fmt.eye_order
-    assert fmt.eye_order.source == "content"
+    assert fmt.eye_order.source == "content" and fmt.eye_order.matcher == "sgbm"
     assert fmt.eye_order.votes >= 100
     assert (fmt.eye_order.score < 0) is swapped
 
@@ -83,6 +83,7 @@ def test_the_recipe_forces_the_order(shared, tmp_path):
     fmt = analyse_video(clip, probe(clip), recipe).format
     assert fmt.layout.right_first is True
     assert fmt.eye_order is not None and fmt.eye_order.source == "recipe"
+    assert fmt.eye_order.matcher is None  # no vote was taken
 
 
 def test_the_vote_is_the_same_matched_on_one_thread_or_one_per_core(shared, tmp_path,

@@ -28,6 +28,7 @@ from wsvdcurate.stages.stereo_checks import (
 from wsvdcurate.video import decode_frames
 
 FRAMES = (2, 7)  # the frames scored of each clip
+VALID_MODES = ("checked", "consistent", "matched")  # recipe [frames] valid, each scored
 
 
 def _clip(tmp_path, pair: Pair, offset: float, window: float) -> tuple[list[ViewFrame], list]:
@@ -54,14 +55,49 @@ def _visible_fraction(visible: np.ndarray, truth: np.ndarray) -> float:
     return float((visible & in_view).sum() / in_view.sum())
 
 
-def _score(name, tmp_path, offset, window, backend, as_in_a_shot=False):
-    """Each of FRAMES matched alone, scored against the truth; `as_in_a_shot`: also matched as
-    a shot's frame is, on the misalignment the backend measured on the clip's middle frame
-    (and so over the span of disparities the frame covers: "shot_error", "shot_coverage")."""
+def occluded_from_truth(truth: np.ndarray) -> np.ndarray:
+    """The left pixels the right view cannot see, from the left's truth alone (NaN: unknown): x
+    is hidden where a pixel right of it lands at or left of its match, x' - d(x') < x - d(x)
+    (half a pixel of slack). For a set that ships no occlusion map (KITTI 2015); its sparse
+    truth finds only the occlusions between known pixels."""
+    w = truth.shape[1]
+    match_x = np.where(np.isfinite(truth), np.arange(w, dtype=np.float32)[None, :] - truth,
+                       np.inf)
+    nearest = np.minimum.accumulate(match_x[:, ::-1], axis=1)[:, ::-1]  # min over x' >= x
+    after = np.full_like(match_x, np.inf)
+    after[:, :-1] = nearest[:, 1:]
+    return np.isfinite(truth) & (after < match_x - 0.5)
+
+
+def truth_scores(valid: np.ndarray, disparity: np.ndarray, truth: np.ndarray,
+                 visible: np.ndarray) -> dict[str, float]:
+    """A frame's valid mask and disparity against its truth (NaN: unknown) and the mask of the
+    left pixels the right view sees: the mean error and the share more than 1 and 3 px off over
+    the valid pixels of known truth, the share of the known pixels marked valid ("coverage"),
+    the share of the truly visible ones (their match inside the other view) marked valid, and
+    the share of the occluded ones (known, their match inside the view, not seen) marked
+    valid."""
+    known = np.isfinite(truth)
+    match_x = np.arange(truth.shape[1])[None, :] - truth
+    in_view = known & (match_x >= 0) & (match_x <= truth.shape[1] - 1)
+    seen, hidden = in_view & visible, in_view & ~visible
+    scored = known & valid
+    error = np.abs(disparity - truth)[scored]
+    return {"error": float(error.mean()), "wrong_1": float((error > 1).mean()),
+            "wrong_3": float((error > 3).mean()), "coverage": float(scored.sum() / known.sum()),
+            "visible_coverage": float((valid & seen).sum() / seen.sum()),
+            "occluded_valid": float((valid & hidden).sum() / max(hidden.sum(), 1))}
+
+
+def _score(name, tmp_path, offset, window, backend, as_in_a_shot=False, mode=None):
+    """Each of FRAMES matched alone, scored against the truth (`truth_scores`) over the mask the
+    EXR holds (recipe `[frames] valid`, or `mode`); `as_in_a_shot`: also matched as a shot's
+    frame is, on the misalignment the backend measured on the clip's middle frame (and so over
+    the span of disparities the frame covers: "shot_error", "shot_coverage")."""
     pair, visible = stereo_gt_pair(name)
     views, decoded = _clip(tmp_path, pair, offset, window)
     masks = _visible(visible, pair, offset, window) if visible is not None else None
-    cfg = Recipe().stereo_checks
+    cfg, mode = Recipe().stereo_checks, mode or Recipe().frames.valid
     views_of = [(rgb[:, : VIEW[0]], rgb[:, VIEW[0]:]) for rgb in decoded]
     rig = (compute_disparity(*views_of[len(views_of) // 2], backend, cfg.lr_tolerance_px).rig
            if as_in_a_shot else None)
@@ -71,19 +107,20 @@ def _score(name, tmp_path, offset, window, backend, as_in_a_shot=False):
         disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
         truth = views[i].disparity
         known = np.isfinite(truth)
-        scored = known & disp.valid
         metrics = stereo_metrics(disp, cfg, texture_strength(left))
         if rig is not None:
             in_shot = compute_disparity(left, right, backend, cfg.lr_tolerance_px, rig)
-            shot_scored = known & in_shot.valid
+            shot_scored = known & in_shot.supervision(mode)
             found.append({
                 "shot_error": float(np.abs(in_shot.disparity - truth)[shot_scored].mean()),
                 "shot_coverage": float(shot_scored.sum() / known.sum())})
         else:
             found.append({})
+        seen = masks[i] if masks is not None else ~occluded_from_truth(truth)
+        found[-1].update(truth_scores(disp.supervision(mode), disp.disparity, truth, seen))
+        found[-1]["modes"] = {m: truth_scores(disp.supervision(m), disp.disparity, truth, seen)
+                              for m in VALID_MODES}
         found[-1].update({
-            "error": float(np.abs(disp.disparity - truth)[scored].mean()),
-            "coverage": float(scored.sum() / known.sum()),
             "lr": metrics["lr_fraction"],
             "visible": _visible_fraction(masks[i], truth) if masks is not None else None,
             "reasons": [r.code for r in stereo_reasons(metrics, cfg)],
@@ -258,6 +295,9 @@ def test_a_flat_surface_takes_a_plane_only_where_its_outline_agrees_on_one(case,
         assert (fill[square] == -1).all(), case
 
 
+PANEL_D = 14  # the panel's disparity, px
+
+
 def _panel_before_a_wall() -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """A flat blue 180 x 160 px panel 12 px in front of a textured wall (skimage's 'astronaut'
     at 2 px), as testRoom1's 360 clip has one: the left and right views, the wall's disparity
@@ -266,7 +306,7 @@ def _panel_before_a_wall() -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
 
     w, h = VIEW
     wall = cv2.resize(skimage.data.astronaut(), (w + 64, h), interpolation=cv2.INTER_AREA)
-    x0, x1, y0, y1, wall_d, panel_d = 240, 420, 90, 250, 2, 14
+    x0, x1, y0, y1, wall_d, panel_d = 240, 420, 90, 250, 2, PANEL_D
     left, right = wall[:, 32:32 + w].copy(), wall[:, 32 + wall_d:32 + wall_d + w].copy()
     left[y0:y1, x0:x1] = right[y0:y1, x0 - panel_d:x1 - panel_d] = (40, 50, 120)
     inside = np.zeros((h, w), bool)
@@ -286,37 +326,105 @@ def test_a_flat_panel_before_a_wall_is_not_given_the_walls_plane(tmp_path):
     assert as_the_wall[inside].mean() <= 0.05, as_the_wall[inside].mean()
 
 
+def test_a_flat_panel_before_a_wall_is_valid_only_where_it_is_right(tmp_path):
+    """The panel keeps the membrane's fill, right along its outline (where its edges' matches
+    hold it) and drifting towards the wall inside: 86 % of its inside came out valid and more
+    than 3 px off under the left-right check alone. The EXR's valid mask leaves the fill out
+    beyond the reach of the outline: at most 5 % of the inside stays valid and wrong (1.3 %
+    here), and no pixel is `matched`."""
+    left, right, _, inside = _panel_before_a_wall()
+    left, right = _through_h264(tmp_path / "panel.mp4", left, right)
+    disp = compute_disparity(left, right, create_backend(Recipe().flow.backend),
+                             Recipe().stereo_checks.lr_tolerance_px)
+    wrong = disp.supervision(Recipe().frames.valid) & (np.abs(disp.disparity - PANEL_D) > 3)
+    assert wrong[inside].mean() <= 0.05, wrong[inside].mean()
+    assert not disp.matched[inside].any()
+
+
+@pytest.mark.parametrize("name", ["middlebury", "kitti", "flyingthings"])
+def test_the_valid_mask_leaves_out_filled_occlusions(shared, tmp_path, name):
+    """On the real pairs, the EXR's valid mask (`consistent`) against the left-right check alone
+    (`checked`): fewer pixels more than 3 px off (Middlebury 6.8 -> 5.1 %, KITTI 0.51 -> 0.27 %,
+    FlyingThings3D 3.2 -> 2.0 %) and fewer occluded pixels marked valid (38 -> 28 %, 40 -> 34 %,
+    13 -> 7 %), for at most 8 points of the visible pixels' coverage; `matched` is a part of
+    the pixels the check passes, and covers less."""
+    frames = _score(name, tmp_path, 0.0, 0.85, create_backend(Recipe().flow.backend))
+    for frame in frames:
+        checked, consistent, matched = (frame["modes"][m] for m in VALID_MODES)
+        assert consistent["wrong_3"] <= 0.8 * checked["wrong_3"], frame["modes"]
+        assert consistent["occluded_valid"] < checked["occluded_valid"], frame["modes"]
+        assert consistent["visible_coverage"] >= checked["visible_coverage"] - 0.08, frame
+        assert matched["visible_coverage"] < consistent["visible_coverage"], frame["modes"]
+
+
 def test_random_planar_scenes_with_flat_surfaces(tmp_path):
     """16 random piecewise-planar scenes (`planar_scenes.py`: flat and textured polygons on
     planes of their own before a textured wall, some cut by the view), through H.264, with
-    exact ground truth: over the visible pixels marked valid the mean error is at most 0.85 px,
-    at most 5 % of the valid pixels are more than 3 px off, and at least 88 % of the visible
-    pixels are marked valid (0.78 px, 4.4 % and 91 % here; with the membrane alone, no plane
+    exact ground truth: over the visible pixels marked valid the mean error is at most 0.6 px,
+    at most 3 % of the valid pixels are more than 3 px off, and at least 84 % of the visible
+    pixels are marked valid (0.50 px, 2.0 % and 85 % here; with the left-right check alone,
+    `[frames] valid = "checked"`: 0.78 px, 4.4 % and 91 %; with the membrane alone, no plane
     step: 0.88 px, 5.1 % and 92 %)."""
-    errors, wrong, coverage = planar_scene_scores(tmp_path)
-    assert np.mean(errors) <= 0.85, errors
-    assert np.mean(wrong) <= 0.05, wrong
-    assert np.mean(coverage) >= 0.88, coverage
+    scenes = planar_scene_scores(tmp_path)
+    assert np.mean([s["visible_error"] for s in scenes]) <= 0.6, scenes
+    assert np.mean([s["wrong_3"] for s in scenes]) <= 0.03, scenes
+    assert np.mean([s["visible_coverage"] for s in scenes]) >= 0.84, scenes
 
 
-def planar_scene_scores(folder: Path) -> tuple[list[float], list[float], list[float]]:
+def planar_scene_scores(folder: Path, mode: str | None = None) -> list[dict[str, float]]:
     """Per scene of the 16 random planar ones, through H.264 (its clips written in `folder`):
-    the mean error over the visible pixels marked valid, the share of valid pixels more than
-    3 px off, and the share of the visible pixels marked valid."""
+    `truth_scores` over the EXR's valid mask (recipe `[frames] valid`, or `mode`), and the mean
+    error over the visible pixels marked valid ("visible_error")."""
     from planar_scenes import random_surfaces, render
 
     backend = create_backend(Recipe().flow.backend)
-    errors, wrong, coverage = [], [], []
+    mode = mode or Recipe().frames.valid
+    scenes = []
     for seed in range(16):
         scene = render(random_surfaces(seed))
         left, right = _through_h264(folder / f"scene{seed}.mp4", scene.left, scene.right)
         disp = compute_disparity(left, right, backend, Recipe().stereo_checks.lr_tolerance_px)
-        error = np.abs(disp.disparity - scene.disparity)
-        scored = disp.valid & scene.visible
-        errors.append(float(error[scored].mean()))
-        wrong.append(float((error[disp.valid] > 3).mean()))
-        coverage.append(float(scored.sum() / scene.visible.sum()))
-    return errors, wrong, coverage
+        valid = disp.supervision(mode)
+        scores = truth_scores(valid, disp.disparity, scene.disparity, scene.visible)
+        error = np.abs(disp.disparity - scene.disparity)[valid & scene.visible]
+        scenes.append(scores | {"visible_error": float(error.mean()), "modes": {
+            m: truth_scores(disp.supervision(m), disp.disparity, scene.disparity, scene.visible)
+            for m in VALID_MODES}})
+    return scenes
+
+
+PAN_OFFSET = 20.0  # the eye-order clips' convergence shift (test_eye_order.py)
+PAN_FRAMES = (0, 6, 12, 18)
+
+
+def pan_clip_scores(folder: Path, swapped: bool, mode: str | None = None
+                    ) -> list[dict[str, float]]:
+    """The Middlebury pair panned as half SBS with a convergence shift (disparities of both
+    signs, as `test_eye_order.py` makes it), its halves swapped or not, decoded at the working
+    size a run decodes it at and split in the eye order the run finds: `truth_scores` of
+    PAN_FRAMES over the EXR's valid mask."""
+    pair, visible = stereo_gt_pair("middlebury")
+    views = list(render_views(pair, VIEW, 24, offset_px=PAN_OFFSET))
+    seen = visible.astype(np.float32)
+    masks = [v.left > 0.5 for v in render_views(Pair(seen, seen, pair.disparity), VIEW, 24,
+                                                offset_px=PAN_OFFSET)]
+    clip = encode(folder / f"pan_swapped_{swapped}.mp4",
+                  [side_by_side(v.right, v.left) if swapped else side_by_side(v.left, v.right)
+                   for v in views])
+    backend, cfg = create_backend(Recipe().flow.backend), Recipe().stereo_checks
+    mode = mode or Recipe().frames.valid
+    scores = []
+    for index, rgb in decode_frames(clip, (2 * VIEW[0], VIEW[1])):
+        if index not in PAN_FRAMES:
+            continue
+        first, second = rgb[:, : VIEW[0]], rgb[:, VIEW[0]:]
+        left, right = (second, first) if swapped else (first, second)
+        disp = compute_disparity(left, right, backend, cfg.lr_tolerance_px)
+        truth = views[index].disparity
+        scores.append(truth_scores(disp.supervision(mode), disp.disparity, truth, masks[index])
+                      | {"modes": {m: truth_scores(disp.supervision(m), disp.disparity, truth,
+                                                   masks[index]) for m in VALID_MODES}})
+    return scores
 
 
 def test_the_membrane_is_the_minimiser_of_its_energy_on_every_grid_it_is_refactored_for():

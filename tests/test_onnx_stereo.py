@@ -20,6 +20,7 @@ from fixtures import middlebury_sbs, stereo_gt_pair
 
 from wsvdcurate.flow.onnx import FlowModelError, OnnxFlow
 from wsvdcurate.flow.onnx_stereo import disparity_window, plan_shifts, shift_columns
+from wsvdcurate.manifest import EyeOrder
 from wsvdcurate.outputs import read_exr
 from wsvdcurate.recipe import Recipe
 from wsvdcurate.sample import Pair, ViewFrame, encode, render_views, side_by_side
@@ -207,24 +208,52 @@ def _recipe(path: Path, model: Path, extra: str = "") -> Path:
     return path
 
 
-@pytest.mark.parametrize("swapped", [False, True])
-def test_a_swapped_clip_is_still_found_swapped(shared, models, tmp_path, swapped):
-    """Middlebury with a convergence shift (disparities of both signs), its halves swapped or
-    not: the occlusion vote on the stereo model's disparities finds the order (measured with 8
-    samples: +0.27 over 1101 strips, -0.43 over 1346 swapped; the quarter-size head, whose
-    outlines are blurred, gave only +0.07 and is not used here)."""
+def _converged_clip(path: Path, swapped: bool) -> Path:
+    """Middlebury with a convergence shift (disparities of both signs), 12 frames of full SBS
+    at SIZE a view, its halves swapped (right eye first) or not."""
     pair, _ = stereo_gt_pair("middlebury")
     views = render_views(pair, SIZE, 12, offset_px=20.0)
-    clip = encode(tmp_path / "clip.mp4", [side_by_side(v.right, v.left, half=False) if swapped
-                                          else side_by_side(v.left, v.right, half=False)
-                                          for v in views])
+    return encode(path, [side_by_side(v.right, v.left, half=False) if swapped
+                         else side_by_side(v.left, v.right, half=False) for v in views])
+
+
+def _eye_order(clip: Path, model: Path, matcher: str) -> EyeOrder:
     recipe = Recipe.model_validate({
-        "flow": {"backend": f"onnx:{models['two_nchw']}", "options": {"input_range": "0-1"}},
-        "stereo_checks": {"working_width": SIZE[0]}, "stereo_format": {"sample_frames": 3}})
-    fmt = analyse_video(clip, probe(clip), recipe).format
-    assert fmt.eye_order is not None and fmt.eye_order.source == "content", fmt.eye_order
-    assert fmt.layout.right_first is swapped, fmt.eye_order
-    assert (fmt.eye_order.score < 0) is swapped
+        "flow": {"backend": f"onnx:{model}", "options": {"input_range": "0-1"}},
+        "stereo_checks": {"working_width": SIZE[0]},
+        "stereo_format": {"sample_frames": 3, "eye_order_matcher": matcher}})
+    order = analyse_video(clip, probe(clip), recipe).format.eye_order
+    assert order is not None
+    return order
+
+
+@pytest.mark.parametrize("swapped", [False, True])
+def test_a_swapped_clip_is_still_found_swapped(shared, models, tmp_path, swapped):
+    """Asked to vote with the stereo model (`eye_order_matcher = "flow"`), the occlusion vote on
+    its disparities finds the order (measured with 3 samples: +0.22 over 406 strips, -0.50
+    over 549 swapped), and the manifest names the model as the matcher."""
+    clip = _converged_clip(tmp_path / "clip.mp4", swapped)
+    order = _eye_order(clip, models["two_nchw"], "flow")
+    assert order.source == "content", order
+    assert order.right_first is swapped and (order.score < 0) is swapped, order
+    assert order.matcher == f"onnx:{models['two_nchw']}"
+
+
+@pytest.mark.parametrize("swapped", [False, True])
+def test_the_eye_order_is_voted_by_the_builtin_matcher_whatever_the_flow(shared, models,
+                                                                         tmp_path, swapped):
+    """The quarter-size head blurs the outlines the vote reads: voting with it, the clip as shot
+    scores +0.06 over 156 strips, too little to decide (it is taken as stored for want of
+    evidence: `default`). By default the vote is the built-in matcher's whatever `[flow]` is
+    (+0.41 over 348 strips, -0.53 over 554 swapped), and the manifest says so."""
+    clip = _converged_clip(tmp_path / "clip.mp4", swapped)
+    order = _eye_order(clip, models["quarter"], Recipe().stereo_format.eye_order_matcher)
+    assert order.matcher == "sgbm"
+    assert order.source == "content", order
+    assert order.right_first is swapped and (order.score < 0) is swapped, order
+    if not swapped:
+        weak = _eye_order(clip, models["quarter"], "flow")
+        assert weak.source == "default" and abs(weak.score) < abs(order.score), weak
 
 
 @pytest.mark.slow

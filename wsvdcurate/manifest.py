@@ -154,6 +154,11 @@ class EyeOrder(_Model):
     votes: int = Field(0, ge=0, description="occlusion strips that voted, over the samples")
     confidence: float = Field(0.0, ge=0, le=1, description="how clear the content's vote is")
     warning: str | None = Field(None, description="content and container disagree")
+    matcher: str | None = Field(
+        None, description="the flow backend that matched the samples for the occlusion vote "
+        "(recipe stereo_format.eye_order_matcher: sgbm, the built-in matcher, unless it asks "
+        "for the [flow] backend); null where no vote was taken (the recipe forced the order) "
+        "or in manifests written before it")
 
 
 class Format(_Model):
@@ -212,10 +217,17 @@ class Frame(_Model):
     frame: int = Field(description="source frame number")
     time: float = Field(description="seconds")
     image: str = Field(description="left view image, relative to the output root")
-    disparity: str = Field(description="EXR with disparity, vertical, valid; relative path")
+    disparity: str = Field(description="EXR with disparity, vertical, valid, matched; relative "
+                           "path")
     flow: str | None = Field(None, description="temporal flow EXR, when written")
     max_flow: float | None = Field(None, description="robust max temporal flow, px")
-    valid_fraction: float | None = None
+    valid_fraction: float | None = Field(
+        None, description="share of the frame's pixels marked valid in its EXR (recipe "
+        "frames.valid: the left-right check without filled occlusions, by default)")
+    matched_fraction: float | None = Field(
+        None, description="share of the frame's pixels whose disparity rests on a "
+        "cross-checked match with texture under it (the EXR's matched channel); null in "
+        "manifests written before it")
     disparity_min: float | None = Field(
         None, description="smallest disparity of the valid pixels, px at the working width")
     disparity_median: float | None = Field(

@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-DISPARITY_CHANNELS = ("disparity", "vertical", "valid")
+DISPARITY_CHANNELS = ("disparity", "vertical", "valid", "matched")
 DISPARITY_CONVENTION = (
     "d = x_left - x_right = -u of flow(left, right); px at working resolution: x "
     "wsvd:disparity_stored_px_per_px for stored (squeezed) source px, x "

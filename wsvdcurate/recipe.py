@@ -61,7 +61,12 @@ class StereoFormatConfig(_Stage):
     )
     eye_order: Literal["auto", "left_first", "right_first"] = Field(
         "auto", description="which stored view is the left eye; auto: the container's word, "
-        "else the content's occlusion strips (measured with the [flow] backend)",
+        "else the content's occlusion strips (measured with eye_order_matcher)",
+    )
+    eye_order_matcher: Literal["builtin", "flow"] = Field(
+        "builtin", description="what matches the samples for the occlusion vote: builtin, "
+        "the sgbm backend (the [flow] one where [flow] is sgbm), whatever [flow] is; flow, the "
+        "[flow] backend (a stereo network that smooths occlusions leaves few strips to vote)",
     )
     eye_order_min_votes: int = Field(
         100, ge=1, description="occlusion strips over the samples for the content to decide"
@@ -163,6 +168,14 @@ class FramesConfig(_Stage):
         "magnitudes are scaled to working_width (write_flow runs it at working_width)",
     )
     stride: int = Field(1, ge=1, description="keep every n-th frame of an accepted shot")
+    valid: Literal["consistent", "matched", "checked"] = Field(
+        "consistent", description="the EXR's valid mask: consistent, the left-right check "
+        "without the fills it cannot vouch for (sgbm: textured pixels whose own match the other "
+        "view did not confirm, filled occlusions mostly, and the inside of a large flat "
+        "surface that took no plane; both directions fill them alike); matched, the "
+        "consistent pixels that rest on a cross-checked textured match (the `matched` "
+        "channel); checked, the paper's left-right check alone",
+    )
     static_max_flow_px: float = Field(8.0, ge=0, description="paper: 8 px, at working_width")
     max_flow_percentile: float = Field(
         99.0, gt=0, le=100, description="robust maximum of the temporal flow magnitude"

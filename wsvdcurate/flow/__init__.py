@@ -8,6 +8,7 @@ constructor, so that listing or naming one costs nothing.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Protocol
 
@@ -43,6 +44,32 @@ def stereo_flows(
         return flow_lr, flow_rl, None
     flow_lr, flow_rl = backend.flow_many([(left, right), (right, left)])
     return flow_lr, flow_rl, None
+
+
+@dataclass(frozen=True)
+class StereoMatch:
+    """A view pair's two flows (left to right, right to left), the rig's misalignment where the
+    backend models one, and where the backend says so, which of the left view's pixels rest on
+    a match of their own (`matched`: cross-checked, with texture under it) and which it filled
+    where the other view confirmed no match (`unsure`); None where it does not say."""
+
+    flow_lr: np.ndarray
+    flow_rl: np.ndarray
+    rig: tuple[float, ...] | None = None
+    matched: np.ndarray | None = None
+    unsure: np.ndarray | None = None
+
+
+def stereo_match(
+    backend: FlowBackend, left: np.ndarray, right: np.ndarray,
+    rig: tuple[float, ...] | None = None,
+) -> StereoMatch:
+    """`stereo_flows`, with the masks of what rests on a match where the backend gives them
+    (its `stereo_match`: sgbm)."""
+    own = getattr(backend, "stereo_match", None)
+    if own is not None:
+        return own(left, right, rig)
+    return StereoMatch(*stereo_flows(backend, left, right, rig))
 
 
 @lru_cache(maxsize=4)

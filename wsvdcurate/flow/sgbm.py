@@ -44,6 +44,12 @@ full range, so that nothing is cut off; where the shot's middle frame does so, a
 search the full range (`rig_for_shot`). A single pair, and a shot's check, search the full
 range.
 
+What rests on a match and what was filled is kept (`stereo_match`): the left view's pixels whose
+disparity is a cross-checked, textured match of their own (`matched`: the EXR's channel), and
+the fills the left-right check cannot vouch for (`unsure`, which the EXR's `valid` leaves out):
+a textured pixel whose match the other view did not confirm is an occlusion, mostly, filled from
+its neighbours alike in both directions.
+
 This module holds the backend, its SGBM matcher and a shot's search window; the steps after the
 match are modules of their own: the cross-check and the matches' support (`sgbm_support`), the
 membrane fill (`sgbm_fill`) and its planes (`sgbm_planes`), the depth-edge reselection
@@ -62,10 +68,11 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from . import StereoMatch
 from .misalignment import Misalignment, fit_misalignment, vertical_of_rig, vertical_offset
 from .sgbm_edges import reselect_at_edges
 from .sgbm_fill import fill_weak
-from .sgbm_support import cross_checked, match_support
+from .sgbm_support import cross_checked, match_masks, texture_weight
 
 # The misalignment fit's least squares are small: OpenBLAS's threads only spin on them (a pair
 # took 145 ms with 2 BLAS threads on 2 cores, 63 ms with one, when the fill's solve was LAPACK's
@@ -91,6 +98,10 @@ _SPAN_MIN_MATCHES = 100  # fewer agreed coarse matches: the full range
 _SPAN_MARGIN_PX = 12
 _SPAN_MARGIN = 0.25
 _CROWDED = 0.005
+
+# A pixel the depth-edge reselection moved by more than this (view px) rests on a neighbour's
+# match, not its own: not `matched`.
+_RESELECTED_PX = 0.5
 
 _MODES = {
     "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -171,6 +182,16 @@ class SgbmStereo:
         a shot's frame, is searched over the span of disparities it covers (`horizontal`),
         unless `search_range` is "full". Without it, the misalignment is measured on this pair
         and the full range searched."""
+        match = self.stereo_match(left, right, rig)
+        return match.flow_lr, match.flow_rl, match.rig
+
+    def stereo_match(self, left: np.ndarray, right: np.ndarray,
+                     rig: Misalignment | None = None) -> StereoMatch:
+        """`stereo_flows_on_rig`, with the left view's pixels that rest on a match: cross-checked,
+        textured (`sgbm_support.match_masks`) and not moved by the depth-edge reselection by
+        more than _RESELECTED_PX; and the fills the left-right check cannot vouch for
+        (`unsure`): where the other view did not confirm a textured match (occlusions, mostly),
+        and inside the large flat surfaces that took no plane (`sgbm_planes`)."""
         if left.shape != right.shape:
             raise ValueError(f"flow needs two images of one size, got {left.shape} and "
                              f"{right.shape}")
@@ -179,7 +200,8 @@ class SgbmStereo:
         to_view = w / small[0].shape[1]  # view pixels per matching pixel
         narrow = rig is not None and self.search_range == "coarse" and searches_span(rig)
         with _BLAS.limit(limits=1, user_api="blas"):
-            u = self.horizontal(small[0], small[1], narrow)
+            u_lr, u_rl, (matched, unsure) = self.horizontal_matched(small[0], small[1], narrow)
+            u = (u_lr, u_rl)
             if rig is None or self.misalignment == "frame":
                 measured = vertical_offset(small[0], small[1], u[0], self.vertical_search_px,
                                            self.vertical_window)
@@ -190,10 +212,14 @@ class SgbmStereo:
         flows = []
         for i in (0, 1):
             flow = reselect_at_edges(small[i], small[1 - i], np.dstack([u[i], v[i]]), reach)
+            if i == 0:
+                matched &= np.abs(flow[..., 0] - u[0]) <= _RESELECTED_PX / to_view
             flow = cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)
             flow *= to_view
             flows.append(flow)
-        return flows[0], flows[1], rig
+        masks = [cv2.resize(m.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+                 .view(bool) for m in (matched, unsure)]
+        return StereoMatch(flows[0], flows[1], rig, masks[0], masks[1])
 
     def matching_views(self, left: np.ndarray, right: np.ndarray) -> list[np.ndarray]:
         """The pair in grey at the matching size (`scale` of theirs, area-averaged)."""
@@ -212,6 +238,12 @@ class SgbmStereo:
         the pair finds and a margin (`coarse_span`, `search_window`): SGBM's cost is
         proportional to the disparities searched. Where the pair's agreed matches then crowd
         the margin, it is matched again over the full range."""
+        u_lr, u_rl, _ = self.horizontal_matched(left, right, narrow)
+        return u_lr, u_rl
+
+    def horizontal_matched(self, left: np.ndarray, right: np.ndarray, narrow: bool = False
+                           ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """`horizontal`, and the left direction's `match_masks` (matched, unsure)."""
         full = self.full_range(left.shape[1])
         searched = self.span_search(left, right) if narrow else None
         if searched is not None and not searched.crowded:
@@ -219,11 +251,16 @@ class SgbmStereo:
         else:
             raw = [self._match(left, right, full), self._match(right, left, full)]
             agreed = cross_checked(raw[0], raw[1], self.cross_check_px)
+        weights = [texture_weight(gray, self.support_texture) for gray in (left, right)]
+        matched, unsure = match_masks(agreed[0], weights[0])
+        unfitted = np.zeros(left.shape, bool)  # the left's flat surfaces a fill leaves unsure
         u_lr, u_rl = (
-            -fill_weak(d, match_support(gray, ok, self.support_texture), gray, other,
-                       self.fill_smoothness, self.fill_scale, self.plane_min_area)
-            for d, ok, gray, other in zip(raw, agreed, (left, right), (right, left), strict=True))
-        return u_lr, u_rl
+            -fill_weak(d, weight * ok, gray, other,  # match_support: the weight where agreed
+                       self.fill_smoothness, self.fill_scale, self.plane_min_area, flat)
+            for d, ok, weight, gray, other, flat in zip(
+                raw, agreed, weights, (left, right), (right, left), (unfitted, None),
+                strict=True))
+        return u_lr, u_rl, (matched & ~unfitted, unsure | unfitted)
 
     def full_range(self, width: int) -> tuple[int, int]:
         """The disparities (low, high) a pair `width` px wide is searched over in full."""

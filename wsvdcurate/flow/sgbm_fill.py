@@ -27,7 +27,8 @@ _EDGE_LEAK = 1e-3     # the coupling left across the strongest edge, so no regio
 
 
 def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, other: np.ndarray,
-              smoothness: float, fill_scale: float, plane_min_area: float) -> np.ndarray:
+              smoothness: float, fill_scale: float, plane_min_area: float,
+              unsure: np.ndarray | None = None) -> np.ndarray:
     """The disparity with its weakly supported pixels replaced by an edge-aware membrane through
     the supported ones: at `fill_scale` of the size, x minimises
     sum support (x - d)^2 + smoothness sum coupling (x_i - x_j)^2 over 4-neighbours, coupled
@@ -39,8 +40,9 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, othe
     plane between two outlines comes out as that plane. Where a surface's outline is only partly
     in view, the membrane flattens towards the open side; textureless surfaces of at least
     `plane_min_area` of the image take the plane their outline's matches agree on instead, where
-    it lines them up with `other`, the other view (`fit_flat_surfaces`). Fully supported pixels
-    keep their match; the others blend it with the fill by their support.
+    it lines them up with `other`, the other view (`fit_flat_surfaces`); where given, `unsure`
+    (bool, in place) marks those that keep a fill that does not line them up either. Fully
+    supported pixels keep their match; the others blend it with the fill by their support.
     """
     h, w = disparity.shape
     coarse = (max(4, round(w * fill_scale)), max(4, round(h * fill_scale)))
@@ -55,7 +57,7 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, othe
     if coarse != (w, h):
         membrane = cv2.resize(membrane, (w, h), interpolation=cv2.INTER_LINEAR)
     if plane_min_area > 0:
-        fit_flat_surfaces(membrane, known, weight, gray, other, plane_min_area)
+        fit_flat_surfaces(membrane, known, weight, gray, other, plane_min_area, unsure)
     return (weight * known + (1 - weight) * membrane).astype(np.float32)
 
 

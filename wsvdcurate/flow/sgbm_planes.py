@@ -4,8 +4,10 @@
 disparity, its support and both grey views. Each flat surface of at least `min_area` of the
 view whose outline's matches agree on one plane (RANSAC, then Cauchy-weighted least squares:
 `_robust_plane`), and where that plane lines the outline up with the other view
-(`_explains_outline`), takes the plane in the fill. The membrane fill (`sgbm_fill.fill_weak`)
-calls it.
+(`_explains_outline`), takes the plane in the fill; a surface that takes none keeps the membrane,
+and where given a mask, its pixels beyond the outline's reach are marked unsure (nothing in a
+flat patch says whether the membrane is right). The membrane fill (`sgbm_fill.fill_weak`) calls
+it.
 """
 
 from __future__ import annotations
@@ -32,12 +34,15 @@ _OUTLINE_COST_MAX = 3.0  # the other view under the plane within this (mean grey
 _OUTLINE_COST_RATIO = 1.3  # ... and about as well as under the membrane
 _OUTLINE_COST_SLACK = 0.5
 _BAND_KERNEL = np.ones((2 * _OUTLINE_BAND + 1,) * 2, np.uint8)
+_FILL_REACH_PX = 4  # at the matching scale: how far into a flat surface its outline vouches
 
 
 def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarray,
-                      gray: np.ndarray, other: np.ndarray, min_area: float) -> None:
+                      gray: np.ndarray, other: np.ndarray, min_area: float,
+                      unsure: np.ndarray | None = None) -> None:
     """Overwrite `fill`, in place, with a plane on each large textureless surface whose outline's
-    trusted matches agree on one.
+    trusted matches agree on one; where given, mark in `unsure` (bool, in place) each large
+    surface that keeps a fill which does not line its outline up with `other` either.
 
     A flat surface (little support, little grey-level change) bigger than `min_area` of the
     image is a connected region; the matches around it (within 4 px) are its outline's. A plane
@@ -52,6 +57,12 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
     side, and the membrane flattens towards it: on FlyingThings3D's box that left the far corner
     3-5 px short in the left view and 1.5 px in the right, and the left-right check dropped it.
     The plane continues the surface, in both views alike.
+
+    A surface that takes no plane keeps the membrane, which both views fill alike, so the
+    left-right check passes it whether it is right or not: a flat panel in front of a textured
+    wall, filled from the wall's matches around it, came out 5.5 px off and consistent. Its
+    outline tells: the panel's own edges do not line up with the other view under the wall's
+    disparity (more than 3 grey levels on average). Such a surface is `unsure`.
     """
     h, w = disparity.shape
     edge = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3),
@@ -68,33 +79,84 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
         box = (slice(max(0, y0 - pad), min(h, y0 + bh + pad)),
                slice(max(0, x0 - pad), min(w, x0 + bw + pad)))
         surface = labels[box] == k
-        around = cv2.dilate(surface.view(np.uint8), ring).astype(bool) & anchors[box]
-        ys, xs = np.nonzero(around)
-        if len(xs) < _PLANE_MIN_INLIERS:
-            continue
-        xs, ys = xs + box[1].start, ys + box[0].start
-        d = disparity[ys, xs].astype(np.float64)
-        plane = _robust_plane(xs.astype(np.float64), ys.astype(np.float64), d, rng)
-        if plane is None:
-            continue
-        inliers = np.abs(plane[0] * xs + plane[1] * ys + plane[2] - d) < _PLANE_INLIER_PX
-        if inliers.sum() < _PLANE_MIN_INLIERS or inliers.mean() < _PLANE_MIN_AGREEMENT:
-            continue
-        spread = np.sqrt(max(np.linalg.eigvalsh(np.cov(xs[inliers], ys[inliers]))[0], 0))
-        if spread < _PLANE_MIN_SPREAD * max(bw, bh):
-            continue
-        if not _explains_outline(plane, fill, surface, box, gray, other):
-            continue
-        sy, sx = np.nonzero(surface)
-        sy, sx = sy + box[0].start, sx + box[1].start
-        fill[sy, sx] = plane[0] * sx + plane[1] * sy + plane[2]
+        plane = _outline_plane(surface, box, (bw, bh), disparity, anchors, ring, rng)
+        band = _inner_band(surface, box)
+        if plane is not None and _explains_outline(plane, fill, band, gray, other):
+            sy, sx = np.nonzero(surface)
+            sy, sx = sy + box[0].start, sx + box[1].start
+            fill[sy, sx] = plane[0] * sx + plane[1] * sy + plane[2]
+        elif unsure is not None:
+            _mark_unsure_fill(unsure, fill, surface, box, band, gray, other)
 
 
-def _explains_outline(plane: np.ndarray, fill: np.ndarray, surface: np.ndarray,
-                      box: tuple[slice, slice], gray: np.ndarray, other: np.ndarray) -> bool:
+def _mark_unsure_fill(unsure: np.ndarray, fill: np.ndarray, surface: np.ndarray,
+                      box: tuple[slice, slice], band: tuple[np.ndarray, np.ndarray],
+                      gray: np.ndarray, other: np.ndarray) -> None:
+    """Mark in `unsure` the pixels of a flat surface that kept the membrane where its fill is a
+    guess: all of it where the fill does not line its outline (`band`) up with the other view,
+    else those more than _FILL_REACH_PX inside its outline. A flat surface's fill is checked by
+    its outline alone: inside, the membrane drifts towards whatever the matches around it say
+    (the wall behind a panel), and nothing in a flat patch can tell."""
+    ys, xs = band
+    if len(xs) == 0 or _outline_cost(fill[ys, xs], band, gray, other) > _OUTLINE_COST_MAX:
+        unsure[box] |= surface
+        return
+    inside = cv2.distanceTransform(surface.view(np.uint8), cv2.DIST_L2, 3) > _FILL_REACH_PX
+    unsure[box] |= inside
+
+
+def _outline_plane(surface: np.ndarray, box: tuple[slice, slice], extent: tuple[int, int],
+                   disparity: np.ndarray, anchors: np.ndarray, ring: np.ndarray,
+                   rng: np.random.Generator) -> np.ndarray | None:
+    """The plane the matches around a surface (`anchors` within the `ring` of it) agree on:
+    at least half of them within 0.5 px, spread across it (`extent`, its bounding box's width
+    and height); None where they agree on none."""
+    around = cv2.dilate(surface.view(np.uint8), ring).astype(bool) & anchors[box]
+    ys, xs = np.nonzero(around)
+    if len(xs) < _PLANE_MIN_INLIERS:
+        return None
+    xs, ys = xs + box[1].start, ys + box[0].start
+    d = disparity[ys, xs].astype(np.float64)
+    plane = _robust_plane(xs.astype(np.float64), ys.astype(np.float64), d, rng)
+    if plane is None:
+        return None
+    inliers = np.abs(plane[0] * xs + plane[1] * ys + plane[2] - d) < _PLANE_INLIER_PX
+    if inliers.sum() < _PLANE_MIN_INLIERS or inliers.mean() < _PLANE_MIN_AGREEMENT:
+        return None
+    spread = np.sqrt(max(np.linalg.eigvalsh(np.cov(xs[inliers], ys[inliers]))[0], 0))
+    if spread < _PLANE_MIN_SPREAD * max(extent):
+        return None
+    return plane
+
+
+def _inner_band(surface: np.ndarray, box: tuple[slice, slice]) -> tuple[np.ndarray, np.ndarray]:
+    """The (ys, xs) of a surface's own pixels within 4 px of its outline, in the image."""
+    inner = surface & ~cv2.erode(surface.view(np.uint8), _BAND_KERNEL,
+                                 borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    ys, xs = np.nonzero(inner)
+    return ys + box[0].start, xs + box[1].start
+
+
+def _outline_cost(disparity: np.ndarray, band: tuple[np.ndarray, np.ndarray],
+                  gray: np.ndarray, other: np.ndarray) -> float:
+    """How far the band's pixels are from the other view under `disparity` (one value each):
+    the mean absolute grey-level difference, the other view sampled linearly along the row (a
+    stereo match moves along it), its border replicated."""
+    ys, xs = band
+    own = gray[ys, xs].astype(np.float32)
+    row = other.astype(np.float32)
+    last = other.shape[1] - 1
+    x = np.clip(xs - disparity, 0, last)
+    x0 = np.minimum(x.astype(np.intp), last - 1)
+    t = (x - x0).astype(np.float32)
+    return float(np.abs(own - (row[ys, x0] * (1 - t) + row[ys, x0 + 1] * t)).mean())
+
+
+def _explains_outline(plane: np.ndarray, fill: np.ndarray, band: tuple[np.ndarray, np.ndarray],
+                      gray: np.ndarray, other: np.ndarray) -> bool:
     """Whether the plane lines the surface's outline up with the other view: its own pixels
-    within 4 px of the outline match the other view under the plane within 3 grey levels on
-    average, and no worse than 1.3 times the membrane's fill does, plus half a level.
+    within 4 px of the outline (`band`) match the other view under the plane within 3 grey
+    levels on average, and no worse than 1.3 times the membrane's fill does, plus half a level.
 
     A textureless surface's matches are on its outline, and the matches around it can belong
     to what lies behind it: a flat panel in front of a textured wall has a few matches on its
@@ -104,24 +166,10 @@ def _explains_outline(plane: np.ndarray, fill: np.ndarray, surface: np.ndarray,
     A right plane matches its outline to within a grey level or so; the bound is absolute as
     well as relative because the membrane can be as wrong as the plane (a flat patch 46 px in
     front of a brick wall: 4.8 levels under the wall's plane, 9.2 under the membrane)."""
-    inner = surface & ~cv2.erode(surface.view(np.uint8), _BAND_KERNEL,
-                                 borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-    ys, xs = np.nonzero(inner)
-    ys, xs = ys + box[0].start, xs + box[1].start
-    own = gray[ys, xs].astype(np.float32)
-    row = other.astype(np.float32)
-    last = other.shape[1] - 1
-
-    def cost(disparity: np.ndarray) -> float:
-        # linear along the row (a stereo match moves along it), the border replicated
-        x = np.clip(xs - disparity, 0, last)
-        x0 = np.minimum(x.astype(np.intp), last - 1)
-        t = (x - x0).astype(np.float32)
-        return float(np.abs(own - (row[ys, x0] * (1 - t) + row[ys, x0 + 1] * t)).mean())
-
-    planar = cost(plane[0] * xs + plane[1] * ys + plane[2])
-    return planar <= min(_OUTLINE_COST_MAX,
-                         _OUTLINE_COST_RATIO * cost(fill[ys, xs]) + _OUTLINE_COST_SLACK)
+    ys, xs = band
+    planar = _outline_cost(plane[0] * xs + plane[1] * ys + plane[2], band, gray, other)
+    return planar <= min(_OUTLINE_COST_MAX, _OUTLINE_COST_RATIO
+                         * _outline_cost(fill[ys, xs], band, gray, other) + _OUTLINE_COST_SLACK)
 
 
 def _robust_plane(xs: np.ndarray, ys: np.ndarray, d: np.ndarray,

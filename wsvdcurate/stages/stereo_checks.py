@@ -15,11 +15,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..flow import FlowBackend, pixel_grid, stereo_flows
+from ..flow import FlowBackend, StereoMatch, pixel_grid, stereo_match
+from ..flow.sgbm_support import MATCHED_WEIGHT, texture_weight
 from ..manifest import Reason
 from ..recipe import StereoChecksConfig
 
 _OUT_OF_VIEW = 1e4  # flow sampled outside the image: fails any consistency test
+_MATCH_TEXTURE = 1e-3  # gradient energy a match needs (sgbm's support_texture default)
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,27 @@ class Disparity:
     valid: np.ndarray  # bool (H, W), passes the left-right check
     in_view: np.ndarray  # bool (H, W), the match x - d falls inside the right view
     rig: tuple[float, ...] | None = None  # the backend's vertical misalignment, if it has one
+    # bool (H, W): the disparity rests on a cross-checked match with texture under it
+    # (`flow.StereoMatch`; for a backend that does not say, where the view has texture)
+    matched: np.ndarray | None = None
+    # bool (H, W): filled where the other view confirmed no textured match; None: not known
+    unsure: np.ndarray | None = None
+
+    def supervision(self, mode: str) -> np.ndarray:
+        """The EXR's `valid` mask (recipe `[frames] valid`): "consistent", the left-right check
+        without the fills the backend cannot vouch for (`unsure`: with sgbm, the pixels filled
+        where the other view confirmed no textured match, occlusions mostly, and the inside of
+        a large flat surface that took no plane; both directions fill them alike); "matched",
+        the consistent pixels that rest on a match of their own; "checked", the left-right
+        check alone."""
+        if mode == "checked" or (mode == "consistent" and self.unsure is None):
+            return self.valid
+        if mode == "consistent":
+            return self.valid & ~self.unsure
+        if mode == "matched":
+            return self.valid & self.matched if self.matched is not None else self.valid
+        raise ValueError(f"unknown valid mask {mode!r}: use 'consistent', 'matched' or "
+                         "'checked'")
 
 
 def lr_consistent(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float) -> np.ndarray:
@@ -51,19 +74,35 @@ def compute_disparity(
 ) -> Disparity:
     """The pair's disparity and its left-right check; `rig`, the misalignment measured on
     another frame of the shot (`Disparity.rig`), for a backend that models one."""
-    flow_lr, flow_rl, rig = stereo_flows(backend, left, right, rig)
-    return disparity_of(flow_lr, flow_rl, tolerance_px, rig)
+    return disparity_of_match(stereo_match(backend, left, right, rig), left, tolerance_px)
+
+
+def disparity_of_match(match: StereoMatch, left: np.ndarray, tolerance_px: float) -> Disparity:
+    """The disparity of a pair's `StereoMatch`, with its left-right check and what rests on a
+    match; `left`, the left view, says where it has texture for a backend that does not say."""
+    matched = match.matched if match.matched is not None else textured(left)
+    return disparity_of(match.flow_lr, match.flow_rl, tolerance_px, match.rig, matched,
+                        match.unsure)
 
 
 def disparity_of(flow_lr: np.ndarray, flow_rl: np.ndarray, tolerance_px: float,
-                 rig: tuple[float, ...] | None = None) -> Disparity:
+                 rig: tuple[float, ...] | None = None, matched: np.ndarray | None = None,
+                 unsure: np.ndarray | None = None) -> Disparity:
     """The disparity of a pair's two flows (left to right, right to left), with their
     left-right check."""
     valid = lr_consistent(flow_lr, flow_rl, tolerance_px)
     width = flow_lr.shape[1]
     match_x = np.arange(width, dtype=np.float32)[None, :] + flow_lr[..., 0]
     in_view = (match_x >= 0) & (match_x <= width - 1)
-    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view, rig)
+    return Disparity(-flow_lr[..., 0], flow_lr[..., 1].copy(), valid, in_view, rig, matched,
+                     unsure)
+
+
+def textured(view: np.ndarray) -> np.ndarray:
+    """Where a view has the horizontal texture a stereo match needs (sgbm's own measure, at its
+    default: `sgbm_support.texture_weight`): the `matched` mask of a backend that gives none."""
+    gray = cv2.cvtColor(view, cv2.COLOR_RGB2GRAY) if view.ndim == 3 else view
+    return texture_weight(gray, _MATCH_TEXTURE) >= MATCHED_WEIGHT
 
 
 _TEXTURE_WINDOW = 7

@@ -26,7 +26,7 @@ from ..manifest import (
     EyeOrder,
     Format,
 )
-from ..recipe import Recipe, StereoFormatConfig
+from ..recipe import FlowConfig, Recipe, StereoFormatConfig
 from ..stages.eye_order import Votes, decide_eye_order, occlusion_votes
 from ..stages.letterbox import detect_bars
 from ..stages.reproject import (
@@ -206,14 +206,17 @@ def _set_projection(path: Path, probe: Probe, fmt: Format, cfg: StereoFormatConf
 def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
                recipe: Recipe) -> EyeOrder:
     """The eye order from the container, the recipe or the samples' occlusion strips, each sample
-    matched at the working size in its stored order (the first view taken as the left eye)."""
+    matched at the working size in its stored order (the first view taken as the left eye), by
+    the built-in matcher unless the recipe asks for the [flow] backend (`eye_order_flow`)."""
     cfg = recipe.stereo_format
     declared = (fmt.container.right_first if fmt.source == "container" and fmt.container
                 else None)
     votes: list[Votes] = []
+    matcher = None
     if cfg.eye_order == "auto":
         size, _, _ = working_sizes(probe, fmt, recipe.stereo_checks.working_width)
-        backend = flow_backend(recipe.flow)
+        flow = eye_order_flow(recipe)
+        backend, matcher = flow_backend(flow), flow.backend
 
         def vote(sample: np.ndarray) -> Votes:
             rgb = cv2.resize(sample, size, interpolation=cv2.INTER_LINEAR)
@@ -225,7 +228,20 @@ def _eye_order(samples: Sequence[np.ndarray], probe: Probe, fmt: Format,
         # Like the decode pass, every shot waits for this: a backend that can match on several
         # threads at once matches the samples on one per core (the votes are the same).
         votes = on_cores(vote, samples, None if getattr(backend, "THREAD_SAFE", False) else 1)
-    return decide_eye_order(votes, declared, cfg)
+    return decide_eye_order(votes, declared, cfg).model_copy(update={"matcher": matcher})
+
+
+def eye_order_flow(recipe: Recipe) -> FlowConfig:
+    """What matches the samples for the eye-order vote: the [flow] backend where it is the
+    built-in matcher (sgbm) or the recipe asks for it (`eye_order_matcher = "flow"`), else the
+    built-in one at its defaults. The order is the video's, and the vote needs occlusions to
+    show: a stereo network that smooths them over scored a swapped clip -0.06, where sgbm
+    scored it -0.18 (the decision needs 0.15)."""
+    builtin = Recipe().flow
+    if (recipe.stereo_format.eye_order_matcher == "flow"
+            or recipe.flow.backend == builtin.backend):
+        return recipe.flow
+    return builtin
 
 
 def _candidate_layouts(container: ContainerStereo | None, declared: str | None

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
 import numpy as np
 
 from .. import outputs
-from ..flow import FlowBackend, stereo_flows
+from ..flow import FlowBackend, StereoMatch, stereo_match
 from ..flow.onnx import FlowModelError
 from ..manifest import (
     Frame,
@@ -27,7 +27,7 @@ from ..manifest import (
 from ..recipe import FramesConfig, Recipe, StereoChecksConfig
 from ..stages.frames import frame_statistics, is_static, robust_max_flow, static_shot_reason
 from ..stages.stereo_checks import (
-    disparity_of,
+    disparity_of_match,
 )
 from ..store import OutStore
 from ..video import VideoError, iter_frames, scaled_size, to_rgb
@@ -175,7 +175,7 @@ def _write_frame(
     thread, which gives its valid fraction (the same as `compute_disparity`'s) and
     statistics (`frame_statistics`)."""
     cfg = recipe.frames
-    flow_lr, flow_rl, _ = stereo_flows(backend, left, right, rig)
+    match = stereo_match(backend, left, right, rig)
     time = frame_number / task.probe.fps
     store = task.store
 
@@ -197,7 +197,7 @@ def _write_frame(
             "wsvd:view_pitch_deg": task.view.pitch_deg, "wsvd:view_fov_deg": task.view.fov_deg,
             "wsvd:focal_px": task.view.focal_px,
         })
-    measured = writer.submit(_write_disparity, store, key("exr"), flow_lr, flow_rl,
+    measured = writer.submit(_write_disparity, store, key("exr"), match, left,
                              recipe.stereo_checks, attributes, cfg)
     writer.submit(store.put_image, key(cfg.image_format), left)
     flow_key = None
@@ -211,17 +211,20 @@ def _write_frame(
     ), measured
 
 
-def _write_disparity(store: OutStore, key: str, flow_lr: np.ndarray, flow_rl: np.ndarray,
+def _write_disparity(store: OutStore, key: str, match: StereoMatch, left: np.ndarray,
                      checks: StereoChecksConfig, attributes: dict[str, Any], cfg: FramesConfig
                      ) -> dict[str, float | None]:
-    """The disparity EXR of a frame's flows, with their left-right check; its valid fraction
-    and statistics (the kept frame's fields)."""
-    disp = disparity_of(flow_lr, flow_rl, checks.lr_tolerance_px)
+    """The disparity EXR of a frame's match: its disparity, vertical part, valid mask (recipe
+    `[frames] valid`, `Disparity.supervision`) and matched pixels; its valid fraction, matched
+    fraction and statistics (the kept frame's fields)."""
+    disp = disparity_of_match(match, left, checks.lr_tolerance_px)
+    valid = disp.supervision(cfg.valid)
     store.put_exr(key, {
         "disparity": disp.disparity, "vertical": disp.vertical,
-        "valid": disp.valid.astype(np.float32),
+        "valid": valid.astype(np.float32), "matched": disp.matched.astype(np.float32),
     }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
-    return frame_statistics(disp, checks.vertical_px)
+    return (frame_statistics(replace(disp, valid=valid), checks.vertical_px)
+            | {"matched_fraction": round(float(disp.matched.mean()), 4)})
 
 
 def chunk_unit(chunk: ChunkTask, recipe: Recipe) -> ChunkResult | VideoError:
