@@ -29,6 +29,8 @@ class Route:
     stall_s: float = 0.0        # sleep after the headers, before the body
     drop_after: int | None = None  # close the connection after this many body bytes
     pace_s: float = 0.0         # pause after each block: what a client abandons stays unsent
+    ranges: bool = True         # False: a Range header is ignored (200, the whole body), as
+    # Python's own http.server does
 
 
 @dataclass
@@ -79,8 +81,10 @@ class VideoSite:
                     site.requests.append(Request(self.path, None, sent))
                     return
                 body, status, extra = route.body, 200, {"Accept-Ranges": "bytes"}
+                if not route.ranges:
+                    extra = {}
                 asked = self.headers.get("Range")
-                if asked and asked.startswith("bytes="):
+                if asked and asked.startswith("bytes=") and route.ranges:
                     first, _, last = asked[6:].partition("-")
                     start = int(first or 0)
                     stop = min(int(last) + 1 if last else len(body), len(body))
@@ -190,3 +194,55 @@ def hls_master_routes(folder: Path, seconds: float, heights: list[int], prefix: 
     routes[f"{prefix}/master.m3u8"] = Route(("\n".join(lines) + "\n").encode(),
                                             "application/vnd.apple.mpegurl")
     return routes
+
+
+# -- a YouTube-like site, offline: yt-dlp extractors whose info dicts are the test's fixtures ----
+BOT_CHECK = ("Sign in to confirm you\u2019re not a bot. Use --cookies-from-browser or --cookies "
+             "for the authentication. See https://github.com/yt-dlp/yt-dlp/wiki/FAQ")
+
+
+def tube_extractors(site: VideoSite, videos: dict[str, dict | str]) -> tuple[type, type]:
+    """A video extractor for `SITE/watch?v=ID` and a search extractor (`tubesearchN:QUERY`, the
+    videos in order), as yt-dlp's own YouTube ones are: they return `videos[ID]`, an info dict
+    whose formats point at `site`, or raise the error `videos[ID]` names (a bot check). They go
+    through yt-dlp's own processing (format selection, download) as a live extractor's result
+    does, and reach nothing but `site`. `seen` collects the params each extraction ran with."""
+    from yt_dlp.extractor.common import InfoExtractor, SearchInfoExtractor
+    from yt_dlp.utils import ExtractorError
+
+    seen: list[dict] = []
+
+    class TubeIE(InfoExtractor):
+        IE_NAME = "tube"
+        _VALID_URL = r"http://127\.0\.0\.1:\d+/watch\?v=(?P<id>[\w-]+)"
+
+        def _real_extract(self, url: str) -> dict:
+            video_id = self._match_id(url)
+            seen.append({k: self.get_param(k) for k in (
+                "cookiefile", "cookiesfrombrowser", "sleep_interval_requests",
+                "sleep_interval")})
+            fixture = videos[video_id]
+            if fixture == "bot_check":
+                raise ExtractorError(BOT_CHECK, expected=True)
+            return {"id": video_id, "webpage_url": url, **fixture}
+
+    class TubeSearchIE(SearchInfoExtractor):
+        IE_NAME = "tube:search"
+        _SEARCH_KEY = "tubesearch"
+
+        def _search_results(self, query: str):
+            for video_id, fixture in videos.items():
+                title = fixture.get("title") if isinstance(fixture, dict) else None
+                yield self.url_result(site.url(f"/watch?v={video_id}"), TubeIE, video_id, title)
+
+    TubeIE.seen = seen
+    return TubeIE, TubeSearchIE
+
+
+def tube_format(format_id: str, path: str, site: VideoSite, height: int, note: str,
+                **fields: object) -> dict:
+    """One entry of a YouTube-like format list: a video-only MP4 on `site`, as YouTube's
+    adaptive formats are (`note`: its format_note, e.g. `1080s, mesh` for a stereo VR one)."""
+    return {"format_id": format_id, "url": site.url(path), "ext": "mp4", "protocol": "http",
+            "vcodec": "avc1.640028", "acodec": "none", "height": height,
+            "width": height * 16 // 9, "format_note": note, **fields}

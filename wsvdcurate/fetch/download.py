@@ -32,7 +32,6 @@ from .clips import ClipCancelled, Cut, cut_clip
 from .evidence import format_selector, says_stereo, site_evidence
 from .ranges import ReadCancelled, serves_ranges
 from .records import ChosenFormat, FetchStatus, Screen, SourceRecord, now_utc
-from .screen import ScreenError, is_stereo, screen_file, screen_remote
 from .sources import Source
 
 log = logging.getLogger("wsvdcurate")
@@ -95,12 +94,16 @@ def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threadi
                 return _failed(record, "not_video", f"{source.url} lists no videos")
             return listed
         record = _described(record, info)
+        whole = None
         if options.screen:
-            record = _screened(record, info, folder, options, stop)
+            record, whole = _screened(record, info, options, stop)
             if record.status == "not_stereo":
                 return record
-        fetched = _download(source, info, folder, options, stop)
+        fetched = (_kept_whole(source, info, folder, whole, options, stop) if whole is not None
+                   else _download(source, info, folder, options, stop))
         if options.screen and record.screen is None:
+            from .screen import screen_file  # the format stage's imports: only for --screen
+
             record = _verdict(record, screen_file(fetched.path, options.stereo_format,
                                                   options.screen_seconds))
             if record.status == "not_stereo":
@@ -229,24 +232,48 @@ def _described(record: SourceRecord, info: dict[str, Any]) -> SourceRecord:
     })
 
 
-def _screened(record: SourceRecord, info: dict[str, Any], folder: Path, options: FetchOptions,
-              stop: threading.Event) -> SourceRecord:
-    """The record with `--screen`'s verdict on the chosen format: `not_stereo` where the format
-    stage would not take it as stereo. Where no part of it can be read alone (an HLS stream of
-    one segment, an index at the end of a file without ranges), it is judged once fetched."""
+def _screened(record: SourceRecord, info: dict[str, Any], options: FetchOptions,
+              stop: threading.Event) -> tuple[SourceRecord, bytes | None]:
+    """The record with `--screen`'s verdict on the chosen format (`not_stereo` where the format
+    stage would not take it as stereo), and the whole file where the screen read all of it.
+    Where no part of it can be read alone (an index at the end of a file on a server without
+    ranges), it is judged once fetched."""
+    from .screen import ScreenError, screen_remote  # the format stage's imports: only here
+
     cfg, seconds = options.stereo_format, options.screen_seconds
     try:
-        screen = screen_remote(info, cfg, seconds, options.timeout_s, stop)
+        screen, whole = screen_remote(info, cfg, seconds, options.timeout_s, stop)
     except ReadCancelled:
         raise FetchCancelled from None
     except ScreenError as exc:
         log.info("%s: the screen could not judge what it read (%s): judged once fetched",
                  record.url, exc)
-        return record.model_copy(update={"screen": None})
-    return _verdict(record, screen)
+        return record.model_copy(update={"screen": None}), None
+    return _verdict(record, screen), whole
+
+
+def _kept_whole(source: Source, info: dict[str, Any], folder: Path, whole: bytes,
+                options: FetchOptions, stop: threading.Event) -> Fetched:
+    """The file the screen read all of, at its final name, or cut to its clip."""
+    stem = file_stem(info, source)
+    partial = folder / PARTIAL_DIR
+    partial.mkdir(parents=True, exist_ok=True)
+    clip = source.start is not None or source.end is not None
+    path = partial / f"{stem}.{info.get('ext') or 'mp4'}"
+    path.write_bytes(whole)
+    if clip:
+        final = folder / f"{stem}.mp4"
+        cut = _cut(path, partial / f"{stem}.cut.mp4", final, source, {}, options, stop)
+        path.unlink()
+        return Fetched(final, "local", cut.start_s)
+    final = folder / path.name
+    os.replace(path, final)
+    return Fetched(final)
 
 
 def _verdict(record: SourceRecord, screen: Screen) -> SourceRecord:
+    from .screen import is_stereo
+
     update: dict[str, Any] = {"screen": screen}
     if not is_stereo(screen):
         scores = ", ".join(f"{k} {v:g}" for k, v in screen.scores.items())

@@ -80,6 +80,13 @@ class RangeReader(io.RawIOBase):
     def seekable(self) -> bool:
         return True
 
+    def whole(self) -> bytes | None:
+        """The whole file, where every block of it has been read (a short video)."""
+        if self.size is None or len(self.blocks) * BLOCK < self.size:
+            return None
+        data = b"".join(self.blocks[i] for i in range(len(self.blocks)) if i in self.blocks)
+        return data if len(data) == self.size else None
+
     def tell(self) -> int:
         return self.position
 

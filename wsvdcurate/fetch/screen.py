@@ -12,6 +12,7 @@ as it does there.
 
 from __future__ import annotations
 
+import functools
 import io
 import threading
 from pathlib import Path
@@ -22,8 +23,9 @@ import av
 import numpy as np
 
 from ..recipe import StereoFormatConfig
-from ..stages.stereo_format import STEREO_LABELS, detect_format
+from ..stages.stereo_format import STEREO_LABELS, anaglyph_score, detect_format, sample_scores
 from ..units.analysis import ANALYSIS_SCALER
+from ..units.threads import on_cores
 from ..video import frame_container_stereo, scaled_size, to_rgb
 from .ranges import RangeReader, open_remote, read_all
 from .records import Screen
@@ -41,18 +43,22 @@ def is_stereo(screen: Screen) -> bool:
 
 
 def screen_remote(info: dict[str, Any], cfg: StereoFormatConfig, seconds: float,
-                  timeout_s: float, stop: threading.Event | None = None) -> Screen:
-    """Screen the format yt-dlp chose (`info`'s url, protocol and headers)."""
+                  timeout_s: float, stop: threading.Event | None = None
+                  ) -> tuple[Screen, bytes | None]:
+    """Screen the format yt-dlp chose (`info`'s url, protocol and headers); with the whole
+    file where the screen happened to read all of it (a video not much longer than `seconds`),
+    so that it is not transferred twice."""
     url, headers = info["url"], info.get("http_headers")
     if str(info.get("protocol") or "") in HLS_PROTOCOLS:
-        return _screen_hls(url, headers, cfg, seconds, timeout_s)
+        return _screen_hls(url, headers, cfg, seconds, timeout_s), None
     reader = open_remote(url, headers, timeout_s, stop)
     try:
         method = "range" if isinstance(reader, RangeReader) else "from_start"
         start, decoded, fmt = _judge(reader, cfg, seconds, middle=method == "range")
     finally:
         reader.close()
-    return _screen(method, start, decoded, reader.bytes_read, reader.size, fmt)
+    whole = reader.whole() if isinstance(reader, RangeReader) else None
+    return _screen(method, start, decoded, reader.bytes_read, reader.size, fmt), whole
 
 
 def screen_file(path: Path, cfg: StereoFormatConfig, seconds: float) -> Screen:
@@ -89,7 +95,10 @@ def _judge(file: Any, cfg: StereoFormatConfig, seconds: float, middle: bool
         raise ScreenError(f"cannot decode what was read: {exc}") from exc
     if not frames:
         raise ScreenError("no frame decoded from what was read")
-    fmt = detect_format(frames, stream.width, stream.height, cfg, frame_container_stereo(first))
+    # Scored as the run scores a long video's samples: a thread per core.
+    scored = on_cores(functools.partial(sample_scores, cfg=cfg), frames)
+    fmt = detect_format(frames, stream.width, stream.height, cfg, frame_container_stereo(first),
+                        scored, lambda s: on_cores(functools.partial(anaglyph_score, cfg=cfg), s))
     return t0, t1 - t0, fmt
 
 
