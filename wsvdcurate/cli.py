@@ -31,17 +31,37 @@ from .manifest import ReasonCode, write_schema
 from .overrides import OverridesError, read_overrides
 from .recipe import Recipe, RecipeError, load_recipe, recipe_to_toml
 from .run import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
+from .storage import StorageError, find_videos, is_url, parse_options
 from .store import MANIFESTS, OVERRIDES, VIDEOS, OutError, OutStore
 from .units.tasks import CHUNK_FRAMES
+from .video import VIDEO_EXTENSIONS
 
 
-def _out_store(out: Path, for_run: bool = False) -> OutStore:
-    """OUT's store, or exit 2 with one line that says what was given and what to pass."""
+def _out_store(out: str, for_run: bool = False, options: str | None = None) -> OutStore:
+    """OUT's store (a folder, or a URL on object storage with `--storage-options`), or exit 2
+    with one line that says what was given and what to pass."""
     try:
-        return OutStore.for_run(out) if for_run else OutStore.existing(out)
-    except OutError as exc:
+        parsed = parse_options(options)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from exc
+    try:
+        return OutStore.for_run(out, parsed) if for_run else OutStore.existing(out, parsed)
+    except (OutError, StorageError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_USAGE)
+
+
+OUT_HELP = "output folder, or a URL on object storage (s3://bucket/prefix, gs://..., memory://)"
+
+
+def _storage_options(command: Callable[..., None]) -> Callable[..., None]:
+    """`--storage-options JSON`: what the store's filesystem takes beyond the standard places
+    (AWS_* variables and profiles, AWS_ENDPOINT_URL, GOOGLE_APPLICATION_CREDENTIALS)."""
+    return click.option(
+        "--storage-options", "storage_options", default=None, metavar="JSON",
+        help="keyword arguments of the fsspec filesystem of s3://, gs://, az:// paths, as a JSON "
+        "object, e.g. '{\"endpoint_url\": \"http://127.0.0.1:9000\"}' (never written anywhere)",
+    )(command)
 
 
 def examples(*lines: str) -> str:
@@ -200,7 +220,7 @@ def _interrupt(signum: int, _frame: object) -> None:
 
 @main.command(epilog=RUN_EPILOG)
 @click.argument("paths", nargs=-1, required=True)
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="output folder")
+@click.option("--out", required=True, help=OUT_HELP)
 @click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
               help="TOML recipe overriding the defaults (repeatable; later wins)")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
@@ -220,28 +240,36 @@ def _interrupt(signum: int, _frame: object) -> None:
 @click.option("--force", is_flag=True, help="redo videos already done with this recipe")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["debug", "info", "warning", "error"]))
-def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: int | None,
+@_storage_options
+def run(paths: tuple[str, ...], out: str, recipes: tuple[Path, ...], workers: int | None,
         threads: int | None, executor: str, ray_address: str | None, chunk_frames: int,
-        force: bool, log_level: str) -> None:
+        force: bool, log_level: str, storage_options: str | None) -> None:
     """Process videos (files or folders, searched recursively) into OUT. Source lists and URLs
     (as `wsvdcurate fetch` takes them) are fetched into OUT/videos first."""
     if ray_address is not None and executor != "ray":
         raise click.UsageError("--ray-address is for --executor ray")
-    store = _out_store(out, for_run=True)
+    store = _out_store(out, for_run=True, options=storage_options)
     try:
         recipe = load_recipe(*recipes)
     except RecipeError as exc:
         raise click.UsageError(str(exc)) from exc
-    web = [p for p in paths if is_list_file(Path(p)) or "://" in p]
-    local = [Path(p) for p in paths if p not in web]
+    stored = [p for p in paths if is_url(p)]
+    web = [p for p in paths if p not in stored and (is_list_file(Path(p)) or "://" in p)]
+    local = [Path(p) for p in paths if p not in web and p not in stored]
     for path in (p for p in local if not p.exists()):
         click.echo(f"warning: {path} does not exist (skipped)", err=True)
     fetched = None
     if web:
+        if is_url(out):
+            raise click.UsageError(f"web sources are fetched into OUT/videos, which needs a "
+                                   f"local --out: `wsvdcurate fetch {' '.join(web)} --to DIR` "
+                                   "first, then run DIR")
         _logging(log_level)
         fetched = _fetch(web, store.path(VIDEOS), FetchOptions(), 2, False)
-    inputs = discover((p for p in local if p.exists()), exclude=out)
+    inputs = discover((p for p in local if p.exists()),
+                      exclude=None if is_url(out) else Path(out))
     inputs += fetched.files(store.path(VIDEOS)) if fetched else []
+    inputs += _stored_inputs(stored, parse_options(storage_options))
     if not inputs:
         raise click.UsageError("no input videos found: pass video files or folders holding them")
     previous = signal.signal(signal.SIGTERM, _interrupt)
@@ -252,7 +280,7 @@ def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: i
         signal.signal(signal.SIGTERM, previous)
     counts = Counter(m.status for m in summary.manifests.values())
     click.echo(f"{len(summary.manifests)} videos: " + ", ".join(
-        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {store.path(MANIFESTS)}")
+        f"{n} {s}" for s, n in sorted(counts.items())) + f"; manifests in {store.url(MANIFESTS)}")
     failed = [m for m in summary.manifests.values() if m.error is not None]
     for m in failed[:FAILURES_SHOWN]:
         click.echo(f"failed: {m.video.path}: {m.error.code}: {m.error.message}", err=True)
@@ -264,6 +292,28 @@ def run(paths: tuple[str, ...], out: Path, recipes: tuple[Path, ...], workers: i
                    f"{store.path(VIDEOS) / RECORDS_FILE}): run the same command again", err=True)
         sys.exit(max(summary.exit_code, EXIT_FAILED))
     sys.exit(summary.exit_code)
+
+
+def _stored_inputs(urls: list[str], options: dict) -> list:
+    """The videos under object URLs or prefixes (listed recursively, by extension); exit 2 where
+    one cannot be listed or holds no video."""
+    found = []
+    for url in urls:
+        try:
+            videos = find_videos(url, options, VIDEO_EXTENSIONS)
+        except StorageError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(EXIT_USAGE)
+        except Exception as exc:  # botocore's connection errors are not OSErrors
+            click.echo(f"error: cannot list {url} ({type(exc).__name__}): check the endpoint "
+                       "(AWS_ENDPOINT_URL or --storage-options) and the credentials", err=True)
+            sys.exit(EXIT_USAGE)
+        if not videos:
+            click.echo(f"error: no videos under {url} (objects named *.mp4, *.mkv, ...): check "
+                       "the prefix", err=True)
+            sys.exit(EXIT_USAGE)
+        found += videos
+    return found
 
 
 def _run(out: OutStore, recipe: Recipe, workers: int | None, threads: int | None, chunk_frames: int,
@@ -292,14 +342,16 @@ def _run(out: OutStore, recipe: Recipe, workers: int | None, threads: int | None
     "wsvdcurate inspect dataset/ --video clip.mp4",
     "wsvdcurate inspect dataset/ --reason lr_consistency --json",
 ))
-@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("out")
 @click.option("--video", "video", default=None, metavar="ID|NAME",
               help="one video in detail: every shot's verdict, with values and thresholds")
 @click.option("--reason", "reason", default=None, type=click.Choice(get_args(ReasonCode)),
               help="every video and shot rejected for this reason, nearest to its threshold "
               "first (what a change of that threshold would win back)")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
-def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> None:
+@_storage_options
+def inspect(out: str, video: str | None, reason: str | None, as_json: bool,
+            storage_options: str | None) -> None:
     """Summarise a dataset: videos by status and format, reason counts, one line per video."""
     from .inspect import (
         find_video,
@@ -310,7 +362,7 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
         summarise,
     )
 
-    store = _out_store(out)
+    store = _out_store(out, options=storage_options)
     manifests = list(store.manifests())
     if reason is not None:
         rows = reason_rows(manifests, reason)
@@ -338,20 +390,28 @@ def inspect(out: Path, video: str | None, reason: str | None, as_json: bool) -> 
     "wsvdcurate review dataset/           # then open dataset/review/index.html",
     "wsvdcurate review dataset/ --serve   # http://127.0.0.1:8765, with verdict buttons",
 ))
-@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("out")
 @click.option("--serve", is_flag=True, help="serve the page on 127.0.0.1, with buttons that "
               "give verdicts by hand (written to OUT/overrides.json)")
 @click.option("--port", type=click.IntRange(min=0, max=65535), default=8765, show_default=True,
               help="with --serve (0: any free port)")
-def review(out: Path, serve: bool, port: int) -> None:
+@click.option("--page-dir", type=click.Path(path_type=Path), default=Path("review"),
+              show_default=True, help="for an OUT on a store: the local folder the page and its "
+              "pictures are copied to, to open from disk")
+@_storage_options
+def review(out: str, serve: bool, port: int, page_dir: Path, storage_options: str | None
+           ) -> None:
     """Write OUT/review/index.html: every video and shot with its pictures, metrics against
-    their thresholds and reasons (pictures a run did not make are made first)."""
+    their thresholds and reasons (pictures a run did not make are made first). For an OUT on a
+    store, the page and its pictures are copied to --page-dir too."""
     from .review.build import build_review
-    from .review.page import read_manifests
+    from .review.page import copy_page, read_manifests
     from .review.server import serve as serve_page
 
-    store = _out_store(out)
+    store = _out_store(out, options=storage_options)
     page, stats = build_review(store)
+    if is_url(out):
+        page = copy_page(store, page_dir)
     click.echo(f"{page}: {stats.shots} shots; pictures made now: "
                f"{stats.pictures_from_frames} from kept frames, {stats.pictures_decoded} "
                f"decoded again, {stats.strips} strips" + (
@@ -388,12 +448,14 @@ def _verdict_options(command: Callable[..., None]) -> Callable[..., None]:
     "wsvdcurate override dataset/ clip.mp4 --swap-eyes   # VIDEO: a file name or id prefix",
     "wsvdcurate run videos/ --out dataset/   # the same run again: applies them",
 ))
-@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("out")
 @click.argument("video", metavar="VIDEO")
 @click.option("--shot", type=click.IntRange(min=0), default=None, help="the shot's index")
 @_verdict_options
 @click.option("--note", default="", help="why (kept in the manifest's reason message)")
-def override(out: Path, video: str, shot: int | None, verdict: str | None, note: str) -> None:
+@_storage_options
+def override(out: str, video: str, shot: int | None, verdict: str | None, note: str,
+             storage_options: str | None) -> None:
     """Give a verdict by hand to a VIDEO (id prefix or file name) or one of its shots; it is
     written to OUT/overrides.json, and the next run into OUT honours it."""
     from .inspect import find_video
@@ -401,7 +463,7 @@ def override(out: Path, video: str, shot: int | None, verdict: str | None, note:
 
     if verdict is None:
         raise click.UsageError(f"give one of {', '.join('--' + f for f in VERDICT_FLAGS)}")
-    store = _out_store(out)
+    store = _out_store(out, options=storage_options)
     manifests = list(store.manifests())
     try:
         m = find_video(manifests, video)
@@ -413,20 +475,23 @@ def override(out: Path, video: str, shot: int | None, verdict: str | None, note:
         raise click.UsageError(str(exc)) from exc
     what = f"{m.video.path} (id {m.video.id})" + (f" shot {shot}" if shot is not None else "")
     done = "cleared" if verdict == "clear" else verdict
-    click.echo(f"{what}: {done}; written to {store.path(OVERRIDES)}. Rerun into {out} "
+    click.echo(f"{what}: {done}; written to {store.url(OVERRIDES)}. Rerun into {out} "
                "(the same `wsvdcurate run` command) to apply it")
 
 
 @main.command(epilog=examples("wsvdcurate frames dataset/ > train.jsonl"))
-@click.argument("out", type=click.Path(path_type=Path))
-@click.option("--absolute", is_flag=True, help="absolute paths, not paths relative to OUT")
-def frames(out: Path, absolute: bool) -> None:
+@click.argument("out")
+@click.option("--absolute", is_flag=True, help="absolute paths (or URLs, for an OUT on a store), "
+              "not paths relative to OUT")
+@_storage_options
+def frames(out: str, absolute: bool, storage_options: str | None) -> None:
     """Every kept frame as a JSON line: its video, shot, frame number and time, the left view and
     disparity EXR (the list a training loader reads)."""
     from .inspect import frame_rows
 
-    store = _out_store(out)
-    for row in frame_rows(store.manifests(), store.path().resolve() if absolute else None):
+    store = _out_store(out, options=storage_options)
+    root = store.resolved().url() if absolute else None
+    for row in frame_rows(store.manifests(), root):
         click.echo(json.dumps(row))
 
 
@@ -434,7 +499,7 @@ def frames(out: Path, absolute: bool) -> None:
     "wsvdcurate export dataset/ --webdataset shards/",
     "wsvdcurate export dataset/ --webdataset shards/val --split val --shard-size 100",
 ))
-@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("out")
 @click.option("--webdataset", "directory", required=True, type=click.Path(path_type=Path),
               help="folder for the tar shards (WebDataset conventions: KEY.jpg, KEY.next.jpg, "
               "KEY.disparity.npy, KEY.valid.png, KEY.json)")
@@ -442,12 +507,14 @@ def frames(out: Path, absolute: bool) -> None:
               help="samples per shard [default: 200, about 220 MB at 640 px, 330 MB with flow]")
 @click.option("--split", type=click.Choice(["train", "val", "test"]), default=None,
               help="only the videos of this split (by video id, 80/10/10) [default: all]")
-def export(out: Path, directory: Path, shard_size: int | None, split: str | None) -> None:
+@_storage_options
+def export(out: str, directory: Path, shard_size: int | None, split: str | None,
+           storage_options: str | None) -> None:
     """Write OUT's training pairs (each kept frame with the next kept frame of its shot, less
     manual rejects in OUT/overrides.json) as WebDataset tar shards."""
     from .train.shards import DEFAULT_SHARD_SIZE, write_shards
 
-    store = _out_store(out)
+    store = _out_store(out, options=storage_options)
     shards, samples = write_shards(store, directory, shard_size or DEFAULT_SHARD_SIZE, split)
     if not shards:
         click.echo(f"no training pairs in {out}: no accepted shot has two kept frames", err=True)

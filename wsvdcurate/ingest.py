@@ -110,4 +110,4 @@ def _write_known(store: OutStore, known: dict[str, list]) -> None:
     try:
         store.write_json(HASHES, known, sort_keys=True)
     except OSError as exc:  # only a speed-up: the next run hashes again
-        log.warning("cannot save input hashes to %s: %s", store.path(HASHES), exc)
+        log.warning("cannot save input hashes to %s: %s", store.url(HASHES), exc)

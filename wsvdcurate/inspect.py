@@ -200,11 +200,13 @@ def render_reason(rows: list[dict[str, Any]], code: str) -> str:
     return "\n".join(lines)
 
 
-def frame_rows(manifests: list[Manifest], root: Path | None = None) -> Iterator[dict[str, Any]]:
+def frame_rows(manifests: list[Manifest], root: Path | str | None = None
+               ) -> Iterator[dict[str, Any]]:
     """Every kept frame of every accepted shot, where it came from and its files: the list a
-    training loader reads. Paths are relative to the output folder, or under `root`."""
+    training loader reads. Paths are relative to the output folder, or under `root` (a folder,
+    or the URL of an OUT on a store)."""
     def place(path: str | None) -> str | None:
-        return str(root / path) if root is not None and path is not None else path
+        return f"{str(root).rstrip('/')}/{path}" if root is not None and path is not None else path
 
     for m in manifests:
         for shot in m.shots:

@@ -46,7 +46,7 @@ def check_entry(verdict: str, shot: int | None) -> None:
 def read_overrides(out: OutStore | Path) -> list[Override]:
     """Every entry of OUT/overrides.json, in file order; none when it does not exist."""
     store = OutStore.of(out)
-    path = store.path(OVERRIDES)
+    path = store.url(OVERRIDES)
     try:
         data = json.loads(store.read_text(OVERRIDES))
     except FileNotFoundError:

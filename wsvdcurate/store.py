@@ -48,6 +48,7 @@ import numpy as np
 
 from . import outputs
 from .manifest import Manifest
+from .storage import is_url
 
 MANIFESTS = "manifests"
 FRAMES = "frames"
@@ -100,8 +101,11 @@ class OutStore:
     # ------------------------------------------------------------ opening
 
     @classmethod
-    def for_run(cls, root: Path | str) -> OutStore:
-        """The store a run writes into: a new folder, an empty one, or an OUT."""
+    def for_run(cls, root: Path | str, options: Mapping[str, Any] | None = None) -> OutStore:
+        """The store a run writes into: a new folder, an empty one, or an OUT; or a URL on
+        object storage (`options`: the filesystem's, `--storage-options`)."""
+        if is_url(root):
+            return _object_store().for_run(str(root), options)
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise OutError(f"--out {root} is a file, not a folder: pass a new folder, or the "
@@ -109,8 +113,10 @@ class OutStore:
         return cls(root)
 
     @classmethod
-    def existing(cls, root: Path | str) -> OutStore:
-        """The store of an OUT a run wrote, for the commands that read one."""
+    def existing(cls, root: Path | str, options: Mapping[str, Any] | None = None) -> OutStore:
+        """The store of an OUT a run wrote, for the commands that read one (a folder or a URL)."""
+        if is_url(root):
+            return _object_store().existing(str(root), options)
         root = Path(root)
         if not root.exists():
             raise OutError(f"{root} does not exist: pass the folder a run wrote "
@@ -125,13 +131,29 @@ class OutStore:
         return store
 
     @classmethod
-    def of(cls, out: OutStore | Path | str) -> OutStore:
-        """A store as the library's functions take OUT: a store, or its folder."""
-        return out if isinstance(out, OutStore) else cls(out)
+    def of(cls, out: OutStore | Path | str, options: Mapping[str, Any] | None = None
+           ) -> OutStore:
+        """A store as the library's functions take OUT: a store, its folder or its URL."""
+        if isinstance(out, OutStore):
+            return out
+        return _object_store()(str(out), options) if is_url(out) else cls(out)
 
     def resolved(self) -> OutStore:
         """The same OUT with its root made absolute and free of links (as `key_of` compares)."""
         return OutStore(self.root.resolve())
+
+    def absolute(self) -> OutStore:
+        """The same OUT with its root made absolute (links kept): what a worker elsewhere opens."""
+        return OutStore(self.root.absolute())
+
+    def url(self, key: str = "") -> str:
+        """Where a key is, for messages and for what hands it on: a local path, or a URL."""
+        return str(self.path(key))
+
+    def location(self, key: str) -> Path | str:
+        """What names a key to a reader outside the store (a training Clip): its local file, or
+        the object's URL."""
+        return self.path(key)
 
     def is_out(self) -> bool:
         return any(self.exists(marker) for marker in MARKERS)
@@ -404,6 +426,12 @@ class OutStore:
         except OSError as exc:
             return f"cannot write to {self.root}: {exc.strerror or exc}"
         return None
+
+
+def _object_store() -> type[OutStore]:
+    from .objectstore import ObjectStore  # fsspec's imports, only for an OUT on a store
+
+    return ObjectStore
 
 
 # ---------------------------------------------------------------- local files

@@ -10,12 +10,14 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import BinaryIO
 
 import av
 import numpy as np
 from av.sidedata.sidedata import Type as SideDataType
 
 from .manifest import ContainerStereo
+from .storage import StoreFile
 
 VIDEO_EXTENSIONS = frozenset(
     [".mp4", ".m4v", ".mov", ".mkv", ".webm", ".avi", ".ts", ".mts", ".m2ts", ".flv", ".wmv",
@@ -59,15 +61,22 @@ class Probe:
     warnings: tuple[str, ...] = ()  # what was assumed (a raw stream's frame rate)
 
 
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+def sha256_file(path: Path | StoreFile, chunk: int = 1 << 20) -> str:
     digest = hashlib.sha256()
-    with open(path, "rb") as f:
+    with _read_binary(path) as f:
         while block := f.read(chunk):
             digest.update(block)
     return digest.hexdigest()
 
 
-def _open(path: Path) -> av.container.InputContainer:
+def _read_binary(path: Path | StoreFile) -> BinaryIO:
+    """A local file, or an object on a store read with ranged requests."""
+    return path.open("rb") if isinstance(path, StoreFile) else open(path, "rb")
+
+
+def _open(path: Path | StoreFile) -> av.container.InputContainer:
+    if isinstance(path, StoreFile):
+        return _open_stored(path)
     try:
         size = path.stat().st_size
     except OSError as exc:
@@ -86,8 +95,28 @@ def _open(path: Path) -> av.container.InputContainer:
         raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc
 
 
-def _not_a_video_message(path: Path, exc: Exception) -> str:
-    with open(path, "rb") as f:
+def _open_stored(path: StoreFile) -> av.container.InputContainer:
+    """A video on a store, demuxed by FFmpeg from a file object whose reads are ranged
+    requests: a seek reads from where it lands, not the object from its start."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError as exc:
+        raise VideoError("unreadable", f"cannot read {path}: no such object; check the "
+                         "URL") from exc
+    except Exception as exc:  # the store's own errors (a connection, a denied request)
+        raise VideoError("unreadable", f"cannot read {path}: {type(exc).__name__}; check the "
+                         "store's endpoint and credentials") from exc
+    if size == 0:
+        raise VideoError("empty_file", f"{path} is empty (0 bytes): upload it again or "
+                         "remove it")
+    try:
+        return av.open(path.open("rb"), metadata_errors="ignore")
+    except (av.error.FFmpegError, UnicodeDecodeError) as exc:
+        raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc
+
+
+def _not_a_video_message(path: Path | StoreFile, exc: Exception) -> str:
+    with _read_binary(path) as f:
         head = f.read(12)
     if b"ftyp" in head:
         return (

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..storage import StoreFile
 from ..store import OutStore
 from ..units.worker import set_worker_threads
 from .base import Backlog, ExecutorError, Job, Unit, internal_error, worker_crashed
@@ -67,9 +68,9 @@ def storage_problem(cwd: Path, out: OutStore, source: Path) -> str | None:
         return (f"{_node_name()} has no folder {cwd} (the run's working folder, which relative "
                 f"paths are taken from): {exc.strerror or exc}")
     try:
-        with open(source, "rb") as handle:
+        with source.open("rb") as handle:
             handle.read(1)
-    except OSError as exc:
+    except Exception as exc:  # a store's errors too (a connection, a denied request)
         return f"{_node_name()} cannot read the input {source}: {exc.strerror or exc}"
     if out in _WRITABLE:
         return None
@@ -90,6 +91,11 @@ def run_unit(fn: Any, args: tuple, threads: int, cwd: Path, out: OutStore, sourc
         set_worker_threads(threads)
         _THREADS["set"] = threads
     return fn(*args)
+
+
+def _source(path: Path | str | StoreFile) -> Path | StoreFile:
+    """An input as a node opens it: a local path, or an object on a store."""
+    return path if isinstance(path, StoreFile) else Path(path)
 
 
 def check_node(cwd: Path, out: OutStore, source: Path) -> str | None:
@@ -150,7 +156,7 @@ class RayExecutor:
         _connect(self.ray, address)
         self.threads = threads or 1
         self.gpus = gpus_per_unit
-        self.out, self.cwd = OutStore(out.root.absolute()), Path.cwd()
+        self.out, self.cwd = out.absolute(), Path.cwd()
         self.backlog = Backlog()
         self.running: dict[Any, Unit] = {}
         self._checked = False
@@ -221,10 +227,10 @@ class RayExecutor:
 
     def _submit(self, unit: Unit) -> None:
         task = self._remote.options(
-            name=f"wsvd {Path(unit.job.path).name}: {unit.what}", num_cpus=self.threads,
+            name=f"wsvd {_source(unit.job.path).name}: {unit.what}", num_cpus=self.threads,
             num_gpus=self.gpus, max_retries=MAX_RETRIES, retry_exceptions=False)
         ref = task.remote(unit.fn, unit.args, self.threads, self.cwd, self.out,
-                          Path(unit.job.path))
+                          _source(unit.job.path))
         self.running[ref] = unit
 
     def _check_nodes(self, source: Path) -> None:
@@ -235,7 +241,7 @@ class RayExecutor:
         self._checked = True
         check = self.ray.remote(check_node)
         refs = [check.options(num_cpus=0, scheduling_strategy=NodeAffinitySchedulingStrategy(
-                    node["NodeID"], soft=False)).remote(self.cwd, self.out, Path(source))
+                    node["NodeID"], soft=False)).remote(self.cwd, self.out, _source(source))
                 for node in self._cluster()[0]]
         ready, late = self.ray.wait(refs, num_returns=len(refs), timeout=PROBE_TIMEOUT_S)
         problems = [p for p in self.ray.get(ready) if p is not None]

@@ -19,6 +19,7 @@ from ..manifest import Manifest, Shot
 from ..recipe import Recipe
 from ..stages.letterbox import Bars
 from ..stages.stereo_checks import Disparity
+from ..storage import video_source
 from ..store import OutStore
 from ..units.check import write_shot_pictures
 from ..units.tasks import ShotTask
@@ -68,7 +69,8 @@ def _from_kept_frame(out: OutStore, m: Manifest, shot: Shot, thumbs: ShotThumbs)
 def _decoded(out: OutStore, m: Manifest, shots: list[Shot], stats: ReviewStats) -> None:
     """The pictures of these shots from the video, decoded again."""
     try:
-        info = probe(Path(m.video.path))
+        source = video_source(m.video.path, getattr(out, "options", None))
+        info = probe(source)
         recipe = Recipe.model_validate(m.recipe)
     except (VideoError, ValueError) as exc:
         log.warning("%s: no pictures for %d shots (%s)", m.video.path, len(shots), exc)
@@ -76,7 +78,7 @@ def _decoded(out: OutStore, m: Manifest, shots: list[Shot], stats: ReviewStats) 
         return
     assert m.format is not None
     for shot in shots:
-        task = ShotTask(Path(m.video.path), m.video.id, out, info, m.format, _bars(m, shot),
+        task = ShotTask(source, m.video.id, out, info, m.format, _bars(m, shot),
                         shot.index, shot.start_frame, shot.end_frame, shot.view, shot.source_shot)
         try:
             write_shot_pictures(task, recipe, "lr_fraction" in shot.metrics)
@@ -116,7 +118,7 @@ def video_pictures(out: OutStore, m: Manifest, stats: ReviewStats) -> None:
         _decoded(out, m, to_decode, stats)
 
 
-def build_review(out: OutStore | Path) -> tuple[Path, ReviewStats]:
+def build_review(out: OutStore | Path) -> tuple[Path | str, ReviewStats]:
     """Make what pictures are missing and write OUT/review/index.html."""
     out = OutStore.of(out)
     manifests = read_manifests(out)

@@ -15,13 +15,13 @@ import re
 import secrets
 from collections import Counter
 from datetime import UTC, datetime
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from ..inspect import source_line
 from ..manifest import Manifest, Shot
 from ..overrides import read_overrides
-from ..store import REVIEW_PAGE, OutStore
+from ..store import REVIEW_PAGE, THUMBS, OutStore
 from .thumbs import ShotThumbs, colormap_stops
 
 log = logging.getLogger("wsvdcurate")
@@ -108,7 +108,7 @@ def metric_specs(manifests: list[Manifest]) -> list[dict[str, Any]]:
 
 def page_data(out: OutStore, manifests: list[Manifest]) -> dict[str, Any]:
     return {
-        "title": out.path().resolve().name,
+        "title": Path(out.resolved().url()).name,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
         "colormap": colormap_stops(), "metrics": metric_specs(manifests),
         "videos": [video_data(out, m) for m in manifests],
@@ -144,8 +144,20 @@ def overrides_json(out: OutStore) -> str:
     return script_json([e.model_dump(mode="json") for e in read_overrides(out)])
 
 
-def write_page(out: OutStore, manifests: list[Manifest]) -> Path:
-    """OUT/review/index.html, the static page (opens from disk, no buttons)."""
+def write_page(out: OutStore, manifests: list[Manifest]) -> Path | str:
+    """OUT/review/index.html, the static page (opens from disk, no buttons): its local path, or
+    its URL for an OUT on a store (`copy_page` brings it to a folder)."""
     html = render_page(script_json(page_data(out, manifests)), overrides_json(out), None)
     out.write_text(REVIEW_PAGE, html)
-    return out.path(REVIEW_PAGE)
+    return out.location(REVIEW_PAGE)
+
+
+def copy_page(out: OutStore, folder: Path) -> Path:
+    """The page and its pictures, from an OUT on a store into a local folder where a browser
+    opens them (folder/index.html, folder/thumbs/...)."""
+    keys = [REVIEW_PAGE] + [key for video in out.list(THUMBS) for key in out.list(video)]
+    for key in keys:
+        target = folder / PurePosixPath(key).relative_to(PurePosixPath(REVIEW_PAGE).parent)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(out.read_bytes(key))
+    return folder / "index.html"

@@ -57,7 +57,7 @@ def picture_key(out: OutStore, url_path: str) -> str | None:
     if any(p in ("..", ".") or "\\" in p or "\x00" in p for p in parts):
         return None
     key = "/".join(p for p in parts if p)
-    if Path(key).suffix.lower() not in PICTURE_TYPES or out.key_of(out.path(key)) != key:
+    if Path(key).suffix.lower() not in PICTURE_TYPES or out.key_of(out.location(key)) != key:
         return None  # a link that leads out of OUT resolves to another key, or none
     return key if out.is_file(key) else None
 

@@ -68,7 +68,7 @@ def ingest(inputs: list[Path], store: OutStore, keys: Keys, overrides: list[Over
     sources = SourceLookup()  # a fetched video's line of the sources.jsonl beside it
     for path in inputs:
         job = _new_job(path, digests[path])
-        if job.error is None:
+        if job.error is None and isinstance(path, Path):  # fetched: local files only
             job.info.source = sources.of(path, job.info.sha256)
         first = by_sha.get(job.info.sha256)
         if first is not None and job.error is None:

@@ -10,6 +10,7 @@ from pathlib import Path
 from ..fold import fold_overrides
 from ..manifest import Manifest, Shot
 from ..recipe import Recipe
+from ..storage import is_url
 from ..store import OutStore
 from .assemble import build_manifest
 from .jobs import UNREADABLE_PREFIX, RunSummary, VideoJob
@@ -64,7 +65,7 @@ def write_index(store: OutStore, summary: RunSummary) -> None:
     store.write_index(rows)
 
 
-def _remove_replaced(store: OutStore, live: set[str], given: set[Path]) -> None:
+def _remove_replaced(store: OutStore, live: set[str], given: set[Path | str]) -> None:
     """Manifest, frames and cache of an old content of a file given now (same path, new
     id): they describe a video that is no longer there, and would be counted by inspect."""
     for video_id in store.manifest_ids():
@@ -81,8 +82,9 @@ def _remove_replaced(store: OutStore, live: set[str], given: set[Path]) -> None:
         store.remove_video(video_id)
 
 
-def _resolved(path: str) -> Path:
-    return Path(path).resolve()
+def _resolved(path: str) -> Path | str:
+    """A local input's path made absolute; an object's URL as it is."""
+    return path if is_url(path) else Path(path).resolve()
 
 
 def log_format(job: VideoJob, recipe: Recipe) -> None:

@@ -53,7 +53,7 @@ def manual_rejects(out: OutStore | Path) -> set[tuple[str, int | None]]:
     """(video id, shot index) pairs rejected by hand in OUT/overrides.json, (video id, None) for a
     whole video; empty when the file does not exist."""
     store = OutStore.of(out)
-    path = store.path(OVERRIDES)
+    path = store.url(OVERRIDES)
     if not store.is_file(OVERRIDES):
         return set()
     data = json.loads(store.read_text(OVERRIDES))
@@ -79,9 +79,9 @@ def _clip(out: OutStore, row: dict[str, Any], following: dict[str, Any], split: 
     flow = row["flow"] if row["flow"] and following["frame"] == row["frame"] + 1 else None
     return Clip(
         video=row["video"], source=row["source"], shot=row["shot"], frame=row["frame"],
-        next_frame=following["frame"], time=row["time"], image=out.path(row["image"]),
-        next_image=out.path(following["image"]), disparity=out.path(row["disparity"]),
-        flow=out.path(flow) if flow else None, split=split,
+        next_frame=following["frame"], time=row["time"], image=out.location(row["image"]),
+        next_image=out.location(following["image"]), disparity=out.location(row["disparity"]),
+        flow=out.location(flow) if flow else None, split=split,
     )
 
 
@@ -89,7 +89,7 @@ def read_manifests(out: OutStore | Path) -> list[Manifest]:
     """Every manifest of a run's output, in id order."""
     store = OutStore.of(out)
     if not store.exists(MANIFESTS):
-        raise FileNotFoundError(f"{store.path(MANIFESTS)} not found: pass the --out folder of "
+        raise FileNotFoundError(f"{store.url(MANIFESTS)} not found: pass the --out folder of "
                                 "a wsvdcurate run")
     return list(store.manifests())
 

@@ -29,7 +29,7 @@ def _rewrite_hint(path: Path) -> str:
     owner = OutStore.frame_owner(path)
     if owner is not None:
         out, video = owner
-        return (f"remove {out.path(out.cache_key(video))} and run `wsvdcurate run` on that "
+        return (f"remove {out.url(out.cache_key(video))} and run `wsvdcurate run` on that "
                 f"video into {out} again with --force to rewrite its frames")
     return "run `wsvdcurate run` on its video again, into a new --out, to rewrite it"
 

@@ -23,7 +23,7 @@ import json
 import os
 import tarfile
 from collections.abc import Iterator, Sequence
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import cv2
@@ -74,7 +74,7 @@ def sample_members(clip: Clip, out: OutStore, manifest: Manifest) -> Iterator[tu
 
     channels, attributes = out.read_exr(key(clip.disparity))
     valid = channels["valid"] > 0.5
-    image_ext = clip.image.suffix.lstrip(".")
+    image_ext = PurePosixPath(str(clip.image)).suffix.lstrip(".")  # a Path, or a URL
     yield image_ext, out.read_bytes(key(clip.image))
     yield f"next.{image_ext}", out.read_bytes(key(clip.next_image))
     yield "disparity.npy", _npy(channels["disparity"])

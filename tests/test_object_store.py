@@ -1,0 +1,176 @@
+"""Inputs and OUT on object storage (s3:// through s3fs against moto's server on 127.0.0.1, and
+memory://): a run on the store gives what a local run gives, byte for byte; a rerun resumes from
+the cache on the store; every reader takes an OUT URL; credentials are never written; a store
+that cannot be used stops the command with exit 2 and one line that says why."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from pathlib import Path
+
+import fsspec
+import pytest
+from conftest import run_cli, sample_run_in
+from object_store import CREDENTIALS, clear_s3fs_instances, s3_server
+
+from wsvdcurate.outputs import read_exr
+
+BUCKET = "wsvd-test"
+
+
+@pytest.fixture(scope="module")
+def s3():
+    with s3_server() as server:
+        fsspec.filesystem("s3").mkdir(BUCKET)
+        yield server
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory) -> tuple[Path, Path]:
+    """The embedded sample run locally (videos/sample.mp4 -> out): the reference."""
+    return sample_run_in(tmp_path_factory.mktemp("local"), "sample.mp4")
+
+
+@pytest.fixture(scope="module")
+def s3_run(s3, local_run) -> tuple[str, str]:
+    """The same video under a nested prefix of the bucket, run into an OUT on the bucket, the
+    endpoint and credentials given by --storage-options only (none in the environment)."""
+    videos, _ = local_run
+    fs = fsspec.filesystem("s3")
+    fs.put_file(str(videos / "sample.mp4"), f"{BUCKET}/videos/nested/sample.mp4")
+    fs.pipe_file(f"{BUCKET}/videos/notes.txt", b"not a video")
+    options = json.dumps({"endpoint_url": s3.endpoint, "key": CREDENTIALS["AWS_ACCESS_KEY_ID"],
+                          "secret": CREDENTIALS["AWS_SECRET_ACCESS_KEY"]})
+    saved = {k: os.environ.pop(k) for k in ("AWS_ENDPOINT_URL", "AWS_ACCESS_KEY_ID",
+                                            "AWS_SECRET_ACCESS_KEY")}
+    clear_s3fs_instances()
+    try:
+        code, output = run_cli("run", f"s3://{BUCKET}/videos/", "--out", f"s3://{BUCKET}/ds",
+                               "--workers", "1", "--storage-options", options)
+    finally:
+        os.environ.update(saved)
+        clear_s3fs_instances()
+    assert code == 0, output
+    assert CREDENTIALS["AWS_SECRET_ACCESS_KEY"] not in output
+    return f"s3://{BUCKET}/ds", output
+
+
+def _objects(fs: fsspec.AbstractFileSystem, root: str) -> dict[str, bytes]:
+    root = root.rstrip("/")
+    return {key[len(root) + 1:]: fs.cat_file(key) for key in fs.find(root)}
+
+
+def _local_files(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*")
+            if p.is_file()}
+
+
+def _exr_content(data: bytes, folder: Path) -> tuple[dict, dict]:
+    (folder / "x.exr").write_bytes(data)
+    channels, attributes = read_exr(folder / "x.exr")
+    attributes.pop("DateTime", None)
+    return {k: v.tobytes() for k, v in channels.items()}, attributes
+
+
+def test_a_run_on_the_store_writes_what_a_local_run_writes(s3_run, local_run, tmp_path):
+    _, local_out = local_run
+    stored = _objects(fsspec.filesystem("s3"), f"{BUCKET}/ds")
+    local = _local_files(local_out)
+    assert ".wsvdcurate.lock" not in stored  # the run's lock object went with the run
+    local.pop(".wsvdcurate.lock", None)
+    assert sorted(stored) == sorted(local)
+    images = [k for k in local if k.startswith("frames/") and k.endswith(".jpg")]
+    assert images and all(stored[k] == local[k] for k in images)  # bit for bit
+    for key in (k for k in local if k.endswith(".exr")):  # the same but for the time written
+        assert _exr_content(stored[key], tmp_path) == _exr_content(local[key], tmp_path)
+    (video_id,) = [k.split("/")[1].removesuffix(".json") for k in local
+                   if k.startswith("manifests/")]
+    ours = json.loads(stored[f"manifests/{video_id}.json"])
+    theirs = json.loads(local[f"manifests/{video_id}.json"])
+    assert ours["video"].pop("path") == f"s3://{BUCKET}/videos/nested/sample.mp4"
+    theirs["video"].pop("path")
+    for m in (ours, theirs):
+        m.pop("created", None), m.pop("elapsed_s", None), m.pop("timing", None)
+    assert ours["shots"] == theirs["shots"] and ours["format"] == theirs["format"]
+    secret = CREDENTIALS["AWS_SECRET_ACCESS_KEY"].encode()
+    assert not any(secret in data for data in stored.values())
+
+
+def test_a_rerun_resumes_from_the_cache_on_the_store(s3, s3_run):
+    s3.bytes_sent.clear()
+    code, output = run_cli("run", f"s3://{BUCKET}/videos/", "--out", s3_run[0], "--workers", "1")
+    assert code == 0, output
+    assert "done before" in output
+    read = sum(n for path, n in s3.bytes_sent.items() if "/videos/" in path)
+    assert read == 0  # the hash is known by the object's size and ETag: nothing is read
+
+
+def test_every_reader_takes_an_out_url(s3_run, local_run, tmp_path):
+    out, _ = s3_run
+    _, local_out = local_run
+    code, output = run_cli("inspect", out)
+    assert code == 0 and "1 videos" in output, output
+    code, output = run_cli("frames", out, "--absolute")
+    assert code == 0, output
+    rows = [json.loads(line) for line in output.splitlines()]
+    assert rows and all(r["image"].startswith(f"{out}/frames/") for r in rows)
+    code, local_rows = run_cli("frames", str(local_out))
+    code, ours = run_cli("frames", out)
+    strip = [{k: v for k, v in json.loads(line).items() if k != "source"}
+             for text in (ours, local_rows) for line in text.splitlines()]
+    assert strip[:len(rows)] == strip[len(rows):]
+    code, output = run_cli("export", out, "--webdataset", str(tmp_path / "shards"))
+    assert code == 0 and "samples in 1 shards" in output, output
+    code, output = run_cli("review", out, "--page-dir", str(tmp_path / "page"))
+    assert code == 0, output
+    assert (tmp_path / "page" / "index.html").is_file()
+    assert list((tmp_path / "page" / "thumbs").rglob("*.jpg"))
+    code, output = run_cli("override", out, "sample.mp4", "--shot", "0", "--reject")
+    assert code == 0 and f"{out}/overrides.json" in output, output
+
+
+def test_memory_out_resumes_from_its_cache(local_run):
+    """A local OUT copied onto memory:// is an OUT there: a run of the same inputs into it
+    reuses everything (the hashes, the manifests), and the readers read it."""
+    videos, local_out = local_run
+    fs = fsspec.filesystem("memory")
+    for key, data in _local_files(local_out).items():
+        fs.pipe_file(f"/copy/ds/{key}", data)
+    code, output = run_cli("run", str(videos), "--out", "memory://copy/ds", "--workers", "1")
+    assert code == 0 and "done before" in output, output
+    code, output = run_cli("inspect", "memory://copy/ds", "--json")
+    assert code == 0 and json.loads(output)["videos"] == 1, output
+    fs.rm("/copy", recursive=True)
+
+
+def _error_line(code: int, output: str) -> str:
+    assert code == 2, output
+    lines = [line for line in output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in output, output
+    return lines[0]
+
+
+def test_a_store_that_cannot_be_used_is_named_with_what_to_check(s3, local_run, monkeypatch):
+    videos, _ = local_run
+    line = _error_line(*run_cli("run", "s3://no-such-bucket/videos/", "--out",
+                                f"s3://{BUCKET}/other", "--workers", "1"))
+    assert "s3://no-such-bucket/videos/" in line and "does not exist" in line
+    line = _error_line(*run_cli("run", f"s3://{BUCKET}/empty/", "--out",
+                                f"s3://{BUCKET}/other", "--workers", "1"))
+    assert "no videos under" in line
+    line = _error_line(*run_cli("run", str(videos), "--out", "s3://no-such-bucket/ds"))
+    assert "bucket 'no-such-bucket' does not exist" in line and s3.endpoint in line
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        closed = f"http://127.0.0.1:{sock.getsockname()[1]}"
+    monkeypatch.setenv("AWS_ENDPOINT_URL", closed)
+    clear_s3fs_instances()
+    line = _error_line(*run_cli("inspect", f"s3://{BUCKET}/ds"))
+    assert f"cannot reach the store of s3://{BUCKET}/ds at {closed}" in line
+    assert "AWS_ENDPOINT_URL" in line
+    assert CREDENTIALS["AWS_SECRET_ACCESS_KEY"] not in line
+    code, output = run_cli("inspect", "memory://x", "--storage-options", "[1]")
+    assert code == 2 and "--storage-options must be a JSON object" in output
+    clear_s3fs_instances()

@@ -1,0 +1,333 @@
+"""OUT on object storage: the `OutStore` whose keys are objects under a URL (s3://bucket/prefix,
+gs://..., memory://...), read and written through fsspec.
+
+The layout, the done markers and the readers are `store.OutStore`'s; only the file-system calls
+differ. Every object is put whole (`pipe_file`, all-or-nothing on S3: never a temporary and a
+rename, which a store does as a copy and a delete), so there are no temporaries to sweep, and a
+video's manifest is still put after everything it names. OpenImageIO and OpenCV write to a local
+staging file whose bytes are then put. A failed put is tried again with a doubling pause
+(`storage.retried`); what still fails raises OSError, which a unit reports as `write_error`.
+The run's lock is an object created with a conditional put (If-None-Match: *): of two runs, one
+creates it and the other is refused.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import os
+import posixpath
+import socket
+import tempfile
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from . import outputs
+from .storage import (
+    READ_BLOCK,
+    StorageError,
+    connect_problem,
+    endpoint,
+    filesystem,
+    retried,
+)
+from .store import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK, OutError, OutStore, RunLockedError
+
+LOCK_WAIT_S = 30.0   # the overrides lock: how long a writer waits for another to finish
+LOCK_POLL_S = 0.1
+
+
+class ObjectStore(OutStore):
+    """OUT under a URL. It pickles to its URL and storage options, so units carry it to workers
+    (the options may hold credentials: they are never written anywhere)."""
+
+    def __init__(self, url: str, options: Mapping[str, Any] | None = None) -> None:
+        self.address = url.rstrip("/")
+        self.options = dict(options or {})
+        self.fs, base = filesystem(self.address, self.options)
+        self.base = base.rstrip("/")
+
+    def __reduce__(self) -> tuple[type[ObjectStore], tuple[str, dict[str, Any]]]:
+        return ObjectStore, (self.address, self.options)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ObjectStore) and other.address == self.address
+
+    def __hash__(self) -> int:
+        return hash(self.address)
+
+    def __repr__(self) -> str:
+        return f"ObjectStore({self.address!r})"
+
+    def __str__(self) -> str:
+        return self.address
+
+    # ------------------------------------------------------------ opening
+
+    @classmethod
+    def for_run(cls, root: Path | str, options: Mapping[str, Any] | None = None) -> ObjectStore:
+        store = cls(str(root), options)
+        store.check_reachable()
+        if store.fs.isfile(store.base):
+            raise OutError(f"--out {store.address} is an object, not a prefix: pass a new "
+                           "prefix, or the --out of an earlier run to add to it")
+        return store
+
+    @classmethod
+    def existing(cls, root: Path | str, options: Mapping[str, Any] | None = None
+                 ) -> ObjectStore:
+        store = cls(str(root), options)
+        store.check_reachable()
+        if not store.is_out():
+            raise OutError(f"{store.address} is not a wsvdcurate output (it has no "
+                           f"{MANIFESTS}/ or index.json): pass the URL given to "
+                           "`wsvdcurate run --out`")
+        return store
+
+    def check_reachable(self) -> None:
+        """StorageError naming the endpoint where the store cannot be reached or its bucket does
+        not exist (a run checks before it starts; a refused connection is known at once, not
+        after the client's retries)."""
+        if "memory" in self.fs.protocol:
+            return
+        where = endpoint(self.fs)
+        check = ("check the endpoint (AWS_ENDPOINT_URL, or endpoint_url in --storage-options), "
+                 "the network and the credentials")
+        problem = connect_problem(self.fs)
+        if problem is not None:
+            raise StorageError(f"cannot reach the store of {self.address} at {where} "
+                               f"({problem}): {check}")
+        bucket = self.base.lstrip("/").split("/", 1)[0]
+        try:
+            self.fs.ls(bucket, detail=False)
+        except FileNotFoundError:
+            raise StorageError(f"{self.address}: bucket {bucket!r} does not exist at {where}: "
+                               "create it, or check the URL") from None
+        except Exception as exc:  # botocore's errors are not all OSErrors
+            raise StorageError(f"cannot use the store of {self.address} at {where} "
+                               f"({type(exc).__name__}): {check}") from None
+
+    def resolved(self) -> ObjectStore:
+        return self
+
+    def absolute(self) -> ObjectStore:
+        return self
+
+    # ------------------------------------------------------------ layout
+
+    def _full(self, key: str) -> str:
+        return f"{self.base}/{key}" if key else self.base
+
+    def url(self, key: str = "") -> str:
+        return f"{self.address}/{key}" if key else self.address
+
+    def path(self, key: str = "") -> Path:
+        raise OutError(f"{self.url(key)} is on a store, not a local file: this needs a local "
+                       "--out")
+
+    def location(self, key: str) -> str:
+        return self.url(key)
+
+    def key_of(self, path: Path | str) -> str | None:
+        text = str(path)
+        prefix = self.address + "/"
+        return text[len(prefix):] if text.startswith(prefix) else None
+
+    # ------------------------------------------------------------ reading
+
+    def exists(self, key: str) -> bool:
+        return self.fs.exists(self._full(key))
+
+    def is_file(self, key: str) -> bool:
+        return self.fs.isfile(self._full(key))
+
+    def read_bytes(self, key: str) -> bytes:
+        return self.fs.cat_file(self._full(key))
+
+    def read_text(self, key: str) -> str:
+        return self.read_bytes(key).decode("utf-8")
+
+    def modified_ns(self, key: str) -> int | None:
+        try:
+            return _modified_ns(self.fs.info(self._full(key)))
+        except (OSError, NotImplementedError):
+            return None
+
+    def list(self, prefix: str, pattern: str = "*") -> list[str]:
+        try:
+            entries = self.fs.ls(self._full(prefix), detail=False)
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+        names = {posixpath.basename(str(e).rstrip("/")) for e in entries}
+        return sorted(f"{prefix}/{name}" for name in names
+                      if name and fnmatch.fnmatchcase(name, pattern))
+
+    def open(self, key: str) -> BinaryIO:
+        return self.fs.open(self._full(key), "rb", block_size=READ_BLOCK, cache_type="readahead")
+
+    def modified(self, prefix: str, pattern: str = "*") -> dict[str, int]:
+        try:
+            entries = self.fs.ls(self._full(prefix), detail=True)
+        except (FileNotFoundError, NotADirectoryError):
+            return {}
+        found = {}
+        for entry in entries:
+            name = posixpath.basename(str(entry["name"]).rstrip("/"))
+            if entry.get("type") == "file" and fnmatch.fnmatchcase(name, pattern):
+                found[f"{prefix}/{name}"] = _modified_ns(entry)
+        return dict(sorted(found.items()))
+
+    def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+        with _staged(key) as local:
+            local.write_bytes(self.read_bytes(key))
+            return outputs.read_exr(local)
+
+    def read_image(self, key: str) -> np.ndarray | None:
+        import cv2
+
+        try:
+            data = self.read_bytes(key)
+        except OSError:
+            return None
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+    # ------------------------------------------------------------ writing (whole objects)
+
+    def _put(self, key: str, data: bytes) -> None:
+        retried(lambda: self.fs.pipe_file(self._full(key), data), f"writing {self.url(key)}")
+
+    def write_text(self, key: str, text: str) -> None:
+        self._put(key, text.encode("utf-8"))
+
+    def write_bytes(self, key: str, data: bytes) -> None:
+        self._put(key, bytes(data))
+
+    @contextmanager
+    def writing(self, key: str) -> Iterator[Path]:
+        with _staged(key) as local:
+            yield local
+            self._put(key, local.read_bytes())
+
+    def put_exr(self, key: str, channels: Mapping[str, np.ndarray],
+                attributes: Mapping[str, str | float | int], compression: str = "zip",
+                pixel_type: str = "float") -> None:
+        with _staged(key) as local:
+            outputs.write_exr(local, channels, attributes, compression, pixel_type,
+                              name=self.url(key))
+            self._put(key, local.read_bytes())
+
+    def put_image(self, key: str, rgb: np.ndarray) -> None:
+        with _staged(key) as local:
+            outputs.write_image(local, rgb, name=self.url(key))
+            self._put(key, local.read_bytes())
+
+    # ------------------------------------------------------------ removing
+
+    def remove(self, key: str) -> None:
+        with suppress(FileNotFoundError):
+            self.fs.rm_file(self._full(key))
+
+    def remove_tree(self, key: str) -> None:
+        with suppress(FileNotFoundError):
+            self.fs.rm(self._full(key), recursive=True)
+
+    def sweep_temporaries(self) -> None:
+        """Nothing to sweep: an object is put whole or not at all."""
+
+    # ------------------------------------------------------------ locks
+
+    @contextmanager
+    def run_lock(self) -> Iterator[None]:
+        """Refuse a second run on the same OUT: the lock object is created only where it does
+        not exist (a conditional put), and removed when the run ends."""
+        if not self._create_lock(RUN_LOCK):
+            holder = self._lock_holder(RUN_LOCK)
+            raise RunLockedError(
+                f"{self.address} is in use by another wsvdcurate run ({holder}); wait for it "
+                f"to finish or pass a different --out (if no run is going on, a killed one left "
+                f"{self.url(RUN_LOCK)}: remove it)")
+        try:
+            yield
+        finally:
+            self.remove(RUN_LOCK)
+
+    @contextmanager
+    def overrides_lock(self) -> Iterator[None]:
+        deadline = time.monotonic() + LOCK_WAIT_S
+        while not self._create_lock(OVERRIDES_LOCK):
+            if time.monotonic() > deadline:  # a writer that died holding it
+                self.remove(OVERRIDES_LOCK)
+            time.sleep(LOCK_POLL_S)
+        try:
+            yield
+        finally:
+            self.remove(OVERRIDES_LOCK)
+
+    def _create_lock(self, key: str) -> bool:
+        """Whether this process created the lock object (False: it exists). A lock a dead process
+        of this machine left is taken over."""
+        holder = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                             "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        for _ in range(2):
+            try:
+                retried(lambda: self.fs.pipe_file(self._full(key), holder.encode(),
+                                                  mode="create"), f"creating {self.url(key)}")
+                return True
+            except FileExistsError:
+                if not self._left_by_dead_process(key):
+                    return False
+                self.remove(key)
+        return False
+
+    def _lock_holder(self, key: str) -> str:
+        data = self.read_json(key, {})
+        if not isinstance(data, dict) or "pid" not in data:
+            return "another process"
+        return f"pid {data['pid']} on {data.get('host', '?')} since {data.get('since', '?')}"
+
+    def _left_by_dead_process(self, key: str) -> bool:
+        """Whether the lock object is stale: its process, on this machine, is gone; or it is
+        not one a store's run writes (a local OUT's lock file, copied up with the rest)."""
+        data = self.read_json(key, None)
+        if not isinstance(data, dict) or "pid" not in data or "host" not in data:
+            return True
+        if data["host"] != socket.gethostname():
+            return False
+        try:
+            os.kill(int(data["pid"]), 0)
+        except ProcessLookupError:
+            return True
+        except (OSError, KeyError, TypeError, ValueError):
+            return False
+        return False
+
+    def storage_problem(self) -> str | None:
+        key = f"cache/.storage-check.{socket.gethostname()}.{os.getpid()}"
+        try:
+            self.write_bytes(key, b"")
+            self.remove(key)
+        except Exception as exc:
+            return f"cannot write to {self.address} at {endpoint(self.fs)}: {exc}"
+        return None
+
+
+def _modified_ns(info: Mapping[str, Any]) -> int:
+    """An object's modification time (ns) from a listing's entry, whatever the filesystem calls
+    it (S3: LastModified, memory: created, local: mtime)."""
+    value = info.get("LastModified") or info.get("mtime") or info.get("created") or 0
+    if hasattr(value, "timestamp"):
+        return int(value.timestamp() * 1e9)
+    return int(float(value) * 1e9)
+
+
+@contextmanager
+def _staged(key: str) -> Iterator[Path]:
+    """A local file for a library that reads or writes only paths, its extension the key's
+    (OpenImageIO and OpenCV pick the format from it); removed afterwards."""
+    with tempfile.TemporaryDirectory(prefix="wsvd-stage-") as folder:
+        yield Path(folder) / f"object{posixpath.splitext(key)[1]}"
