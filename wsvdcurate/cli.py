@@ -3,6 +3,7 @@ schema."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import sys
@@ -102,15 +103,22 @@ FETCH_EPILOG = """\b
 Examples:
   wsvdcurate fetch dQw4w9WgXcQ https://vimeo.com/76979871 --to videos/
   wsvdcurate fetch wsvd_list.csv --to videos/ --jobs 4 --rate 4M
+  wsvdcurate fetch "ytsearch50:vr180 3d" --to candidates/ --screen --sleep 5
 \b
-A list is plain text (a URL or id a line, optionally with start and end), CSV/TSV with a header,
-or JSON Lines, with a `url` or `id` column and optional `start`/`end` (seconds or HH:MM:SS.mmm):
-only that clip is downloaded where the site allows it. DIR/sources.jsonl says what became of each
-source; run the same command again to resume. A site's terms of use apply to what you fetch.
+A SOURCE is a URL, a YouTube id, a playlist, channel or page of several videos (expanded into its
+videos), a yt-dlp search (ytsearchN:QUERY, ytsearchdateN:QUERY), or a list file of them: plain
+text (one a line, optionally with start and end), CSV/TSV with a header, or JSON Lines, with a
+`url` or `id` column and optional `start`/`end` (seconds or HH:MM:SS.mmm): only that clip is
+downloaded where the site allows it. --screen judges a few seconds of each video with the
+stereo-format stage first: mono ones are recorded not_stereo and not downloaded.
+DIR/sources.jsonl says what became of each video; run the same command again to resume (a
+playlist is expanded again, and only its new videos are fetched). A site's terms of use apply
+to what you fetch.
 \b
 Exit status:
   0  every source was fetched, or failed in a way a rerun will not change (removed, 403, ...)
-  1  some failed in a way a rerun may fix (timeout, network, truncated): run it again
+  1  some failed in a way a rerun may fix (timeout, network, truncated, blocked by a bot
+     check): run it again
   2  bad arguments
   130, 143  interrupted: run it again to complete
 """
@@ -142,19 +150,64 @@ def _bandwidth(value: str | None) -> float | None:
 @click.option("--timeout", "timeout_s", type=click.FloatRange(min=0.1), default=30.0,
               show_default=True, help="seconds without an answer before a transfer fails")
 @click.option("--retry-unavailable", is_flag=True,
-              help="try again the sources a site said are gone or forbidden")
+              help="try again the sources a site said are gone, forbidden or not stereo")
+@click.option("--max-per-source", type=click.IntRange(min=1), default=None,
+              help="videos taken from one playlist, channel, page or search [default: all]")
+@click.option("--screen", is_flag=True, help="judge a few seconds of each video with the "
+              "stereo-format stage before fetching it; mono ones are not downloaded")
+@click.option("--screen-seconds", type=click.FloatRange(min=0.5), default=4.0,
+              show_default=True, help="how much of a video --screen reads, from its middle")
+@click.option("--recipe", "recipes", multiple=True, type=click.Path(path_type=Path),
+              help="TOML recipe whose [stereo_format] thresholds --screen uses (repeatable)")
+@click.option("--cookies", type=click.Path(path_type=Path, exists=True, dir_okay=False),
+              default=None, help="a Netscape cookies.txt for the sites (yt-dlp's --cookies)")
+@click.option("--cookies-from-browser", default=None,
+              metavar="BROWSER[+KEYRING][:PROFILE][::CONTAINER]",
+              help="the sites' cookies from a browser's profile, as yt-dlp reads them")
+@click.option("--sleep", "sleep_s", type=click.FloatRange(min=0), default=0.0,
+              show_default=True, help="seconds between requests to a site, and before each "
+              "download")
+@click.option("--max-per-hour", type=click.IntRange(min=1), default=None,
+              help="sources started an hour at most, evenly spaced [default: no limit]")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["debug", "info", "warning", "error"]))
 def fetch(sources: tuple[str, ...], folder: Path, jobs: int, rate: str | None, max_height: int,
-          retries: int, timeout_s: float, retry_unavailable: bool, log_level: str) -> None:
-    """Download videos from the web (URLs, YouTube ids, or lists of them) into DIR with yt-dlp,
-    recording what became of each in DIR/sources.jsonl."""
+          retries: int, timeout_s: float, retry_unavailable: bool, max_per_source: int | None,
+          screen: bool, screen_seconds: float, recipes: tuple[Path, ...], cookies: Path | None,
+          cookies_from_browser: str | None, sleep_s: float, max_per_hour: int | None,
+          log_level: str) -> None:
+    """Download videos from the web (URLs, YouTube ids, playlists, channels, searches, or lists
+    of them) into DIR with yt-dlp, recording what became of each in DIR/sources.jsonl."""
     rate_bytes = _bandwidth(rate)
-    options = FetchOptions(max_height=max_height, retries=retries, timeout_s=timeout_s,
-                           rate_bytes_s=rate_bytes / jobs if rate_bytes else None)
+    try:
+        stereo_format = load_recipe(*recipes).stereo_format
+    except RecipeError as exc:
+        raise click.UsageError(str(exc)) from exc
+    options = FetchOptions(
+        max_height=max_height, retries=retries, timeout_s=timeout_s,
+        rate_bytes_s=rate_bytes / jobs if rate_bytes else None, max_per_source=max_per_source,
+        screen=screen, screen_seconds=screen_seconds, stereo_format=stereo_format,
+        cookies=cookies, cookies_from_browser=_browser_cookies(cookies_from_browser),
+        sleep_s=sleep_s, max_per_hour=max_per_hour)
     _logging(log_level)
     summary = _fetch(list(sources), folder, options, jobs, retry_unavailable)
     sys.exit(EXIT_FAILED if summary.retryable else EXIT_OK)
+
+
+def _browser_cookies(value: str | None) -> tuple | None:
+    """--cookies-from-browser as yt-dlp parses its own option of that name."""
+    if value is None:
+        return None
+    import yt_dlp
+
+    try:
+        return yt_dlp.parse_options(["--cookies-from-browser", value]).ydl_opts[
+            "cookiesfrombrowser"]
+    except BaseException as exc:  # optparse exits with SystemExit on a bad value
+        raise click.BadParameter(f"{value!r}: give BROWSER[+KEYRING][:PROFILE][::CONTAINER], "
+                                 "BROWSER one of brave, chrome, chromium, edge, firefox, "
+                                 "opera, safari, vivaldi, whale",
+                                 param_hint="--cookies-from-browser") from exc
 
 
 def _logging(level: str) -> None:
@@ -176,19 +229,26 @@ def _fetch(sources: list[str], folder: Path, options: FetchOptions, jobs: int,
     except SourceError as exc:
         raise click.UsageError(str(exc)) from exc
 
+    from .fetch.progress import FetchProgress
+
     def report(record: SourceRecord, reused: bool) -> None:
         name = record.file or record.url or record.source
         where = f" ({record.where})" if record.where and record.status != "ok" else ""
+        listed = f" [{record.from_} #{record.position}]" if record.from_ else ""
         detail = "already fetched" if reused and record.status == "ok" else (
             record.title or "" if record.status == "ok" else record.error or "")
         if reused and record.status != "ok":
             detail += " [kept from an earlier fetch; --retry-unavailable tries again]"
-        click.echo(f"{record.status:<13} {name}{where}: {detail}",
-                   err=record.status in RETRYABLE)
+        progress.ended(record, reused)
+        progress.echo(f"{record.status:<13} {name}{where}{listed}: {detail}",
+                      err=record.status in RETRYABLE)
 
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        summary = fetch_sources(wanted, folder, options, jobs, retry_unavailable, report)
+        with FetchProgress(len(wanted)) as progress:
+            options = dataclasses.replace(options, on_bytes=progress.bytes)
+            summary = fetch_sources(wanted, folder, options, jobs, retry_unavailable, report,
+                                    progress.listed)
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
         click.echo(f"interrupted: finished sources are in {folder / RECORDS_FILE}; partial "
