@@ -174,3 +174,84 @@ def test_a_store_that_cannot_be_used_is_named_with_what_to_check(s3, local_run, 
     code, output = run_cli("inspect", "memory://x", "--storage-options", "[1]")
     assert code == 2 and "--storage-options must be a JSON object" in output
     clear_s3fs_instances()
+
+
+# ------------------------------------------------------------------ frames packed in shards
+
+@pytest.fixture(scope="module")
+def shards_run(local_run, tmp_path_factory) -> Path:
+    """The same video run with `[output] frames = "shards"` into a local OUT."""
+    videos, _ = local_run
+    root = tmp_path_factory.mktemp("shards")
+    (root / "shards.toml").write_text('[output]\nframes = "shards"\n')
+    code, output = run_cli("run", str(videos), "--out", str(root / "out"), "--workers", "1",
+                           "--recipe", str(root / "shards.toml"))
+    assert code == 0, output
+    return root / "out"
+
+
+def _kept(out: Path) -> list[dict]:
+    (path,) = (out / "manifests").glob("*.json")
+    return [f for s in json.loads(path.read_text())["shots"] for f in s["frames"]]
+
+
+def test_shards_hold_the_frames_the_files_layout_writes(shards_run, local_run, tmp_path):
+    import webdataset
+
+    _, files_out = local_run
+    files, shards = _kept(files_out), _kept(shards_run)
+    assert [f["frame"] for f in shards] == [f["frame"] for f in files]
+    tars = sorted(shards_run.glob("frames/*/shot_*/*.tar"))
+    assert tars and not list(shards_run.glob("frames/*/shot_*/*.jpg"))
+    assert all("#" in f["image"] and f["image"].split("#")[0].endswith(".tar") for f in shards)
+    samples = list(webdataset.WebDataset([str(t) for t in tars], shardshuffle=False))
+    assert [int(s["__key__"]) for s in samples] == [f["frame"] for f in files]
+    for sample, kept in zip(samples, files, strict=True):
+        assert sorted(k for k in sample if not k.startswith("__")) == ["exr", "jpg", "json"]
+        assert sample["jpg"] == (files_out / kept["image"]).read_bytes()
+        assert (_exr_content(sample["exr"], tmp_path)
+                == _exr_content((files_out / kept["disparity"]).read_bytes(), tmp_path))
+        entry = json.loads(sample["json"])
+        assert entry["frame"] == kept["frame"] and entry["valid_fraction"] == kept[
+            "valid_fraction"]
+
+
+def test_every_reader_reads_shards_locally_and_on_a_store(shards_run, local_run, tmp_path):
+    from wsvdcurate.train import WSVDDataset
+
+    _, files_out = local_run
+    code, output = run_cli("run", str(local_run[0]), "--out", str(shards_run), "--workers", "1",
+                           "--recipe", str(shards_run.parent / "shards.toml"))
+    assert code == 0 and "done before" in output, output  # the members are found
+    fs = fsspec.filesystem("memory")
+    for key, data in _local_files(shards_run).items():
+        fs.pipe_file(f"/shards/ds/{key}", data)
+    exported = {}
+    for name, out in (("files", str(files_out)), ("local", str(shards_run)),
+                      ("store", "memory://shards/ds")):
+        code, output = run_cli("frames", out)
+        assert code == 0, output
+        rows = [json.loads(line) for line in output.splitlines()]
+        assert rows and all(("#" in r["image"]) == (name != "files") for r in rows)
+        code, output = run_cli("export", out, "--webdataset", str(tmp_path / name))
+        assert code == 0, output
+        exported[name] = _tar_payloads(tmp_path / name)
+        item = WSVDDataset(out)[0]
+        assert item["disparity"].shape[1:] == item["image"].shape[1:]
+    assert exported["files"] == exported["local"] == exported["store"]
+    code, output = run_cli("review", "memory://shards/ds", "--page-dir", str(tmp_path / "page"))
+    assert code == 0 and (tmp_path / "page" / "index.html").is_file(), output
+    fs.rm("/shards", recursive=True)
+
+
+def _tar_payloads(folder: Path) -> dict[str, bytes]:
+    """Each member of an export's shards but the JSON (which names the files it came from)."""
+    import tarfile
+
+    found = {}
+    for path in sorted(folder.glob("*.tar")):
+        with tarfile.open(path) as tar:
+            for member in tar:
+                if not member.name.endswith(".json"):
+                    found[member.name] = tar.extractfile(member).read()
+    return found

@@ -14,6 +14,7 @@ creates it and the other is refused.
 from __future__ import annotations
 
 import fnmatch
+import io
 import json
 import os
 import posixpath
@@ -28,6 +29,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from . import outputs
+from .frame_shards import MEMBER, split_member
 from .storage import (
     READ_BLOCK,
     StorageError,
@@ -38,6 +40,7 @@ from .storage import (
 )
 from .store import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK, OutError, OutStore, RunLockedError
 
+INDEX_BLOCK = 1 << 16  # a shard's headers are read in blocks this small
 LOCK_WAIT_S = 30.0   # the overrides lock: how long a writer waits for another to finish
 LOCK_POLL_S = 0.1
 
@@ -141,18 +144,25 @@ class ObjectStore(OutStore):
     # ------------------------------------------------------------ reading
 
     def exists(self, key: str) -> bool:
+        if MEMBER in key:
+            return self._member_span(key) is not None
         return self.fs.exists(self._full(key))
 
     def is_file(self, key: str) -> bool:
+        if MEMBER in key:
+            return self._member_span(key) is not None
         return self.fs.isfile(self._full(key))
 
     def read_bytes(self, key: str) -> bytes:
+        if MEMBER in key:
+            return self._read_member(key)
         return self.fs.cat_file(self._full(key))
 
     def read_text(self, key: str) -> str:
         return self.read_bytes(key).decode("utf-8")
 
     def modified_ns(self, key: str) -> int | None:
+        key = split_member(key)[0]  # a member's: its shard's
         try:
             return _modified_ns(self.fs.info(self._full(key)))
         except (OSError, NotImplementedError):
@@ -168,6 +178,8 @@ class ObjectStore(OutStore):
                       if name and fnmatch.fnmatchcase(name, pattern))
 
     def open(self, key: str) -> BinaryIO:
+        if MEMBER in key:
+            return io.BytesIO(self._read_member(key))
         return self.fs.open(self._full(key), "rb", block_size=READ_BLOCK, cache_type="readahead")
 
     def modified(self, prefix: str, pattern: str = "*") -> dict[str, int]:
@@ -182,7 +194,17 @@ class ObjectStore(OutStore):
                 found[f"{prefix}/{name}"] = _modified_ns(entry)
         return dict(sorted(found.items()))
 
+    def _open_for_index(self, shard: str) -> BinaryIO:
+        # Small blocks: the headers are read, the members' data between them skipped.
+        return self.fs.open(self._full(shard), "rb", block_size=INDEX_BLOCK,
+                            cache_type="readahead")
+
+    def _read_range(self, key: str, offset: int, size: int) -> bytes:
+        return self.fs.cat_file(self._full(key), start=offset, end=offset + size)
+
     def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+        if MEMBER in key:
+            return self._read_member_exr(key)
         with _staged(key) as local:
             local.write_bytes(self.read_bytes(key))
             return outputs.read_exr(local)
@@ -190,6 +212,8 @@ class ObjectStore(OutStore):
     def read_image(self, key: str) -> np.ndarray | None:
         import cv2
 
+        if MEMBER in key:
+            return self._read_member_image(key)
         try:
             data = self.read_bytes(key)
         except OSError:

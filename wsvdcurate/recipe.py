@@ -189,6 +189,15 @@ class FramesConfig(_Stage):
     )
 
 
+class OutputConfig(_Stage):
+    frames: Literal["files", "shards"] = Field(
+        "files", description="files: a kept frame's EXR and image, each a file under "
+        "frames/<id>/shot_NNNN/; shards: each chunk of a shot's kept frames one tar "
+        "(WebDataset: KEY.exr, KEY.jpg, KEY.json), which object stores and a dataset of "
+        "millions of frames hold better than loose files",
+    )
+
+
 class Recipe(_Stage):
     name: str = "wsvd"
     stereo_format: StereoFormatConfig = Field(default_factory=StereoFormatConfig)
@@ -203,10 +212,20 @@ class Recipe(_Stage):
     )
     stereo_checks: StereoChecksConfig = Field(default_factory=StereoChecksConfig)
     frames: FramesConfig = Field(default_factory=FramesConfig)
+    output: OutputConfig = Field(default_factory=OutputConfig)
+
+    def keyed_dump(self) -> dict[str, Any]:
+        """The recipe as its hash and the cache keys see it: `output` only where it is not the
+        default, so that the recipes from before it have the hash they had."""
+        data = self.model_dump(mode="json")
+        if self.output == OutputConfig():
+            data.pop("output")
+        return data
 
     def digest(self) -> str:
         """sha256 of the canonical JSON of the effective recipe (the name excluded)."""
-        data = self.model_dump(mode="json", exclude={"name"})
+        data = self.keyed_dump()
+        data.pop("name")
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 

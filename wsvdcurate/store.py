@@ -35,9 +35,11 @@ from __future__ import annotations
 
 import fcntl
 import fnmatch
+import io
 import json
 import os
 import shutil
+import tarfile
 import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -46,7 +48,8 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from . import outputs
+from . import frame_shards, outputs
+from .frame_shards import MEMBER, split_member
 from .manifest import Manifest
 from .storage import is_url
 
@@ -66,6 +69,7 @@ TABLES = "tables"
 TABLE_PARTS = "tables/parts"
 # What a folder holds once a run has written into it: any of them makes it an OUT.
 MARKERS = (MANIFESTS, INDEX, RUN_LOCK)
+SHARD_INDEXES = 64  # shards whose member index a store keeps in memory
 TEMPORARY = ".*.tmp*"  # the names writes go to before they are renamed into place
 
 
@@ -210,6 +214,11 @@ class OutStore:
         return OutStore.cache_key(video_id, f"shot_{shot:04d}.frames_{span}.json")
 
     @staticmethod
+    def shard_key(video_id: str, shot: int, start: int, stop: int) -> str:
+        """The tar of a chunk's kept frames [start, stop), in the shards layout."""
+        return f"{OutStore.shot_key(video_id, shot)}/{start:07d}_{stop:07d}.tar"
+
+    @staticmethod
     def shot_result_key(video_id: str, shot: int) -> str:
         return OutStore.cache_key(video_id, f"shot_{shot:04d}.json")
 
@@ -247,12 +256,18 @@ class OutStore:
     # ------------------------------------------------------------ reading
 
     def exists(self, key: str) -> bool:
+        if MEMBER in key:
+            return self._member_span(key) is not None
         return self.path(key).exists()
 
     def is_file(self, key: str) -> bool:
+        if MEMBER in key:
+            return self._member_span(key) is not None
         return self.path(key).is_file()
 
     def read_bytes(self, key: str) -> bytes:
+        if MEMBER in key:
+            return self._read_member(key)
         return self.path(key).read_bytes()
 
     def read_text(self, key: str) -> str:
@@ -267,6 +282,7 @@ class OutStore:
             return default
 
     def modified_ns(self, key: str) -> int | None:
+        key = split_member(key)[0]  # a member's: its shard's
         try:
             return self.path(key).stat().st_mtime_ns
         except OSError:
@@ -281,6 +297,8 @@ class OutStore:
 
     def open(self, key: str) -> BinaryIO:
         """A binary file to read the object at key from (seekable: Parquet reads its footer)."""
+        if MEMBER in key:
+            return io.BytesIO(self._read_member(key))
         return self.path(key).open("rb")
 
     def modified(self, prefix: str, pattern: str = "*") -> dict[str, int]:
@@ -296,11 +314,68 @@ class OutStore:
         return dict(sorted(found.items()))
 
     def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+        if MEMBER in key:
+            return self._read_member_exr(key)
         return outputs.read_exr(self.path(key))
 
     def read_image(self, key: str) -> np.ndarray | None:
         """An image as OpenCV reads it (BGR), or None where it is missing or unreadable."""
+        if MEMBER in key:
+            return self._read_member_image(key)
         return outputs.read_image(self.path(key))
+
+    # ------------------------------------------------------------ a shard's members
+
+    def _member_span(self, key: str) -> tuple[str, int, int] | None:
+        """(shard key, offset, size) of a member `<shard>#<name>` (frame_shards.py), None where
+        the shard or the member is missing. A shard's index is read once per process, again
+        when the shard changes."""
+        shard, name = split_member(key)
+        stamp = self.modified_ns(shard)
+        if stamp is None:
+            return None
+        cache = self.__dict__.setdefault("_shard_indexes", {})
+        found = cache.get(shard)
+        if found is None or found[0] != stamp:
+            try:
+                with self._open_for_index(shard) as handle:
+                    found = (stamp, frame_shards.index(handle))
+            except (OSError, tarfile.TarError):
+                return None
+            if len(cache) >= SHARD_INDEXES:
+                cache.pop(next(iter(cache)))
+            cache[shard] = found
+        span = found[1].get(name or "")
+        return None if span is None else (shard, *span)
+
+    def _open_for_index(self, shard: str) -> BinaryIO:
+        return self.path(shard).open("rb")
+
+    def _read_range(self, key: str, offset: int, size: int) -> bytes:
+        with self.path(key).open("rb") as handle:
+            handle.seek(offset)
+            return handle.read(size)
+
+    def _read_member(self, key: str) -> bytes:
+        span = self._member_span(key)
+        if span is None:
+            raise FileNotFoundError(f"{self.url(key)}: no such shard member")
+        return self._read_range(*span)
+
+    def _read_member_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+        with tempfile.TemporaryDirectory(prefix="wsvd-member-") as folder:
+            local = Path(folder) / "member.exr"
+            local.write_bytes(self._read_member(key))
+            return outputs.read_exr(local)
+
+    def _read_member_image(self, key: str) -> np.ndarray | None:
+        import cv2
+
+        try:
+            data = self._read_member(key)
+        except OSError:
+            return None
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
 
     # ------------------------------------------------------------ writing (whole or absent)
 

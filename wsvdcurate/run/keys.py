@@ -50,7 +50,7 @@ class Keys:
 
     @classmethod
     def of(cls, recipe: Recipe) -> Keys:
-        data = recipe.model_dump(mode="json")
+        data = recipe.keyed_dump()
         flow = flow_identity(recipe)
         # The eye order is voted on with the disparity backend, so the decode pass depends on it.
         analysis = digest([__version__, data["stereo_format"], data["shots"], data["letterbox"],

@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 
 from ..fold import fold_overrides
+from ..frame_shards import split_member
 from ..manifest import Manifest, Shot
 from ..recipe import Recipe
 from ..storage import is_url
@@ -32,8 +33,8 @@ def prune_frames(store: OutStore, video_id: str, shots: list[Shot]) -> None:
     """Files under the video's frames that the manifest does not name: folders of shots that
     no longer exist (the shot split changed), frames an earlier recipe kept (another stride),
     shots rejected by hand."""
-    named = {key for s in shots for f in s.frames for key in (f.image, f.disparity, f.flow)
-             if key}
+    named = {split_member(key)[0] for s in shots for f in s.frames  # a member's: its shard
+             for key in (f.image, f.disparity, f.flow) if key}
     folders = {str(Path(key).parent) for key in named}
     for folder in store.list(store.frames_key(video_id)):
         if folder not in folders:

@@ -20,6 +20,7 @@ import numpy as np
 from .. import outputs
 from ..flow import FlowBackend, StereoMatch, stereo_match
 from ..flow.onnx import FlowModelError
+from ..frame_shards import SHARDS, ShardWriter
 from ..manifest import (
     Frame,
     Shot,
@@ -52,20 +53,37 @@ def process_chunk(chunk: ChunkTask, recipe: Recipe, overlap: bool = True) -> Chu
     motion_of = _TemporalFlow(recipe)
     result = ChunkResult(chunk.start, [], 0, 0.0)
     stats: list[Future[dict[str, float | None]]] = []  # each kept frame's, from the writer
-    with FrameWriter(FrameWriter.PENDING if overlap else 0) as writer:
-        frames = _chunk_frames(chunk, recipe, size, motion_of)
-        if overlap:
-            frames = prefetched(frames, PREFETCH_FRAMES)
-        _match_frames(chunk, recipe, backend, frames, writer, result, stats)
-    for frame, measured in zip(result.frames, stats, strict=True):
-        for name, value in measured.result().items():
-            setattr(frame, name, value)
+    sink = _frame_sink(chunk, recipe)
+    try:
+        with FrameWriter(FrameWriter.PENDING if overlap else 0) as writer:
+            frames = _chunk_frames(chunk, recipe, size, motion_of)
+            if overlap:
+                frames = prefetched(frames, PREFETCH_FRAMES)
+            _match_frames(chunk, recipe, backend, frames, writer, result, stats, sink)
+        for frame, measured in zip(result.frames, stats, strict=True):
+            for name, value in measured.result().items():
+                setattr(frame, name, value)
+        if isinstance(sink, ShardWriter) and result.error is None:
+            sink.close(result.frames, {"video": chunk.shot.video_id, "shot": chunk.shot.index})
+    finally:
+        if isinstance(sink, ShardWriter):
+            sink.discard()
     return result
+
+
+def _frame_sink(chunk: ChunkTask, recipe: Recipe) -> OutStore | ShardWriter:
+    """Where the chunk's frames are put: OUT's store (a file each), or the chunk's shard."""
+    task = chunk.shot
+    if recipe.output.frames == SHARDS:
+        return ShardWriter(task.store, task.store.shard_key(task.video_id, task.index,
+                                                            chunk.start, chunk.stop))
+    return task.store
 
 
 def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
                   frames: Iterator[_ChunkFrame], writer: FrameWriter,
-                  result: ChunkResult, stats: list[Future[dict[str, float | None]]]) -> None:
+                  result: ChunkResult, stats: list[Future[dict[str, float | None]]],
+                  sink: OutStore | ShardWriter) -> None:
     task, cfg = chunk.shot, recipe.frames
     previous: _ChunkFrame | None = None
     for current in frames:
@@ -77,7 +95,7 @@ def _match_frames(chunk: ChunkTask, recipe: Recipe, backend: FlowBackend,
                 try:
                     frame, measured = _write_frame(
                         task, recipe, backend, previous.index, previous.left,
-                        previous.right, motion, max_flow, chunk.rig, writer,
+                        previous.right, motion, max_flow, chunk.rig, writer, sink,
                     )
                 except FlowModelError as exc:  # the shot fails (finish_shot); the run goes on
                     result.error = str(exc)
@@ -169,7 +187,7 @@ class _TemporalFlow:
 def _write_frame(
     task: ShotTask, recipe: Recipe, backend: FlowBackend, frame_number: int,
     left: np.ndarray, right: np.ndarray, motion: np.ndarray, max_flow: float, rig: Rig | None,
-    writer: FrameWriter,
+    writer: FrameWriter, sink: OutStore | ShardWriter,
 ) -> tuple[Frame, Future[dict[str, float | None]]]:
     """A kept frame's flows, matched here; its left-right check and files on the writer's
     thread, which gives its valid fraction (the same as `compute_disparity`'s) and
@@ -177,10 +195,12 @@ def _write_frame(
     cfg = recipe.frames
     match = stereo_match(backend, left, right, rig)
     time = frame_number / task.probe.fps
-    store = task.store
+    store = sink  # OUT's store, or the chunk's shard
 
     def key(suffix: str) -> str:
-        return store.frame_key(task.video_id, task.index, frame_number, suffix)
+        if isinstance(sink, ShardWriter):
+            return sink.key(frame_number, suffix)
+        return sink.frame_key(task.video_id, task.index, frame_number, suffix)
 
     attributes: dict[str, Any] = {
         "wsvd:video": task.video_id, "wsvd:frame": frame_number, "wsvd:time": time,
