@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 from conftest import run_cli
-from web_site import Route, VideoSite, moving_clip, tube_extractors, tube_format
+from web_site import Route, VideoSite, hls_routes, moving_clip, tube_extractors, tube_format
 
 from wsvdcurate.fetch import FetchOptions, Pace, SourceLookup, fetch, read_list
 from wsvdcurate.fetch.progress import FetchProgress
@@ -42,6 +42,7 @@ def site(shared: Path, tmp_path_factory: pytest.TempPathFactory) -> VideoSite:
         "/v/after.mp4": Route(bars),
         "/plain/vr180.mp4": Route((shared / VR180).read_bytes(), ranges=False),
         "/plain/bars.mp4": Route(bars, ranges=False),
+        **hls_routes(media / "hls", 12.0),  # mono bars, segments of about 2 s
     }
     routes["/3d.html"] = _page(["/v/vr180.mp4", "/v/talk.mp4"])
     server = VideoSite(routes).start()
@@ -205,6 +206,27 @@ def test_a_server_without_range_requests_gets_the_read_from_the_start_path(
     clip = records(folder)["plain/bars.mp4"]
     assert clip["status"] == "ok" and clip["section"] == "local", clip
     assert clip["clip_start_s"] <= 1.0
+
+
+def test_an_hls_stream_and_a_clip_are_screened_where_they_are_wanted(
+        site: VideoSite, tmp_path: Path) -> None:
+    folder = tmp_path / "videos"
+    listing = tmp_path / "list.txt"
+    listing.write_text(f"{site.url('/hls/playlist.m3u8')}\n{site.url('/v/bars.mp4')} 1.5 2.5\n")
+    recipe = tmp_path / "quick.toml"
+    recipe.write_text("[stereo_format]\nsample_frames = 2\n")
+    code, output = run_cli("fetch", str(listing), "--to", str(folder), "--screen",
+                           "--screen-seconds", "1", "--recipe", str(recipe), "--retries", "0")
+    assert code == 0, output
+    got = records(folder)
+    hls = got["hls/playlist.m3u8"]["screen"]
+    assert got["hls/playlist.m3u8"]["status"] == "not_stereo"
+    assert hls["method"] == "hls_segments" and 3 < hls["start_s"] < 6  # the middle segments
+    segments = sum(len(r.body) for path, r in site.routes.items()
+                   if path.startswith("/hls/") and path.endswith(".ts"))
+    assert hls["bytes_read"] < 0.5 * segments
+    clip = got["v/bars.mp4"]["screen"]  # a clip is screened on its own middle
+    assert clip["start_s"] >= 1.5 and clip["start_s"] + clip["seconds"] <= 2.6
 
 
 def test_two_fetches_into_one_folder_keep_every_record(site: VideoSite, tmp_path: Path) -> None:

@@ -242,7 +242,8 @@ def _screened(record: SourceRecord, info: dict[str, Any], options: FetchOptions,
 
     cfg, seconds = options.stereo_format, options.screen_seconds
     try:
-        screen, whole = screen_remote(info, cfg, seconds, options.timeout_s, stop)
+        screen, whole = screen_remote(info, cfg, seconds, options.timeout_s, stop,
+                                      _clip_center(record.start, record.end, seconds))
     except ReadCancelled:
         raise FetchCancelled from None
     except ScreenError as exc:
@@ -269,6 +270,15 @@ def _kept_whole(source: Source, info: dict[str, Any], folder: Path, whole: bytes
     final = folder / path.name
     os.replace(path, final)
     return Fetched(final)
+
+
+def _clip_center(start: float | None, end: float | None, seconds: float) -> float | None:
+    """Where a clip's screen is centred: its middle (None for a whole video: the middle)."""
+    if start is None and end is None:
+        return None
+    if end is None:
+        return (start or 0.0) + seconds / 2
+    return ((start or 0.0) + end) / 2
 
 
 def _verdict(record: SourceRecord, screen: Screen) -> SourceRecord:

@@ -43,18 +43,19 @@ def is_stereo(screen: Screen) -> bool:
 
 
 def screen_remote(info: dict[str, Any], cfg: StereoFormatConfig, seconds: float,
-                  timeout_s: float, stop: threading.Event | None = None
-                  ) -> tuple[Screen, bytes | None]:
-    """Screen the format yt-dlp chose (`info`'s url, protocol and headers); with the whole
-    file where the screen happened to read all of it (a video not much longer than `seconds`),
-    so that it is not transferred twice."""
+                  timeout_s: float, stop: threading.Event | None = None,
+                  center_s: float | None = None) -> tuple[Screen, bytes | None]:
+    """Screen the format yt-dlp chose (`info`'s url, protocol and headers) on `seconds` around
+    `center_s` (a clip's middle; None: the video's); with the whole file where the screen
+    happened to read all of it (a video not much longer than `seconds`), so that it is not
+    transferred twice."""
     url, headers = info["url"], info.get("http_headers")
     if str(info.get("protocol") or "") in HLS_PROTOCOLS:
-        return _screen_hls(url, headers, cfg, seconds, timeout_s), None
+        return _screen_hls(url, headers, cfg, seconds, timeout_s, center_s), None
     reader = open_remote(url, headers, timeout_s, stop)
     try:
         method = "range" if isinstance(reader, RangeReader) else "from_start"
-        start, decoded, fmt = _judge(reader, cfg, seconds, middle=method == "range")
+        start, decoded, fmt = _judge(reader, cfg, seconds, method == "range", center_s)
     finally:
         reader.close()
     whole = reader.whole() if isinstance(reader, RangeReader) else None
@@ -64,7 +65,7 @@ def screen_remote(info: dict[str, Any], cfg: StereoFormatConfig, seconds: float,
 def screen_file(path: Path, cfg: StereoFormatConfig, seconds: float) -> Screen:
     """Screen a file downloaded whole (no part of it could be read alone)."""
     with open(path, "rb") as file:
-        start, decoded, fmt = _judge(file, cfg, seconds, middle=True)
+        start, decoded, fmt = _judge(file, cfg, seconds, True)
     size = path.stat().st_size
     return _screen("whole_file", start, decoded, size, size, fmt)
 
@@ -77,17 +78,18 @@ def _screen(method: str, start: float, decoded: float, bytes_read: int, size: in
                   frames_sampled=fmt.frames_sampled, decided_by=fmt.source)
 
 
-def _judge(file: Any, cfg: StereoFormatConfig, seconds: float, middle: bool
-           ) -> tuple[float, float, Any]:
-    """(where the decoded stretch starts, its length, the format) of `seconds` of `file`,
-    from its middle where it can seek, else from its start."""
+def _judge(file: Any, cfg: StereoFormatConfig, seconds: float, seek: bool,
+           center_s: float | None = None) -> tuple[float, float, Any]:
+    """(where the decoded stretch starts, its length, the format) of `seconds` of `file`
+    around `center_s` (None: its middle) where it can `seek`, else from its start."""
     try:
         with av.open(file, metadata_errors="ignore") as container:
             if not container.streams.video:
                 raise ScreenError("no video stream")
             stream = container.streams.video[0]
             duration = container.duration / 1e6 if container.duration else None
-            start = max(0.0, duration / 2 - seconds / 2) if middle and duration else 0.0
+            center = center_s if center_s is not None else (duration or 0.0) / 2
+            start = max(0.0, center - seconds / 2) if seek else 0.0
             if start:
                 container.seek(int(start * 1e6), backward=True)
             frames, first, t0, t1 = _sampled(container, stream, cfg, seconds, start)
@@ -125,7 +127,7 @@ def _sampled(container: Any, stream: Any, cfg: StereoFormatConfig, seconds: floa
 
 
 def _screen_hls(url: str, headers: dict[str, str] | None, cfg: StereoFormatConfig,
-                seconds: float, timeout_s: float) -> Screen:
+                seconds: float, timeout_s: float, center_s: float | None) -> Screen:
     """The segments of an HLS media playlist that cover `seconds` at its middle, fetched and
     decoded as one stream (MPEG-TS segments concatenate; an fMP4 stream's init comes first)."""
     playlist = read_all(url, headers, timeout_s)
@@ -133,7 +135,7 @@ def _screen_hls(url: str, headers: dict[str, str] | None, cfg: StereoFormatConfi
     if not segments:
         raise ScreenError(f"{url}: an HLS playlist without segments")
     total = sum(d for d, _ in segments)
-    begin = max(0.0, total / 2 - seconds / 2)
+    begin = max(0.0, (center_s if center_s is not None else total / 2) - seconds / 2)
     chosen, at, start = [], 0.0, None
     for duration, segment in segments:
         if at + duration > begin and at < begin + seconds:
@@ -143,7 +145,7 @@ def _screen_hls(url: str, headers: dict[str, str] | None, cfg: StereoFormatConfi
     data = bytearray(read_all(init, headers, timeout_s) if init else b"")
     for segment in chosen:
         data += read_all(segment, headers, timeout_s)
-    _, decoded, fmt = _judge(io.BytesIO(bytes(data)), cfg, seconds, middle=False)
+    _, decoded, fmt = _judge(io.BytesIO(bytes(data)), cfg, seconds, False)
     return _screen("hls_segments", start or 0.0, decoded, len(playlist) + len(data), None, fmt)
 
 
