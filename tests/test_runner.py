@@ -260,10 +260,12 @@ def test_inspect_counts_reasons(videos, tmp_path):
     assert code == 0 and "no video or shot was rejected for static" in text
 
 
-def test_inspect_reason_lists_the_nearest_misses_first():
+def test_inspect_reason_lists_the_nearest_misses_first(tmp_path):
     """A threshold's near misses come first, whichever side of it failing lies."""
     from wsvdcurate.inspect import reason_rows
     from wsvdcurate.manifest import Manifest, Reason, Shot, VideoInfo
+    from wsvdcurate.store import OutStore
+    from wsvdcurate.tables import Tables, write_parts
 
     def shot(index: int, value: float) -> Shot:
         return Shot(index=index, start_frame=10 * index, end_frame=10 * index + 10,
@@ -274,10 +276,14 @@ def test_inspect_reason_lists_the_nearest_misses_first():
     m = Manifest(video=VideoInfo(path="v.mp4", id="abc", sha256="", size_bytes=1),
                  status="ok", recipe_hash="", tool_version="test",
                  shots=[shot(0, 0.2), shot(1, 0.69), shot(2, 0.5)])
-    rows = reason_rows([m], "lr_consistency")
+    store = OutStore(tmp_path)
+    store.write_manifest(m)
+    write_parts(store, m)
+    rows = reason_rows(Tables(store), "lr_consistency")
     assert [r["shot"] for r in rows] == [1, 2, 0]
     assert rows[0]["margin"] == pytest.approx(0.01 / 0.7)
-    assert reason_rows([m], "dark") == []
+    assert rows[0]["frames"] == [10, 20] and rows[0]["path"] == "v.mp4"
+    assert reason_rows(Tables(store), "dark") == []
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import sys
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
-from typing import get_args
+from typing import TYPE_CHECKING, get_args
 
 import click
 
@@ -37,6 +37,9 @@ from .store import MANIFESTS, OVERRIDES, VIDEOS, OutError, OutStore
 from .units.tasks import CHUNK_FRAMES
 from .video import VIDEO_EXTENSIONS
 
+if TYPE_CHECKING:
+    from .tables import Tables
+
 
 def _out_store(out: str, for_run: bool = False, options: str | None = None) -> OutStore:
     """OUT's store (a folder, or a URL on object storage with `--storage-options`), or exit 2
@@ -50,6 +53,26 @@ def _out_store(out: str, for_run: bool = False, options: str | None = None) -> O
     except (OutError, StorageError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_USAGE)
+
+
+def _tables(store: OutStore) -> Tables:
+    """OUT's tables, or exit 2 saying how to build them."""
+    from .tables import Tables, TablesMissing
+
+    try:
+        return Tables(store)
+    except TablesMissing as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USAGE)
+
+
+def _tables_behind(tables: Tables, tabled: set[str]) -> None:
+    """A line on stderr where OUT holds manifests its tables do not (yet)."""
+    missing = tables.missing_manifests(tabled)
+    if missing:
+        click.echo(f"note: {missing} manifests in {tables.store} are not in its tables (a run "
+                   f"still going, or written by an older version): `wsvdcurate tables "
+                   f"{tables.store}` brings them in", err=True)
 
 
 OUT_HELP = "output folder, or a URL on object storage (s3://bucket/prefix, gs://..., memory://)"
@@ -401,6 +424,7 @@ def _run(out: OutStore, recipe: Recipe, workers: int | None, threads: int | None
     "wsvdcurate inspect dataset/",
     "wsvdcurate inspect dataset/ --video clip.mp4",
     "wsvdcurate inspect dataset/ --reason lr_consistency --json",
+    "wsvdcurate inspect dataset/ --what-if stereo_checks.min_lr_fraction=0.6",
 ))
 @click.argument("out")
 @click.option("--video", "video", default=None, metavar="ID|NAME",
@@ -408,10 +432,16 @@ def _run(out: OutStore, recipe: Recipe, workers: int | None, threads: int | None
 @click.option("--reason", "reason", default=None, type=click.Choice(get_args(ReasonCode)),
               help="every video and shot rejected for this reason, nearest to its threshold "
               "first (what a change of that threshold would win back)")
+@click.option("--what-if", "what_if", multiple=True, metavar="SECTION.NAME=VALUE",
+              help="how many shots and kept frames a threshold would flip, from the metrics the "
+              "tables hold, before a rerun (repeatable): brightness.min_mean_luma, "
+              "text.max_coverage, stereo_checks.max_vertical_fraction, "
+              "stereo_checks.min_range_px, stereo_checks.min_lr_fraction, "
+              "frames.static_max_flow_px")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 @_storage_options
-def inspect(out: str, video: str | None, reason: str | None, as_json: bool,
-            storage_options: str | None) -> None:
+def inspect(out: str, video: str | None, reason: str | None, what_if: tuple[str, ...],
+            as_json: bool, storage_options: str | None) -> None:
     """Summarise a dataset: videos by status and format, reason counts, one line per video."""
     from .inspect import (
         find_video,
@@ -423,15 +453,25 @@ def inspect(out: str, video: str | None, reason: str | None, as_json: bool,
     )
 
     store = _out_store(out, options=storage_options)
-    manifests = list(store.manifests())
+    tables = _tables(store)
+    if what_if:
+        from .tables.whatif import WhatIfError, parse, render
+        from .tables.whatif import what_if as answer
+
+        try:
+            result = answer(tables, parse(list(what_if)))
+        except WhatIfError as exc:
+            raise click.UsageError(str(exc)) from exc
+        click.echo(json.dumps(result, indent=2) if as_json else render(result))
+        return
     if reason is not None:
-        rows = reason_rows(manifests, reason)
+        rows = reason_rows(tables, reason)
         click.echo(json.dumps(rows, indent=2) if as_json else render_reason(rows, reason))
         return
     if video is not None:
         try:
-            m = find_video(manifests, video)
-        except LookupError as exc:
+            m = store.read_manifest(find_video(tables, video))
+        except (LookupError, OSError, ValueError) as exc:
             raise click.UsageError(str(exc)) from exc
         try:
             entries = read_overrides(store)
@@ -439,7 +479,8 @@ def inspect(out: str, video: str | None, reason: str | None, as_json: bool,
             raise click.UsageError(str(exc)) from exc
         click.echo(m.model_dump_json(indent=2) if as_json else render_video(m, entries))
         return
-    summary = summarise(manifests)
+    summary = summarise(tables)
+    _tables_behind(tables, {v["id"] for v in summary["per_video"]})
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
@@ -524,14 +565,13 @@ def override(out: str, video: str, shot: int | None, verdict: str | None, note: 
     if verdict is None:
         raise click.UsageError(f"give one of {', '.join('--' + f for f in VERDICT_FLAGS)}")
     store = _out_store(out, options=storage_options)
-    manifests = list(store.manifests())
     try:
-        m = find_video(manifests, video)
+        m = store.read_manifest(find_video(_tables(store), video))
         if shot is not None and shot not in {s.index for s in m.shots}:
             raise LookupError(f"{m.video.path} has no shot {shot} (it has "
                               f"{len(m.shots)}: `wsvdcurate inspect {out} --video {m.video.id}`)")
         set_override(store, m.video.id, shot, None if verdict == "clear" else verdict, note)
-    except (LookupError, OverridesError) as exc:
+    except (LookupError, OverridesError, OSError, ValueError) as exc:
         raise click.UsageError(str(exc)) from exc
     what = f"{m.video.path} (id {m.video.id})" + (f" shot {shot}" if shot is not None else "")
     done = "cleared" if verdict == "clear" else verdict
@@ -551,8 +591,36 @@ def frames(out: str, absolute: bool, storage_options: str | None) -> None:
 
     store = _out_store(out, options=storage_options)
     root = store.resolved().url() if absolute else None
-    for row in frame_rows(store.manifests(), root):
+    for row in frame_rows(_tables(store), root):
         click.echo(json.dumps(row))
+
+
+@main.command(epilog=examples(
+    "wsvdcurate tables dataset/",
+    "duckdb -c \"select count(*) from 'dataset/tables/frames.parquet' where valid_fraction > 0.8\"",
+))
+@click.argument("out")
+@_storage_options
+def tables(out: str, storage_options: str | None) -> None:
+    """Rebuild OUT/tables (videos, shots, reasons, frames, recipes) from OUT's manifests alone:
+    for an OUT copied from elsewhere, made by an older version, or whose tables were deleted.
+    A run keeps them up to date itself."""
+    from .tables import rebuild
+
+    store = _out_store(out, options=storage_options)
+
+    def skipped(key: str, why: str) -> None:
+        click.echo(f"skipped {store.url(key)}: {why}", err=True)
+
+    try:
+        with store.run_lock():
+            stats = rebuild(store, skipped)
+    except RunLockedError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USAGE)
+    rows = ", ".join(f"{name} {n}" for name, n in stats.rows.items())
+    click.echo(f"tables of {stats.videos} videos in {store.url('tables')}: {rows}" + (
+        f"; {len(stats.skipped)} manifests skipped (above)" if stats.skipped else ""))
 
 
 @main.command(epilog=examples(

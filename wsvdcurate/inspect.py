@@ -1,4 +1,5 @@
-"""Summaries of a dataset's manifests, for a person (`inspect`) or a script (`inspect --json`)."""
+"""Summaries of a dataset for a person (`inspect`) or a script (`inspect --json`), from its
+tables (OUT/tables): a dataset of 100,000 videos is answered without reading its manifests."""
 
 from __future__ import annotations
 
@@ -7,38 +8,41 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import pyarrow.compute as pc
+
 from .manifest import Manifest, Override, SourceInfo
+from .tables import Tables
+
+_LINE_COLUMNS = ["video_id", "path", "status", "format", "shots", "accepted_shots",
+                 "kept_frames", "reason_codes", "error_code", "error_message", "overrides"]
 
 
-def _video_line(m: Manifest) -> dict[str, Any]:
-    accepted = sum(s.status == "accepted" for s in m.shots)
-    reasons = [r.code for r in m.reasons] or sorted(
-        {r.code for s in m.shots for r in s.reasons})
+def _video_line(v: dict[str, Any]) -> dict[str, Any]:
+    error = ({"code": v["error_code"], "message": v["error_message"]}
+             if v["error_code"] is not None else None)
     return {
-        "id": m.video.id, "path": m.video.path, "status": m.status,
-        "format": m.format.label if m.format else None,
-        "shots": len(m.shots), "accepted": accepted,
-        "frames": sum(len(s.frames) for s in m.shots),
-        "reasons": reasons, "error": m.error.model_dump() if m.error else None,
+        "id": v["video_id"], "path": v["path"], "status": v["status"], "format": v["format"],
+        "shots": v["shots"], "accepted": v["accepted_shots"], "frames": v["kept_frames"],
+        "reasons": v["reason_codes"], "error": error,
     }
 
 
-def summarise(manifests: list[Manifest]) -> dict[str, Any]:
-    reasons: Counter[str] = Counter()
-    for m in manifests:
-        reasons.update(r.code for r in m.reasons)
-        reasons.update(r.code for s in m.shots for r in s.reasons)
+def summarise(tables: Tables) -> dict[str, Any]:
+    videos = tables.read("videos", _LINE_COLUMNS)
+    codes = tables.read("reasons", ["code"]).column("code")
+    reasons = {r["values"]: r["counts"] for r in pc.value_counts(codes).to_pylist()}
+    rows = videos.to_pylist()
     return {
-        "videos": len(manifests),
-        "by_status": dict(Counter(m.status for m in manifests)),
-        "by_format": dict(Counter(m.format.label if m.format else "unknown" for m in manifests)),
-        "shots": sum(len(m.shots) for m in manifests),
-        "shots_accepted": sum(s.status == "accepted" for m in manifests for s in m.shots),
-        "frames": sum(len(s.frames) for m in manifests for s in m.shots),
-        "reasons": dict(reasons.most_common()),
-        "errors": dict(Counter(m.error.code for m in manifests if m.error)),
-        "overrides": sum(len(m.overrides) for m in manifests),
-        "per_video": [_video_line(m) for m in manifests],
+        "videos": len(rows),
+        "by_status": dict(Counter(v["status"] for v in rows)),
+        "by_format": dict(Counter(v["format"] or "unknown" for v in rows)),
+        "shots": sum(v["shots"] for v in rows),
+        "shots_accepted": sum(v["accepted_shots"] for v in rows),
+        "frames": sum(v["kept_frames"] for v in rows),
+        "reasons": dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))),
+        "errors": dict(Counter(v["error_code"] for v in rows if v["error_code"])),
+        "overrides": sum(v["overrides"] for v in rows),
+        "per_video": [_video_line(v) for v in rows],
     }
 
 
@@ -67,20 +71,21 @@ def render_text(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def find_video(manifests: list[Manifest], key: str) -> Manifest:
-    """The manifest whose id starts with key, or whose input path, file name or file name
-    without its extension is key."""
+def find_video(tables: Tables, key: str) -> str:
+    """The id of the video whose id starts with key, or whose input path, file name or file
+    name without its extension is key."""
+    videos = tables.read("videos", ["video_id", "path"]).to_pylist()
 
-    def names(m: Manifest) -> set[str]:
-        name = m.video.path.rsplit("/", 1)[-1]
-        return {m.video.path, name, name.rsplit(".", 1)[0]}
+    def names(v: dict[str, Any]) -> set[str]:
+        name = v["path"].rsplit("/", 1)[-1]
+        return {v["path"], name, name.rsplit(".", 1)[0]}
 
-    found = [m for m in manifests if m.video.id.startswith(key) or key in names(m)]
+    found = [v for v in videos if v["video_id"].startswith(key) or key in names(v)]
     if len(found) != 1:
-        known = ", ".join(f"{m.video.id} ({m.video.path})" for m in manifests[:10])
+        known = ", ".join(f"{v['video_id']} ({v['path']})" for v in videos[:10])
         what = "no video" if not found else f"{len(found)} videos"
         raise LookupError(f"{what} match {key!r}; give an id prefix or a file name: {known}")
-    return found[0]
+    return found[0]["video_id"]
 
 
 def override_lines(m: Manifest, entries: list[Override] | None = None) -> list[str]:
@@ -161,25 +166,33 @@ def render_video(m: Manifest, entries: list[Override] | None = None) -> str:
     return "\n".join(lines)
 
 
-def reason_rows(manifests: list[Manifest], code: str) -> list[dict[str, Any]]:
+def reason_rows(tables: Tables, code: str) -> list[dict[str, Any]]:
     """Every video and shot rejected for `code`, nearest to its threshold first: the shots a
     change of that threshold would win back come at the top."""
+    found = [b.filter(pc.equal(b.column("code"), code))
+             for b in tables.batches("reasons", ["video_id", "shot", "value", "threshold",
+                                                 "message", "code"])]
+    reasons = [r for b in found for r in b.to_pylist()]
+    ids = {r["video_id"] for r in reasons}
+    paths, spans = {}, {}
+    for b in tables.batches("videos", ["video_id", "path"]):
+        paths.update((v, p) for v, p in zip(*(c.to_pylist() for c in b.columns), strict=True)
+                     if v in ids)
+    for b in tables.batches("shots", ["video_id", "shot", "start_frame", "end_frame"]):
+        for v, shot, start, end in zip(*(c.to_pylist() for c in b.columns), strict=True):
+            if v in ids:
+                spans[v, shot] = [start, end]
     rows = []
-    for m in manifests:
-        found = [(None, r) for r in m.reasons] + [(s, r) for s in m.shots for r in s.reasons]
-        for shot, r in found:
-            if r.code != code:
-                continue
-            margin = None
-            if r.value is not None and r.threshold:
-                margin = abs(r.value - r.threshold) / abs(r.threshold)
-            rows.append({
-                "video": m.video.id, "path": m.video.path,
-                "shot": shot.index if shot else None,
-                "frames": [shot.start_frame, shot.end_frame] if shot else None,
-                "value": r.value, "threshold": r.threshold, "margin": margin,
-                "message": r.message,
-            })
+    for r in reasons:
+        margin = None
+        if r["value"] is not None and r["threshold"]:
+            margin = abs(r["value"] - r["threshold"]) / abs(r["threshold"])
+        rows.append({
+            "video": r["video_id"], "path": paths.get(r["video_id"]), "shot": r["shot"],
+            "frames": spans.get((r["video_id"], r["shot"])) if r["shot"] is not None else None,
+            "value": r["value"], "threshold": r["threshold"], "margin": margin,
+            "message": r["message"],
+        })
     return sorted(rows, key=lambda r: (r["margin"] is None, r["margin"] or 0.0))
 
 
@@ -200,20 +213,24 @@ def render_reason(rows: list[dict[str, Any]], code: str) -> str:
     return "\n".join(lines)
 
 
-def frame_rows(manifests: list[Manifest], root: Path | str | None = None
-               ) -> Iterator[dict[str, Any]]:
-    """Every kept frame of every accepted shot, where it came from and its files: the list a
-    training loader reads. Paths are relative to the output folder, or under `root` (a folder,
-    or the URL of an OUT on a store)."""
+FRAME_FIELDS = ("valid_fraction", "disparity_min", "disparity_median", "disparity_max",
+                "vertical_fraction", "max_flow")
+
+
+def frame_rows(tables: Tables, root: Path | str | None = None) -> Iterator[dict[str, Any]]:
+    """Every kept frame of every accepted shot, where it came from and its files, streamed
+    from the frames table: the list a training loader reads. Paths are relative to the output
+    folder, or under `root` (a folder, or the URL of an OUT on a store)."""
     def place(path: str | None) -> str | None:
         return f"{str(root).rstrip('/')}/{path}" if root is not None and path is not None else path
 
-    for m in manifests:
-        for shot in m.shots:
-            if shot.status != "accepted":
-                continue
-            for f in shot.frames:
-                yield {"video": m.video.id, "source": m.video.path, "shot": shot.index,
-                       "frame": f.frame, "time": f.time, "image": place(f.image),
-                       "disparity": place(f.disparity), "flow": place(f.flow),
-                       "valid_fraction": f.valid_fraction}
+    sources = {}
+    for b in tables.batches("videos", ["video_id", "path"]):
+        sources.update(zip(*(c.to_pylist() for c in b.columns), strict=True))
+    columns = ["video_id", "shot", "frame", "time", "image", "disparity", "flow", *FRAME_FIELDS]
+    for batch in tables.batches("frames", columns, batch_size=4096):
+        for f in batch.to_pylist():
+            yield {"video": f["video_id"], "source": sources.get(f["video_id"]),
+                   "shot": f["shot"], "frame": f["frame"], "time": f["time"],
+                   "image": place(f["image"]), "disparity": place(f["disparity"]),
+                   "flow": place(f["flow"]), **{k: f[k] for k in FRAME_FIELDS}}

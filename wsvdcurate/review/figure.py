@@ -91,11 +91,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--shot", type=int, default=None, help="[default: its first accepted]")
     args = parser.parse_args(argv)
     from ..inspect import find_video
+    from ..tables import Tables
 
     store = OutStore.existing(args.out)
-    manifests = list(store.manifests())
     if args.video is not None:
-        manifests = [find_video(manifests, args.video)]
+        manifests = [store.read_manifest(find_video(Tables(store), args.video))]
+    else:
+        manifests = list(store.manifests())
     m, shot = first_accepted(manifests) if args.shot is None else (manifests[0], args.shot)
     ok, png = cv2.imencode(".png", shot_figure(store, m, shot), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:

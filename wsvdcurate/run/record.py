@@ -1,5 +1,6 @@
 """What a run leaves in OUT besides the units' results: each video's manifest, written last
-(after it, the files it no longer names are removed), and the index of every input.
+(after it, its rows of OUT/tables, and the files it no longer names are removed), and the index
+of every input.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from ..manifest import Manifest, Shot
 from ..recipe import Recipe
 from ..storage import is_url
 from ..store import OutStore
+from ..tables import write_parts
 from .assemble import build_manifest
 from .jobs import UNREADABLE_PREFIX, RunSummary, VideoJob
 
@@ -25,6 +27,11 @@ def write_video(store: OutStore, job: VideoJob, recipe: Recipe, recipe_hash: str
     for its retry)."""
     manifest = fold_overrides(build_manifest(job, recipe, recipe_hash), job.overrides)
     store.write_manifest(manifest)
+    try:
+        write_parts(store, manifest)
+    except OSError as exc:  # the manifest is what counts: compaction makes its rows from it
+        log.warning("%s: its rows of OUT/tables were not written (%s); the run's end makes "
+                    "them from its manifest", job.path, exc)
     prune_frames(store, job.id, list(job.shots.values()) if manifest.error else manifest.shots)
     return manifest
 

@@ -19,6 +19,7 @@ from ..overrides import read_overrides
 from ..recipe import Recipe, RecipeError
 from ..stages.stereo_format import STEREO_LABELS
 from ..store import OutStore
+from ..tables import compact
 from ..units.analysis import video_unit
 from ..units.check import check_unit
 from ..units.chunk import chunk_unit, finish_shot
@@ -78,6 +79,11 @@ class Run:
             finally:  # on an interrupt, units in flight are dropped (they are redone on rerun)
                 self._units.close(kill=interrupted)
                 write_index(self.store, self.summary)
+            # Killed before this, the tables' parts are read as they are; the next run merges.
+            tables = compact(self.store)
+            for key, why in tables.skipped:
+                log.warning("%s is not a manifest this version reads (%s): left out of "
+                            "OUT/tables", key, why)
         return self.summary
 
     def _schedule(self, jobs: list[VideoJob]) -> None:

@@ -26,7 +26,8 @@ class Tables:
     def __init__(self, store: OutStore) -> None:
         self.store = store
         self.parts = part_ids(store)
-        if not self.parts and not store.is_file(store.table_key("videos")):
+        if (not self.parts and not store.is_file(store.table_key("videos"))
+                and store.list(MANIFESTS, "*.json")):  # (none yet: a run's first video)
             raise TablesMissing(
                 f"{store} has no tables (OUT/tables/): run `wsvdcurate tables {store}` to build "
                 "them from its manifests; runs keep them up to date from then on")
