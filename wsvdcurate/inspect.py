@@ -213,7 +213,7 @@ def render_reason(rows: list[dict[str, Any]], code: str) -> str:
     return "\n".join(lines)
 
 
-FRAME_FIELDS = ("valid_fraction", "disparity_min", "disparity_median", "disparity_max",
+FRAME_FIELDS = ("valid_fraction", "matched_fraction", "disparity_min", "disparity_median", "disparity_max",
                 "vertical_fraction", "max_flow")
 
 

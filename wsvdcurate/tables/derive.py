@@ -61,7 +61,8 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
         frames += [{
             "video_id": m.video.id, "shot": s.index, "frame": f.frame, "time": f.time,
             "image": f.image, "disparity": f.disparity, "flow": f.flow,
-            "valid_fraction": f.valid_fraction, "disparity_min": f.disparity_min,
+            "valid_fraction": f.valid_fraction, "matched_fraction": f.matched_fraction,
+            "disparity_min": f.disparity_min,
             "disparity_median": f.disparity_median, "disparity_max": f.disparity_max,
             "vertical_fraction": f.vertical_fraction, "max_flow": f.max_flow,
         } for f in s.frames]

@@ -84,7 +84,9 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("image", _TEXT, "the left view's key (JPEG), relative to OUT"),
         ("disparity", _TEXT, "the disparity EXR's key, relative to OUT"),
         ("flow", _TEXT, "the temporal flow EXR's key, or null"),
-        ("valid_fraction", _F64, "share of the frame's pixels that pass the left-right check"),
+        ("valid_fraction", _F64, "share of the frame's pixels marked valid (the EXR's `valid`)"),
+        ("matched_fraction", _F64, "share of its pixels whose disparity rests on a textured, "
+         "cross-checked match (the EXR's `matched`)"),
         ("disparity_min", _F64, "the valid pixels' smallest disparity, px at the working width"),
         ("disparity_median", _F64, "their median disparity"),
         ("disparity_max", _F64, "their largest disparity"),
