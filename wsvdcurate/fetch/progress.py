@@ -49,6 +49,7 @@ class FetchProgress:
         self._stop = threading.Event()
         self._bar: Any = None
         self._tasks: dict[str, Any] = {}
+        self._handlers: list[logging.Handler] = []
 
     def __enter__(self) -> FetchProgress:
         if self.live:
@@ -59,6 +60,11 @@ class FetchProgress:
                                      TextColumn("{task.fields[detail]}"), transient=False)
             self._bar.start()
             self._overall = self._bar.add_task("sources", total=self.total, detail="")
+            # Log lines go above the bars while they show, as `run`'s do.
+            from rich.logging import RichHandler
+
+            self._handlers = log.handlers[:]
+            log.handlers[:] = [RichHandler(console=self._bar.console, show_path=False)]
         else:
             threading.Thread(target=self._log_lines, daemon=True, name="fetch-progress").start()
         return self
@@ -67,6 +73,7 @@ class FetchProgress:
         self._stop.set()
         if self._bar is not None:
             self._bar.stop()
+            log.handlers[:] = self._handlers
 
     def echo(self, line: str, err: bool = False) -> None:
         """A source's line, above the bars on a terminal."""
