@@ -255,3 +255,59 @@ def _tar_payloads(folder: Path) -> dict[str, bytes]:
                 if not member.name.endswith(".json"):
                     found[member.name] = tar.extractfile(member).read()
     return found
+
+
+# ------------------------------------------------------------------ the lock, and faults
+
+def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_run):
+    import subprocess
+    import threading
+
+    from wsvdcurate.store import RUN_LOCK, OutStore
+
+    out, _ = s3_run
+    store = OutStore.existing(out)
+    args = ("run", f"s3://{BUCKET}/videos/", "--out", out, "--workers", "1")
+    with store.run_lock():
+        code, output = run_cli(*args)
+        assert code == 2 and f"pid {os.getpid()} on {socket.gethostname()}" in output, output
+    fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/ds/{RUN_LOCK}"
+    assert not fs.exists(lock)
+    fs.pipe_file(lock, json.dumps({"pid": 1, "host": "elsewhere", "since": "x"}).encode())
+    code, output = run_cli(*args)
+    assert code == 2 and "on elsewhere" in output and f"{out}/{RUN_LOCK}: remove it" in output
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    fs.pipe_file(lock, json.dumps({"pid": dead.pid, "host": socket.gethostname()}).encode())
+    code, output = run_cli(*args)  # a lock its own machine's dead process left is taken over
+    assert code == 0 and "done before" in output, output
+    won = []
+    racers = [threading.Thread(target=lambda: won.append(store._create_lock("race.lock")))
+              for _ in range(6)]
+    for racer in racers:
+        racer.start()
+    for racer in racers:
+        racer.join()
+    assert sorted(won) == [False] * 5 + [True]  # If-None-Match: * lets one create it
+
+
+def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
+        s3, local_run, tmp_path, monkeypatch):
+    from wsvdcurate import storage
+
+    monkeypatch.setattr(storage, "WRITE_BACKOFF_S", 0.01)
+    videos, _ = local_run
+    (tmp_path / "stride.toml").write_text("[frames]\nstride = 8\n")
+    out = f"s3://{BUCKET}/faults"
+    no_client_retries = json.dumps({"config_kwargs": {"retries": {"max_attempts": 1}}})
+    args = ("run", str(videos), "--out", out, "--workers", "1", "--recipe",
+            str(tmp_path / "stride.toml"), "--storage-options", no_client_retries)
+    s3.fail("PUT", "/faults/frames/", "500 Internal Server Error", times=10_000)
+    code, output = run_cli(*args)
+    assert code == 1 and "write_error" in output and "failed 5 times" in output, output
+    with s3._lock:
+        s3.failures.clear()
+    s3.fail("PUT", "/faults/frames/", "503 Slow Down", times=3)  # a few: retried through
+    code, output = run_cli(*args)
+    assert code == 0 and "1 ok" in output, output
+    assert not s3.failures

@@ -108,10 +108,13 @@ def connect_problem(fs: fsspec.AbstractFileSystem) -> str | None:
     return None
 
 
-def retried(action: Callable[[], T], what: str, attempts: int = WRITE_ATTEMPTS,
-            backoff_s: float = WRITE_BACKOFF_S) -> T:
+def retried(action: Callable[[], T], what: str, attempts: int | None = None,
+            backoff_s: float | None = None) -> T:
     """`action()`, tried again with a doubling pause after a failure other than a missing file or
-    a refused precondition (which a retry will not change)."""
+    a refused precondition (which a retry will not change): the store's client retries a few
+    errors itself (S3's SlowDown), not a server that stopped or answered 500 several times."""
+    attempts = WRITE_ATTEMPTS if attempts is None else attempts
+    backoff_s = WRITE_BACKOFF_S if backoff_s is None else backoff_s
     for attempt in range(attempts):
         try:
             return action()
