@@ -1,6 +1,6 @@
 """The training pairs of a run's output: every kept frame with the next kept frame of its shot.
 
-Read from the manifests through the same listing as `wsvdcurate frames`, less what a person
+Read from OUT's tables through the same listing as `wsvdcurate frames`, less what a person
 rejected by hand in OUT/overrides.json. No torch here: the Dataset and the shard export share it.
 
 overrides.json, as this module reads it (the review tool writes it):
@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from ..inspect import frame_rows
-from ..manifest import Manifest
 from ..store import MANIFESTS, OVERRIDES, OutStore
+from ..tables import Tables
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT, SPLITS, split_of
 
 _REMOVING = {"reject", "not_stereo"}
@@ -85,13 +85,21 @@ def _clip(out: OutStore, row: dict[str, Any], following: dict[str, Any], split: 
     )
 
 
-def read_manifests(out: OutStore | Path) -> list[Manifest]:
-    """Every manifest of a run's output, in id order."""
+def read_tables(out: OutStore | Path) -> Tables:
+    """A run's output's tables (OUT/tables): the listing every reader here takes."""
     store = OutStore.of(out)
     if not store.exists(MANIFESTS):
         raise FileNotFoundError(f"{store.url(MANIFESTS)} not found: pass the --out folder of "
                                 "a wsvdcurate run")
-    return list(store.manifests())
+    return Tables(store)
+
+
+def video_recipes(out: OutStore | Path) -> dict[str, dict[str, Any]]:
+    """Each video's recipe, by id, from the tables."""
+    tables = read_tables(out)
+    recipes = tables.recipes()
+    videos = tables.read("videos", ["video_id", "recipe_hash"]).to_pylist()
+    return {v["video_id"]: recipes.get(v["recipe_hash"], {}) for v in videos}
 
 
 def list_clips(out: OutStore | Path, split: str | None = None,
@@ -102,7 +110,7 @@ def list_clips(out: OutStore | Path, split: str | None = None,
         raise ValueError(f"split must be None or one of {SPLITS}, not {split!r}")
     out = OutStore.of(out).resolved()
     rejects = manual_rejects(out)
-    rows = [r for r in frame_rows(read_manifests(out)) if not _is_rejected(r, rejects)]
+    rows = [r for r in frame_rows(read_tables(out)) if not _is_rejected(r, rejects)]
     clips = []
     for (video, _), shot_rows in groupby(rows, key=lambda r: (r["video"], r["shot"])):
         video_split = split_of(video, ratios, salt)

@@ -19,7 +19,7 @@ from ..outputs import read_exr, read_image
 from ..recipe import Recipe
 from ..store import OutStore
 from ..units.worker import flow_backend
-from .clips import Clip, list_clips, read_manifests
+from .clips import Clip, list_clips, video_recipes
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 
 
@@ -66,7 +66,7 @@ class WSVDDataset(Dataset):
                  ratios: Sequence[float] = DEFAULT_RATIOS, salt: str = DEFAULT_SALT) -> None:
         self.out = OutStore.of(out)
         self.clips: list[Clip] = list_clips(self.out, split, ratios, salt)
-        self._recipes = {m.video.id: m.recipe for m in read_manifests(self.out)}
+        self._recipes = video_recipes(self.out)
 
     def __len__(self) -> int:
         return len(self.clips)

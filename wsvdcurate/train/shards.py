@@ -31,7 +31,7 @@ import numpy as np
 
 from ..manifest import Manifest
 from ..store import OutStore
-from .clips import Clip, list_clips, read_manifests
+from .clips import Clip, list_clips
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 
 SHARD_PATTERN = "wsvd-{:06d}.tar"
@@ -92,6 +92,19 @@ def _add(tar: tarfile.TarFile, name: str, payload: bytes) -> None:
     tar.addfile(info, io.BytesIO(payload))
 
 
+class _Manifests(dict):
+    """The manifests of the videos the shards hold, each read when a sample first needs its
+    provenance (the listing came from the tables)."""
+
+    def __init__(self, out: OutStore) -> None:
+        super().__init__()
+        self.out = out
+
+    def __missing__(self, video_id: str) -> Manifest:
+        self[video_id] = manifest = self.out.read_manifest(video_id)
+        return manifest
+
+
 def _write_shard(path: Path, clips: Sequence[Clip], out: OutStore,
                  manifests: dict[str, Manifest]) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
@@ -113,7 +126,7 @@ def write_shards(out: OutStore | Path, directory: Path, shard_size: int = DEFAUL
         raise ValueError(f"shard_size must be at least 1, not {shard_size}")
     out = OutStore.of(out).resolved()
     clips = list_clips(out, split, ratios, salt)
-    manifests = {m.video.id: m for m in read_manifests(out)}
+    manifests = _Manifests(out)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     for number, start in enumerate(range(0, len(clips), shard_size)):
