@@ -23,7 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .download import PARTIAL_DIR, FetchCancelled, FetchOptions, Listed, fetch_one
+from .download import PARTIAL_DIR, FetchCancelled, FetchOptions, fetch_one
+from .lists import Listed
 from .records import (
     PERMANENT,
     RECORDS_FILE,

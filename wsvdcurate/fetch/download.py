@@ -1,6 +1,6 @@
 """One source through yt-dlp's Python API: find the video, choose its format, screen it, download,
 record. A source that turns out to be a list (a playlist, a channel, a page of several videos, a
-search) is answered with its videos instead, from yt-dlp's flat extraction.
+search) is answered with its videos instead, from yt-dlp's flat extraction (lists.py).
 
 The format is the best single file with video at up to `max_height` (yt-dlp's own ordering among
 those; evidence.py), one the site marks as carrying both eyes first, so nothing is merged or
@@ -9,7 +9,7 @@ DIR/.partial/ and reach their final name only when complete (yt-dlp resumes a `.
 with an HTTP range request on the next try or rerun). A clip range is read from the site from
 its nearest key frame (clips.py): only that part is transferred, where the format can be read
 from a point (HTTP, HLS); other formats are downloaded whole and cut here. Every failure becomes
-a status (records.py) and the site's or server's message.
+a status and the site's or server's message (failures.py).
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ from ..recipe import StereoFormatConfig
 from ..video import sha256_file
 from .clips import ClipCancelled, Cut, cut_clip
 from .evidence import format_selector, says_stereo, site_evidence
+from .failures import classify
+from .lists import LIST_TYPES, Listed, listed_videos
 from .ranges import ReadCancelled, serves_ranges
 from .records import ChosenFormat, FetchStatus, Screen, SourceRecord, now_utc
 from .sources import Source
@@ -39,9 +41,6 @@ PARTIAL_DIR = ".partial"
 HTTP_PROTOCOLS = {"http", "https"}
 HLS_PROTOCOLS = {"m3u8", "m3u8_native"}
 SEEKABLE_PROTOCOLS = HTTP_PROTOCOLS | HLS_PROTOCOLS
-LIST_TYPES = {"playlist", "multi_video"}
-BOT_CHECK_HINT = ("the site asks for a bot check: pass --cookies FILE or --cookies-from-browser "
-                  "BROWSER, slow down (--sleep 10, --max-per-hour 60), and run it again later")
 MAX_STEM = 80
 
 
@@ -68,14 +67,6 @@ class FetchOptions:
     extractors: tuple[type, ...] = ()   # yt-dlp extractors tried first (tests' fixtures)
     on_bytes: Callable[[str, dict], None] | None = field(default=None, compare=False)
     # hears yt-dlp's progress of each download: (source key, yt-dlp's progress dict)
-
-
-@dataclass(frozen=True)
-class Listed:
-    """A source that is a list: its videos, in order (at most max_per_source)."""
-
-    sources: list[Source]
-    title: str | None = None
 
 
 def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threading.Event,
@@ -115,33 +106,6 @@ def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threadi
         status, message = classify(exc)
         return _failed(record, status, message)
     return _finished(record, fetched, folder)
-
-
-def listed_videos(source: Source, info: dict[str, Any], limit: int | None) -> Listed:
-    """The videos of a list that yt-dlp's flat extraction gave, as Sources `from` it."""
-    sources: list[Source] = []
-    for position, entry in enumerate(info.get("entries") or [], 1):
-        if limit is not None and len(sources) >= limit:
-            break
-        if not isinstance(entry, dict):
-            continue
-        url = _entry_url(entry, source, position)
-        full = entry if entry.get("formats") or entry.get("_type") not in {"url", None} else None
-        sources.append(Source(url, url, source.start, source.end, source.where,
-                              from_=source.given, position=position,
-                              info=full if full else ({"ie_key": entry.get("ie_key")}
-                                                      if entry.get("ie_key") else None)))
-    return Listed(sources, info.get("title"))
-
-
-def _entry_url(entry: dict[str, Any], source: Source, position: int) -> str:
-    """An entry's own URL: a flat entry's `url`, a page's video the one file it offers."""
-    formats = entry.get("formats") or []
-    if entry.get("_type") == "url" and entry.get("url"):
-        return str(entry["url"])
-    if len(formats) == 1 and formats[0].get("url"):
-        return str(formats[0]["url"])
-    return str(entry.get("webpage_url") or entry.get("url") or f"{source.url}#{position}")
 
 
 def _extract(source: Source, options: FetchOptions, stop: threading.Event) -> dict[str, Any]:
@@ -400,65 +364,3 @@ def _duration(path: Path) -> float | None:
 
 def _failed(record: SourceRecord, status: FetchStatus, message: str) -> SourceRecord:
     return record.model_copy(update={"status": status, "error": message, "fetched_at": now_utc()})
-
-
-# -- what a failure means: the site's words, yt-dlp's, the server's status, FFmpeg's error
-_PATTERNS: list[tuple[FetchStatus, re.Pattern[str]]] = [(status, re.compile(p, re.I)) for
-                                                        status, p in [
-    ("blocked", r"confirm you.?re not a (bot|robot)|http error 429|too many requests"
-                r"|rate[- ]limit"),
-    ("not_video", r"unsupported url|no video formats found|no suitable formats"
-                  r"|requested format is not available"),
-    ("forbidden", r"http error 40[13]|http error 451|sign in to confirm your age|age[- ]restrict"
-                  r"|not available in your country|geo[- ]?restrict|members[- ]only"
-                  r"|join this channel"),
-    ("unavailable", r"http error 40[4]|http error 410|video unavailable|private video"
-                    r"|has been removed|no longer available|account .* terminated"),
-    ("server_error", r"http error 5\d\d"),
-    ("truncated", r"bytes read, \d+ more expected|content too short|incomplete ?read"
-                  r"|downloaded file is empty|did not get any data"),
-    ("timeout", r"timed? ?out"),
-    ("network_error", r"connection|network|resolve|unreachable|remote end closed|eof occurred"
-                      r"|name or service|temporary failure|ssl"),
-]]
-_HTTP_STATUS: dict[int, FetchStatus] = {401: "forbidden", 403: "forbidden", 451: "forbidden",
-                                        404: "unavailable", 410: "unavailable",
-                                        429: "blocked"}
-
-
-def classify(exc: BaseException) -> tuple[FetchStatus, str]:
-    """A status and a message for a failed fetch; a bot check's says what to do."""
-    status, message = _classified(exc)
-    if status == "blocked":
-        message = f"{message} -- {BOT_CHECK_HINT}"
-    return status, message
-
-
-def _classified(exc: BaseException) -> tuple[FetchStatus, str]:
-    message = _clean(str(getattr(exc, "msg", None) or exc))
-    cause = getattr(exc, "exc_info", None)
-    cause = cause[1] if cause else exc
-    status_code = getattr(cause, "status", None)
-    if isinstance(status_code, int):
-        if status_code in _HTTP_STATUS:
-            return _HTTP_STATUS[status_code], message
-        if status_code >= 500:
-            return "server_error", message
-    if isinstance(cause, TimeoutError):
-        return "timeout", message
-    if type(cause).__name__ in {"UnsupportedError"}:
-        return "not_video", message
-    if type(cause).__name__ == "GeoRestrictedError":
-        return "forbidden", message
-    if isinstance(exc, av.error.HTTPNotFoundError | av.error.HTTPForbiddenError):
-        return ("unavailable" if isinstance(exc, av.error.HTTPNotFoundError) else "forbidden",
-                message)
-    for status, pattern in _PATTERNS:
-        if pattern.search(message):
-            return status, message
-    return "error", message
-
-
-def _clean(message: str) -> str:
-    message = re.sub(r"\x1b\[[0-9;]*m", "", message).strip()
-    return re.sub(r"^ERROR:\s*", "", message)

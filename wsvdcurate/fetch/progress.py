@@ -19,7 +19,7 @@ from typing import Any
 
 import click
 
-from .download import Listed
+from .lists import Listed
 from .records import SourceRecord
 from .sources import Source
 
