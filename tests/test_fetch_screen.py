@@ -21,6 +21,7 @@ from conftest import run_cli
 from web_site import Route, VideoSite, hls_routes, moving_clip, tube_extractors, tube_format
 
 from wsvdcurate.fetch import FetchOptions, Pace, SourceLookup, fetch, read_list
+from wsvdcurate.fetch.evidence import choose_format, says_stereo, site_evidence
 from wsvdcurate.fetch.progress import FetchProgress
 from wsvdcurate.fetch.sources import source_from_text
 from wsvdcurate.recipe import StereoFormatConfig
@@ -120,13 +121,13 @@ def test_a_page_of_videos_is_expanded_and_screened_on_a_few_seconds(
 
 def tube_videos(site: VideoSite) -> dict[str, dict | str]:
     """A search's results, as YouTube gives them: a VR180 video whose stereo format is marked
-    `1080s, mesh` beside a one-eye `720p`; a 3D video offered one eye only; a bot check; one
-    more that is never asked for once the bot check came."""
+    `720s, mesh` beside a taller one-eye `1080p`; a 3D video offered one eye only; a bot check;
+    one more that is never asked for once the bot check came."""
     return {
         "vr180street": {"title": "Hong Kong street walk", "tags": ["VR180", "travel"],
                         "description": "Shot on a VR180 camera.", "formats": [
-                            tube_format("136", "/v/one-eye.mp4", site, 720, "720p"),
-                            tube_format("400", "/v/vr180.mp4", site, 1080, "1080s, mesh"),
+                            tube_format("137", "/v/one-eye.mp4", site, 1080, "1080p"),
+                            tube_format("398", "/v/vr180.mp4", site, 720, "720s, mesh"),
                             tube_format("401", "/v/none.mp4", site, 2160, "2160s, mesh")]},
         "oneeye3d": {"title": "Concert in 3D SBS", "formats": [
             tube_format("137", "/v/one-eye.mp4", site, 1080, "1080p")]},
@@ -154,10 +155,11 @@ def test_a_search_with_site_evidence_a_bot_check_and_one_eye_formats(
     assert all(r.from_ == "tubesearch10:vr180 3d" for r in summary.records)
 
     street = got["vr180street"]
-    assert street.status == "ok" and street.format.format_id == "400"  # both eyes, <= 1080
+    # Both eyes, up to --max-height, over a taller one-eye format.
+    assert street.status == "ok" and street.format.format_id == "398"
     assert street.screen.label == "sbs" and street.site_says_stereo
-    assert {"tag: VR180", "description: VR180", "format 400: 1080s", "format 400: mesh"} <= set(
-        street.site_evidence)
+    assert {"tag: VR180", "description: VR180", "format 398: 720s", "format 398: mesh",
+            "format 401: 2160s"} <= set(street.site_evidence)
     one_eye = got["oneeye3d"]
     assert one_eye.status == "not_stereo" and one_eye.site_says_stereo
     assert "title: 3D" in one_eye.site_evidence and "try another" in one_eye.error
@@ -296,3 +298,16 @@ def test_searches_are_sources_and_bad_cookie_browsers_are_refused(tmp_path: Path
                            "--cookies-from-browser", "netscape")
     assert code == 2 and "BROWSER one of" in output
     assert not (tmp_path / "v").exists()
+
+
+@pytest.mark.parametrize(("notes", "chosen"), [
+    ([("137", 1080, "1080p"), ("398", 720, "720s, mesh")], "398"),      # stereo first
+    ([("137", 1080, "1080p"), ("401", 2160, "2160s60, mesh")], "401"),  # even above the cap
+    ([("136", 720, "720p"), ("137", 1080, "1080p"), ("138", 2160, "2160p")], "137"),
+    ([("300", 720, "720p, equi_threed_top_bottom")], "300"),
+])
+def test_the_format_carrying_both_eyes_is_preferred(notes: list, chosen: str) -> None:
+    formats = [{"format_id": i, "height": h, "vcodec": "avc1", "format_note": n}
+               for i, h, n in notes]
+    assert choose_format(formats, max_height=1080)["format_id"] == chosen
+    assert says_stereo(site_evidence({"formats": formats})) == (chosen != "137")
