@@ -46,6 +46,7 @@ def s3_run(s3, local_run) -> tuple[str, str]:
     saved = {k: os.environ.pop(k) for k in ("AWS_ENDPOINT_URL", "AWS_ACCESS_KEY_ID",
                                             "AWS_SECRET_ACCESS_KEY")}
     clear_s3fs_instances()
+    s3.bytes_sent.clear()
     try:
         code, output = run_cli("run", f"s3://{BUCKET}/videos/", "--out", f"s3://{BUCKET}/ds",
                                "--workers", "1", "--storage-options", options)
@@ -54,7 +55,8 @@ def s3_run(s3, local_run) -> tuple[str, str]:
         clear_s3fs_instances()
     assert code == 0, output
     assert CREDENTIALS["AWS_SECRET_ACCESS_KEY"] not in output
-    return f"s3://{BUCKET}/ds", output
+    read = s3.bytes_sent[f"/{BUCKET}/videos/nested/sample.mp4"]
+    return f"s3://{BUCKET}/ds", output, read / (videos / "sample.mp4").stat().st_size
 
 
 def _objects(fs: fsspec.AbstractFileSystem, root: str) -> dict[str, bytes]:
@@ -98,6 +100,13 @@ def test_a_run_on_the_store_writes_what_a_local_run_writes(s3_run, local_run, tm
     assert not any(secret in data for data in stored.values())
 
 
+def test_a_run_reads_its_input_object_about_once(s3_run):
+    """The hash, the decode pass and the checks' and chunks' seeks share one read of the object
+    (its scratch copy on this machine): the server sends its bytes once."""
+    _, _, read = s3_run
+    assert 0.99 < read <= 1.5
+
+
 def test_a_rerun_resumes_from_the_cache_on_the_store(s3, s3_run):
     s3.bytes_sent.clear()
     code, output = run_cli("run", f"s3://{BUCKET}/videos/", "--out", s3_run[0], "--workers", "1")
@@ -108,7 +117,7 @@ def test_a_rerun_resumes_from_the_cache_on_the_store(s3, s3_run):
 
 
 def test_every_reader_takes_an_out_url(s3_run, local_run, tmp_path):
-    out, _ = s3_run
+    out = s3_run[0]
     _, local_out = local_run
     code, output = run_cli("inspect", out)
     assert code == 0 and "1 videos" in output, output
@@ -265,7 +274,7 @@ def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_ru
 
     from wsvdcurate.store import RUN_LOCK, OutStore
 
-    out, _ = s3_run
+    out = s3_run[0]
     store = OutStore.existing(out)
     args = ("run", f"s3://{BUCKET}/videos/", "--out", out, "--workers", "1")
     with store.run_lock():
@@ -311,3 +320,30 @@ def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
     code, output = run_cli(*args)
     assert code == 0 and "1 ok" in output, output
     assert not s3.failures
+
+
+def test_without_a_scratch_copy_ranged_reads_decode_what_the_file_holds(
+        s3, s3_run, local_run, monkeypatch):
+    """An object past the scratch copy's limit is demuxed through ranged requests: a seek into
+    it reads from near where it lands, and decodes the frames a local file gives."""
+    import itertools
+
+    from wsvdcurate import storage
+    from wsvdcurate.video import iter_frames, probe
+
+    monkeypatch.setattr(storage, "SCRATCH_MAX_OBJECT", 0)
+    monkeypatch.setattr(storage, "READ_BLOCK", 1 << 16)  # this clip is smaller than 1 MiB
+    videos, _ = local_run
+    local, size = videos / "sample.mp4", (videos / "sample.mp4").stat().st_size
+    stored = storage.StoreFile(f"s3://{BUCKET}/videos/nested/sample.mp4")
+    s3.bytes_sent.clear()
+    assert probe(stored) == probe(local)
+
+    def frames(video):
+        return [(i, f.to_ndarray().tobytes()) for i, f in
+                itertools.islice(iter_frames(video, 90, threads=1), 3)]
+
+    probed = sum(s3.bytes_sent.values())
+    assert frames(stored) == frames(local)
+    sought = sum(s3.bytes_sent.values()) - probed
+    assert sought < size / 2, (probed, sought, size)

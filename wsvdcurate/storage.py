@@ -10,13 +10,19 @@ a manifest, a log line or an error message: those name a URL and the endpoint on
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import os
 import posixpath
+import shutil
 import socket
+import tempfile
 import time
 from collections.abc import Callable, Mapping
+from contextlib import suppress
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 from urllib.parse import urlsplit
 
@@ -29,6 +35,13 @@ EXTRAS = {"s3": "s3fs", "s3a": "s3fs", "gs": "gcsfs", "gcs": "gcsfs", "az": "adl
 # A ranged read asks for at least this much: PyAV reads 32 KiB at a time, and a request per
 # read is slow; a block of 50 MiB (s3fs's default) reads a short clip whole at every seek.
 READ_BLOCK = 1 << 20
+# An input object is copied whole to this machine's scratch folder (once, however many units
+# open it) up to this size, and the copies kept there up to the budget (half the free disk at
+# most): seeks then cost no request. A larger object is read with ranged requests.
+SCRATCH_FOLDER = "wsvd-scratch"
+SCRATCH_MAX_OBJECT = 8 << 30
+SCRATCH_BUDGET = 64 << 30
+COPY_BLOCK = 8 << 20
 CONNECT_TIMEOUT_S = 3.0  # the check that a store's endpoint answers, before a run starts
 WRITE_ATTEMPTS = 5      # a whole-object put, tried again after a failure ...
 WRITE_BACKOFF_S = 0.5   # ... this long after the first, doubling
@@ -203,14 +216,76 @@ class StoreFile:
         return fs.open(path, mode, block_size=READ_BLOCK, cache_type="readahead")
 
 
+def scratch_copy(video: StoreFile) -> Path | None:
+    """A local copy of an input object in this machine's scratch folder (under the temporary
+    folder, shared by the run's processes on it), made by one whole read the first time and
+    reused by every later open: the hash, the decode pass and each seek of its checks and
+    chunks then read the object once between them. None where the object is larger than
+    SCRATCH_MAX_OBJECT or the copies would pass SCRATCH_BUDGET (the least recently used are
+    removed first) or free space: it is then read with ranged requests."""
+    try:
+        stat = video.stat()
+    except Exception:  # the open that follows reports it
+        return None
+    path = _scratch_path(video, stat)
+    folder = path.parent
+    if path.exists():
+        os.utime(path)  # recently used
+        return path
+    if stat.st_size > SCRATCH_MAX_OBJECT:
+        return None
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / f".{path.name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one download of an object per machine
+        if path.exists():
+            return path
+        if not _make_room(folder, stat.st_size):
+            return None
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        try:
+            with video.open("rb") as source, open(tmp, "wb") as target:
+                shutil.copyfileobj(source, target, COPY_BLOCK)
+            os.replace(tmp, path)
+        except Exception:
+            tmp.unlink(missing_ok=True)
+            return None
+    return path
+
+
+def drop_scratch_copy(video: StoreFile) -> None:
+    """Remove an input's scratch copy on this machine (its video is done)."""
+    with suppress(Exception):
+        path = _scratch_path(video, video.stat())
+        path.unlink(missing_ok=True)
+        path.with_name(f".{path.name}.lock").unlink(missing_ok=True)
+
+
+def _scratch_path(video: StoreFile, stat: StoreStat) -> Path:
+    stamp = f"{video.url}|{stat.st_size}|{stat.st_mtime_ns}|{stat.st_ino}"
+    name = hashlib.sha256(stamp.encode()).hexdigest()[:32] + video.suffix.lower()
+    return Path(tempfile.gettempdir()) / SCRATCH_FOLDER / name
+
+
+def _make_room(folder: Path, size: int) -> bool:
+    """Whether `size` more bytes fit the budget and the disk, after removing the least recently
+    used copies as needed."""
+    copies = sorted((p for p in folder.iterdir() if not p.name.startswith(".")),
+                    key=lambda p: p.stat().st_mtime)
+    used = sum(p.stat().st_size for p in copies)
+    budget = min(SCRATCH_BUDGET, (shutil.disk_usage(folder).free + used) // 2)
+    while copies and used + size > budget:
+        oldest = copies.pop(0)
+        used -= oldest.stat().st_size
+        oldest.unlink(missing_ok=True)
+    return used + size <= budget
+
+
 def _is_hex(text: str) -> bool:
     return bool(text[:15]) and all(c in "0123456789abcdefABCDEF" for c in text[:15])
 
 
 def video_source(path: str, options: Mapping[str, Any] | None = None) -> Any:
     """A video as a manifest names it (`video.path`): a local Path, or a StoreFile for a URL."""
-    from pathlib import Path
-
     return StoreFile(path, dict(options or {})) if is_url(path) else Path(path)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from av.sidedata.sidedata import Type as SideDataType
 
 from .manifest import ContainerStereo
-from .storage import StoreFile
+from .storage import StoreFile, scratch_copy
 
 VIDEO_EXTENSIONS = frozenset(
     [".mp4", ".m4v", ".mov", ".mkv", ".webm", ".avi", ".ts", ".mts", ".m2ts", ".flv", ".wmv",
@@ -70,8 +70,12 @@ def sha256_file(path: Path | StoreFile, chunk: int = 1 << 20) -> str:
 
 
 def _read_binary(path: Path | StoreFile) -> BinaryIO:
-    """A local file, or an object on a store read with ranged requests."""
-    return path.open("rb") if isinstance(path, StoreFile) else open(path, "rb")
+    """A local file, or an object on a store: its scratch copy (made now, for the units that
+    decode it next), or the object read with ranged requests."""
+    if isinstance(path, StoreFile):
+        local = scratch_copy(path)
+        return open(local, "rb") if local else path.open("rb")
+    return open(path, "rb")
 
 
 def _open(path: Path | StoreFile) -> av.container.InputContainer:
@@ -109,8 +113,9 @@ def _open_stored(path: StoreFile) -> av.container.InputContainer:
     if size == 0:
         raise VideoError("empty_file", f"{path} is empty (0 bytes): upload it again or "
                          "remove it")
+    local = scratch_copy(path)
     try:
-        return av.open(path.open("rb"), metadata_errors="ignore")
+        return av.open(str(local) if local else path.open("rb"), metadata_errors="ignore")
     except (av.error.FFmpegError, UnicodeDecodeError) as exc:
         raise VideoError("not_a_video", _not_a_video_message(path, exc)) from exc
 

@@ -12,7 +12,7 @@ from ..fold import fold_overrides
 from ..frame_shards import split_member
 from ..manifest import Manifest, Shot
 from ..recipe import Recipe
-from ..storage import is_url
+from ..storage import StoreFile, drop_scratch_copy, is_url
 from ..store import OutStore
 from ..tables import write_parts
 from .assemble import build_manifest
@@ -33,6 +33,8 @@ def write_video(store: OutStore, job: VideoJob, recipe: Recipe, recipe_hash: str
         log.warning("%s: its rows of OUT/tables were not written (%s); the run's end makes "
                     "them from its manifest", job.path, exc)
     prune_frames(store, job.id, list(job.shots.values()) if manifest.error else manifest.shots)
+    if isinstance(job.path, StoreFile):
+        drop_scratch_copy(job.path)  # every unit of it has run
     return manifest
 
 
