@@ -40,10 +40,13 @@ class Scale:
     worker_clips: int
     worker_s: float
     accuracy_frames: int
+    table_videos: tuple[int, ...] = (10_000, 100_000)  # the scale section's OUTs
+    read_all_max: int = 10_000  # and the largest whose every manifest is read, as a baseline
 
 
 FULL = Scale("full", main_s=20.0, rss_s=4.0, worker_clips=4, worker_s=5.0, accuracy_frames=8)
-QUICK = Scale("quick", main_s=6.0, rss_s=2.0, worker_clips=4, worker_s=1.5, accuracy_frames=4)
+QUICK = Scale("quick", main_s=6.0, rss_s=2.0, worker_clips=4, worker_s=1.5, accuracy_frames=4,
+              table_videos=(1_000, 10_000))
 
 
 # ---------------------------------------------------------------- printing

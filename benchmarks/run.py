@@ -32,6 +32,7 @@ from .kept_frame import bench_kept_frame
 from .memory import bench_memory
 from .onnx_stereo import bench_onnx_stereo
 from .ray_executor import bench_ray
+from .scale import bench_scale
 from .workers import bench_long_shot, bench_workers
 
 
@@ -83,6 +84,8 @@ SECTIONS: dict[str, tuple[str, Callable[[Bench], None]]] = {
                  lambda b: bench_accuracy(b.out, b.scale)),
     "onnx-stereo": ("the ONNX stereo adapter against bare onnxruntime",
                     lambda b: bench_onnx_stereo(b.out)),
+    "scale": ("OUT/tables on OUTs of 10,000 and 100,000 videos against reading every manifest",
+              lambda b: bench_scale(b.out, b.scale)),
 }
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import sys
 from collections import Counter
@@ -587,12 +588,18 @@ def override(out: str, video: str, shot: int | None, verdict: str | None, note: 
 def frames(out: str, absolute: bool, storage_options: str | None) -> None:
     """Every kept frame as a JSON line: its video, shot, frame number and time, the left view and
     disparity EXR (the list a training loader reads)."""
-    from .inspect import frame_rows
+    from .inspect import frame_lines
 
     store = _out_store(out, options=storage_options)
     root = store.resolved().url() if absolute else None
-    for row in frame_rows(_tables(store), root):
-        click.echo(json.dumps(row))
+    stdout = click.get_text_stream("stdout")
+    try:
+        for lines in frame_lines(_tables(store), root):
+            stdout.write(lines)
+        stdout.flush()
+    except BrokenPipeError:  # `frames OUT | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (Python's docs' way)
+        sys.exit(0)
 
 
 @main.command(epilog=examples(

@@ -3,6 +3,7 @@ tables (OUT/tables): a dataset of 100,000 videos is answered without reading its
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -213,24 +214,37 @@ def render_reason(rows: list[dict[str, Any]], code: str) -> str:
     return "\n".join(lines)
 
 
-FRAME_FIELDS = ("valid_fraction", "matched_fraction", "disparity_min", "disparity_median", "disparity_max",
-                "vertical_fraction", "max_flow")
+FRAME_FIELDS = ("valid_fraction", "matched_fraction", "disparity_min", "disparity_median",
+                "disparity_max", "vertical_fraction", "max_flow")
 
 
 def frame_rows(tables: Tables, root: Path | str | None = None) -> Iterator[dict[str, Any]]:
     """Every kept frame of every accepted shot, where it came from and its files, streamed
     from the frames table: the list a training loader reads. Paths are relative to the output
     folder, or under `root` (a folder, or the URL of an OUT on a store)."""
-    def place(path: str | None) -> str | None:
-        return f"{str(root).rstrip('/')}/{path}" if root is not None and path is not None else path
+    for rows in _frame_batches(tables, root):
+        yield from rows
 
+
+def frame_lines(tables: Tables, root: Path | str | None = None) -> Iterator[str]:
+    """`frame_rows` as JSON lines, a batch of them at a time (what `wsvdcurate frames` prints)."""
+    dumps = json.JSONEncoder().encode
+    for rows in _frame_batches(tables, root):
+        yield "".join(f"{dumps(row)}\n" for row in rows)
+
+
+def _frame_batches(tables: Tables, root: Path | str | None) -> Iterator[list[dict[str, Any]]]:
+    prefix = f"{str(root).rstrip('/')}/" if root is not None else ""
     sources = {}
     for b in tables.batches("videos", ["video_id", "path"]):
         sources.update(zip(*(c.to_pylist() for c in b.columns), strict=True))
     columns = ["video_id", "shot", "frame", "time", "image", "disparity", "flow", *FRAME_FIELDS]
-    for batch in tables.batches("frames", columns, batch_size=4096):
-        for f in batch.to_pylist():
-            yield {"video": f["video_id"], "source": sources.get(f["video_id"]),
-                   "shot": f["shot"], "frame": f["frame"], "time": f["time"],
-                   "image": place(f["image"]), "disparity": place(f["disparity"]),
-                   "flow": place(f["flow"]), **{k: f[k] for k in FRAME_FIELDS}}
+    for batch in tables.batches("frames", columns, batch_size=8192):
+        c = {name: batch.column(name).to_pylist() for name in columns}
+        place = {name: [f"{prefix}{p}" if p is not None else None for p in c[name]]
+                 for name in ("image", "disparity", "flow")}
+        yield [{"video": v, "source": sources.get(v), "shot": c["shot"][i],
+                "frame": c["frame"][i], "time": c["time"][i], "image": place["image"][i],
+                "disparity": place["disparity"][i], "flow": place["flow"][i],
+                **{k: c[k][i] for k in FRAME_FIELDS}}
+               for i, v in enumerate(c["video_id"])]
