@@ -154,23 +154,40 @@ class SourceRecord(BaseModel):
 
 class RecordStore:
     """sources.jsonl by source key; every `put` merges one record into the file as it is now,
-    under a lock, and rewrites it atomically: two fetches into one folder lose no line."""
+    under a lock, and rewrites it atomically: two fetches into one folder lose no line. The
+    file is read again only when another fetch has written it since (a new inode, time or size)."""
 
     def __init__(self, folder: Path) -> None:
         self.path = folder / RECORDS_FILE
         self._lock_path = folder / LOCK_FILE
         self._lock = threading.Lock()
+        self._written: tuple[int, int, int] | None = None
         with self._locked():
-            self.records: dict[str, SourceRecord] = {r.key: r for r in read_records(self.path)}
+            self._reread()
 
     def get(self, key: str) -> SourceRecord | None:
         return self.records.get(key)
 
     def put(self, record: SourceRecord) -> None:
         with self._lock, self._locked():
-            self.records = {r.key: r for r in read_records(self.path)}  # another fetch's too
+            if self._stamp() != self._written:
+                self._reread()  # another fetch's records, with this one's
             self.records[record.key] = record
-            atomic_write_text(self.path, "".join(r.line() + "\n" for r in self.records.values()))
+            self._lines[record.key] = record.line() + "\n"
+            atomic_write_text(self.path, "".join(self._lines[k] for k in self.records))
+            self._written = self._stamp()
+
+    def _reread(self) -> None:
+        self.records: dict[str, SourceRecord] = {r.key: r for r in read_records(self.path)}
+        self._lines = {k: r.line() + "\n" for k, r in self.records.items()}  # each made once
+        self._written = self._stamp()
+
+    def _stamp(self) -> tuple[int, int, int] | None:
+        try:
+            stat = self.path.stat()
+        except FileNotFoundError:
+            return None
+        return stat.st_ino, stat.st_mtime_ns, stat.st_size  # each atomic write: a new inode
 
     @contextlib.contextmanager
     def _locked(self):
