@@ -1,4 +1,4 @@
-"""The figures of docs/accuracy.md, measured (`make accuracy`; about a minute on 2 cores).
+"""The figures of docs/accuracy.md, measured (`make accuracy`; about 30 s on 2 cores).
 
     python tests/accuracy_figures.py docs/accuracy-figures.md
 
@@ -83,7 +83,7 @@ SETS = {
              "truth)",
     "flyingthings": f"FlyingThings3D A-0032-0006 (2 clips x {len(FRAMES)} frames)",
     "planar": "16 random piecewise-planar scenes",
-    "pan": f"Middlebury pan clips, half SBS, shifted {DASH}20 px, as shot and swapped (2 x "
+    "pan": f"Middlebury pan clips, half SBS, 20 px convergence shift, as shot and swapped (2 x "
            f"{len(PAN_FRAMES)} frames)",
 }
 MODE_NAMES = {"checked": "`checked` (the left-right check alone: before)",
