@@ -322,6 +322,7 @@ def test_run_on_a_list_fetches_then_names_each_source(site: VideoSite, tmp_path:
     assert any(s["status"] == "accepted" for s in manifest["shots"])
     source = manifest["video"]["source"]
     assert source["url"] == site.url("/videos/stereo.mp4") and source["title"] == "stereo"
+    assert source["site_says_stereo"] is True  # its title is a stereo word; the run agrees
     assert Path(manifest["video"]["path"]).parent == out / "videos"
 
     code, shown = run_cli("inspect", str(out), "--video", manifest["video"]["id"])
