@@ -185,6 +185,21 @@ def test_a_search_with_site_evidence_a_bot_check_and_one_eye_formats(
     assert source is not None and source.site_says_stereo is True
 
 
+def test_http_429_blocks_the_site_for_the_rest_of_the_run(site: VideoSite, tmp_path: Path
+                                                          ) -> None:
+    site.routes["/busy.mp4"] = Route(b"Too Many Requests", "text/plain", 429)
+    before = len(site.requests)
+    code, output = run_cli("fetch", site.url("/busy.mp4"), site.url("/v/after.mp4"),
+                           "--to", str(tmp_path / "v"), "--jobs", "1", "--retries", "0")
+    assert code == 1, output  # a rerun may fix it
+    got = records(tmp_path / "v")
+    assert got["busy.mp4"]["status"] == "blocked" and "429" in got["busy.mp4"]["error"]
+    assert "--cookies" in got["busy.mp4"]["error"]
+    assert got["v/after.mp4"]["status"] == "blocked"
+    assert got["v/after.mp4"]["error"].startswith("not asked: 127.0.0.1")
+    assert "/v/after.mp4" not in {r.path for r in site.requests[before:]}
+
+
 def test_a_server_without_range_requests_gets_the_read_from_the_start_path(
         site: VideoSite, tmp_path: Path) -> None:
     folder = tmp_path / "videos"
