@@ -80,8 +80,11 @@ class LoopbackCluster:
         """`command` run inside the cluster's network namespace."""
         return ["nsenter", f"--net=/proc/{self.holder.pid}/ns/net", "--", *command]
 
-    def start_node(self, head: bool = False, hide: Path | None = None) -> subprocess.Popen:
-        """A node with one CPU (the first: `head`); `hide`: a folder this node sees empty."""
+    def start_node(self, head: bool = False, hide: Path | None = None, cwd: Path | None = None,
+                   env: dict[str, str] | None = None) -> subprocess.Popen:
+        """A node with one CPU (the first: `head`); `hide`: a folder this node sees empty;
+        `cwd`, `env`: its working folder and what it adds to the cluster's environment (its
+        own TMPDIR, a store's endpoint)."""
         where = ["--head", "--port", str(PORT), "--include-dashboard=false"] if head else [
             "--address", ADDRESS]
         command = [str(BIN / "ray"), "start", *where, "--node-ip-address", "127.0.0.1",
@@ -90,8 +93,9 @@ class LoopbackCluster:
             command = ["unshare", "--mount", "--propagation", "private", "--", "sh", "-c",
                        'mount -t tmpfs tmpfs "$0" && exec "$@"', str(hide), *command]
         log = (self.root / f"node{len(self.nodes)}.log").open("w")
-        node = subprocess.Popen(self.enter(command), env=self.env, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        node = subprocess.Popen(self.enter(command), env={**self.env, **(env or {})},
+                                cwd=cwd, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
         self.nodes.append(node)
         return node
 

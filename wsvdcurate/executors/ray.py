@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..objectstore import ObjectStore
 from ..storage import StoreFile
 from ..store import OutStore
 from ..units.worker import set_worker_threads
@@ -34,6 +35,11 @@ PROBE_TIMEOUT_S = 120.0  # for every node to answer the storage check at the sta
 SHARED_STORAGE_HINT = (
     "inputs and --out must be at the same paths on every node (a shared filesystem): mount "
     "them there, or take that node out of the cluster"
+)
+STORE_HINT = (
+    "every node reads the inputs and writes --out on the store itself: give each node the "
+    "store's endpoint and credentials (AWS_ENDPOINT_URL, AWS_* variables or a profile, "
+    "GOOGLE_APPLICATION_CREDENTIALS), or put what --storage-options has in them"
 )
 
 
@@ -58,11 +64,14 @@ def _node_name() -> str:
     return f"node {ray.util.get_node_ip_address()} ({socket.gethostname()}, id {node[:8]})"
 
 
-def storage_problem(cwd: Path, out: OutStore, source: Path) -> str | None:
+def storage_problem(cwd: Path, out: OutStore, source: Path | StoreFile) -> str | None:
     """Why this node cannot run a unit that reads `source` and writes under `out`, if it
-    cannot. Relative paths are the driver's, so they are taken from its working folder."""
+    cannot. Relative paths are the driver's, so they are taken from its working folder (a run
+    whose input and OUT are both on a store has none: its nodes need no folder of the
+    driver's)."""
     try:
-        if Path.cwd() != cwd:
+        on_store = isinstance(source, StoreFile) and isinstance(out, ObjectStore)
+        if not on_store and Path.cwd() != cwd:
             os.chdir(cwd)
     except OSError as exc:
         return (f"{_node_name()} has no folder {cwd} (the run's working folder, which relative "
@@ -71,7 +80,8 @@ def storage_problem(cwd: Path, out: OutStore, source: Path) -> str | None:
         with source.open("rb") as handle:
             handle.read(1)
     except Exception as exc:  # a store's errors too (a connection, a denied request)
-        return f"{_node_name()} cannot read the input {source}: {exc.strerror or exc}"
+        return (f"{_node_name()} cannot read the input {source}: "
+                f"{getattr(exc, 'strerror', None) or exc}")
     if out in _WRITABLE:
         return None
     problem = out.storage_problem()
@@ -215,7 +225,7 @@ class RayExecutor:
                       MAX_RETRIES + 1, exc)
             return worker_crashed(unit, f"it was run {MAX_RETRIES + 1} times, on live nodes")
         if isinstance(result, StorageProblem):
-            raise ExecutorError(f"{result.message}; {SHARED_STORAGE_HINT}")
+            raise ExecutorError(f"{result.message}; {self._hint()}")
         return result
 
     def _pump(self) -> None:
@@ -233,6 +243,9 @@ class RayExecutor:
                           _source(unit.job.path))
         self.running[ref] = unit
 
+    def _hint(self) -> str:
+        return STORE_HINT if isinstance(self.out, ObjectStore) else SHARED_STORAGE_HINT
+
     def _check_nodes(self, source: Path) -> None:
         """Before the first unit: every node reads the first input and writes to OUT, so that a
         node without the shared filesystem stops the run before anything is written there."""
@@ -249,7 +262,7 @@ class RayExecutor:
             problems.append(f"{len(late)} node(s) did not answer the storage check within "
                             f"{PROBE_TIMEOUT_S:g} s")
         if problems:
-            raise ExecutorError("; ".join(problems) + f"; {SHARED_STORAGE_HINT}")
+            raise ExecutorError("; ".join(problems) + f"; {self._hint()}")
 
     def close(self, kill: bool = False) -> None:
         """Cancel the tasks in flight (`kill`, on an interrupt: what they were doing is redone
