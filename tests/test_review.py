@@ -17,8 +17,9 @@ import pytest
 from browser import browser_page, nonblank
 from conftest import manifests, run_cli, sample_run_in
 
-from wsvdcurate.review.page import read_manifests
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
+from wsvdcurate.store import OutStore
+from wsvdcurate.tables import Tables
 
 pytestmark = pytest.mark.slow
 
@@ -60,10 +61,11 @@ def test_the_static_page_shows_every_shot_and_runs_nothing_from_files(run_copy):
         assert page.locator(".controls").count() == 0  # static: no buttons
         assert page.locator(".histogram").count() == 5
         counts = page.locator(".histogram p[data-metric=disparity_range]")
-        assert "1 of 2 shots pass" in counts.text_content()  # shots 0 and 3 were measured
+            # shots 0 and 3 were measured, and the title card (its stereo side is kept)
+        assert "1 of 3 shots pass" in counts.text_content()
         page.locator("input[aria-label='disparity_range threshold']").evaluate(
             "s => { s.value = 0.2; s.dispatchEvent(new Event('input')); }")
-        assert "2 of 2 shots pass; moving it here wins 1 shot(s)" in counts.text_content()
+        assert "2 of 3 shots pass; moving it here wins 1 shot(s)" in counts.text_content()
         assert nonblank(page.screenshot())
         assert problems == []
 
@@ -75,7 +77,8 @@ def test_review_makes_the_pictures_a_run_did_not(run_copy):
     assert code == 0, output
     # Shot 0's middle frame was kept: read back from its EXR; the others decoded again.
     assert "1 from kept frames, 3 decoded again, 1 strips" in output
-    assert len(list((out / "review" / "thumbs").rglob("*.jpg"))) == 4 + 2 + 1
+    # 4 left views, the disparities of the 3 shots the stereo checks measured, 1 strip
+    assert len(list((out / "review" / "thumbs").rglob("*.jpg"))) == 4 + 3 + 1
     code, output = run_cli("review", str(out))
     assert "0 from kept frames, 0 decoded again, 0 strips" in output
 
@@ -84,7 +87,7 @@ def test_review_makes_the_pictures_a_run_did_not(run_copy):
 def server(run_copy) -> Iterator[ReviewServer]:
     _, out = run_copy
     run_cli("review", str(out))
-    server = ReviewServer(out, read_manifests(out), 0)
+    server = ReviewServer(out, Tables.open(out), 0)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     yield server
@@ -106,7 +109,7 @@ def _request(server: ReviewServer, method: str, path: str, body: object = None,
 def test_the_server_serves_only_the_page_and_pictures(server):
     out = server.out
     assert server.server_address[0] == "127.0.0.1"
-    m = read_manifests(out)[0]
+    m = next(OutStore.of(out).manifests())
     frame = m.shots[0].frames[0]
     status, page = _request(server, "GET", "/review/index.html")
     assert status == 200 and server.token.encode() in page
@@ -121,7 +124,7 @@ def test_the_server_serves_only_the_page_and_pictures(server):
 
 def test_a_verdict_changes_only_with_the_page_token(server):
     out, token = server.out.path(), server.token
-    video = read_manifests(out)[0].video.id
+    video = next(OutStore.of(out).manifests()).video.id
     entry = {"video": video, "shot": 0, "verdict": "reject", "note": "no"}
     host = f"127.0.0.1:{server.server_address[1]}"
     json_type = {"Content-Type": "application/json", "Host": host}

@@ -13,7 +13,6 @@ import pytest
 from browser import browser_page
 from conftest import SERIAL, run_cli
 
-from wsvdcurate.review.page import read_manifests
 from wsvdcurate.review.thumbs import ShotThumbs
 from wsvdcurate.store import OutStore
 
@@ -24,7 +23,7 @@ VIDEOS, SHOTS = 500, 40
 
 def _grow(made_dataset: Path, out: Path) -> None:
     made, grown = OutStore(made_dataset), OutStore(out)
-    base = read_manifests(made)[0]
+    base = next(made.manifests())
     rng = np.random.default_rng(0)
     sources = [ShotThumbs.of(made, base.video.id, s.index) for s in base.shots]
     for v in range(VIDEOS):
@@ -45,6 +44,8 @@ def _grow(made_dataset: Path, out: Path) -> None:
                     os.link(made.path(a), grown.path(b))
         m.shots = shots
         grown.write_manifest(m)
+    code, output = run_cli("tables", str(out))  # manifests made here, as if copied in
+    assert code == 0, output
 
 
 def test_the_page_stays_fast_on_500_videos_and_20000_shots(made_dataset, tmp_path, capsys):

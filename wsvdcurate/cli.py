@@ -418,6 +418,11 @@ def _run(out: OutStore, recipe: Recipe, workers: int | None, threads: int | None
             click.echo(f"interrupted: what finished is kept in {out}; run the same command "
                        "again to resume", err=True)
             sys.exit(128 + signum)
+        except OSError as exc:  # the run's own writes (a manifest, a cache entry), retried
+            click.echo(f"error: the run stopped: {exc}; what finished is kept in {out}: fix "
+                       "the output (space, the store's endpoint), then run the same command "
+                       "again to resume", err=True)
+            sys.exit(EXIT_FAILED)
     return summary
 
 
@@ -507,10 +512,11 @@ def review(out: str, serve: bool, port: int, page_dir: Path, storage_options: st
     their thresholds and reasons (pictures a run did not make are made first). For an OUT on a
     store, the page and its pictures are copied to --page-dir too."""
     from .review.build import build_review
-    from .review.page import copy_page, read_manifests
+    from .review.page import copy_page
     from .review.server import serve as serve_page
 
     store = _out_store(out, options=storage_options)
+    _tables(store)  # exits saying how to build them where they are missing
     page, stats = build_review(store)
     if is_url(out):
         page = copy_page(store, page_dir)
@@ -522,7 +528,7 @@ def review(out: str, serve: bool, port: int, page_dir: Path, storage_options: st
     if not serve:
         return
     try:
-        serve_page(store, read_manifests(store), port,
+        serve_page(store, _tables(store), port,
                    lambda url: click.echo(f"serving {url} (Ctrl-C to stop)"))
     except OSError as exc:
         raise click.UsageError(f"cannot serve on 127.0.0.1:{port}: {exc}; "

@@ -21,10 +21,11 @@ from ..stages.letterbox import Bars
 from ..stages.stereo_checks import Disparity
 from ..storage import video_source
 from ..store import OutStore
+from ..tables import Tables
 from ..units.check import write_shot_pictures
 from ..units.tasks import ShotTask
 from ..video import VideoError, probe
-from .page import read_manifests, write_page
+from .page import write_page
 from .thumbs import ShotThumbs, write_check_thumbnails, write_strip
 
 log = logging.getLogger("wsvdcurate")
@@ -88,9 +89,8 @@ def _decoded(out: OutStore, m: Manifest, shots: list[Shot], stats: ReviewStats) 
             stats.pictures_missing += 1
 
 
-def _strip(out: OutStore, m: Manifest, shot: Shot, thumbs: ShotThumbs, stats: ReviewStats
-           ) -> None:
-    images = [f.image for f in shot.frames]
+def _strip(out: OutStore, images: list[str], thumbs: ShotThumbs, stats: ReviewStats) -> None:
+    """The strip of an accepted shot's kept frames (`images`), made again when they changed."""
     if not images:
         out.remove(thumbs.strip)
         return
@@ -102,28 +102,44 @@ def _strip(out: OutStore, m: Manifest, shot: Shot, thumbs: ShotThumbs, stats: Re
         stats.strips += 1
 
 
-def video_pictures(out: OutStore, m: Manifest, stats: ReviewStats) -> None:
-    """Every picture of one video's shots that is missing or stale."""
+def video_pictures(out: OutStore, m: Manifest, indices: set[int], stats: ReviewStats) -> None:
+    """The missing middle-frame pictures of these shots of one video."""
     to_decode = []
-    for shot in m.shots:
-        stats.shots += 1
+    for shot in (s for s in m.shots if s.index in indices):
         thumbs = ShotThumbs.of(out, m.video.id, shot.index)
-        if not thumbs.has(thumbs.left):
-            if _from_kept_frame(out, m, shot, thumbs):
-                stats.pictures_from_frames += 1
-            else:
-                to_decode.append(shot)
-        _strip(out, m, shot, thumbs, stats)
+        if _from_kept_frame(out, m, shot, thumbs):
+            stats.pictures_from_frames += 1
+        else:
+            to_decode.append(shot)
     if to_decode:
         _decoded(out, m, to_decode, stats)
 
 
 def build_review(out: OutStore | Path) -> tuple[Path | str, ReviewStats]:
-    """Make what pictures are missing and write OUT/review/index.html."""
+    """Make what pictures are missing and write OUT/review/index.html, from OUT's tables (a
+    video's manifest is read only where its shots lack pictures)."""
     out = OutStore.of(out)
-    manifests = read_manifests(out)
+    tables = Tables(out)
     stats = ReviewStats()
-    for m in manifests:
-        video_pictures(out, m, stats)
-    return write_page(out, manifests), stats
-
+    images: dict[tuple[str, int], list[str]] = {}
+    for batch in tables.batches("frames", ["video_id", "shot", "image"]):
+        for video_id, shot, image in zip(*(c.to_pylist() for c in batch.columns), strict=True):
+            images.setdefault((video_id, shot), []).append(image)
+    missing: dict[str, set[int]] = {}
+    for batch in tables.batches("shots", ["video_id", "shot"]):
+        for video_id, shot in zip(*(c.to_pylist() for c in batch.columns), strict=True):
+            stats.shots += 1
+            thumbs = ShotThumbs.of(out, video_id, shot)
+            if not thumbs.has(thumbs.left):
+                missing.setdefault(video_id, set()).add(shot)
+            _strip(out, images.get((video_id, shot), []), thumbs, stats)
+    for video_id, indices in missing.items():
+        try:
+            manifest = out.read_manifest(video_id)
+        except (OSError, ValueError) as exc:
+            log.warning("%s: no pictures for %d shots (its manifest: %s)", video_id,
+                        len(indices), exc)
+            stats.pictures_missing += len(indices)
+            continue
+        video_pictures(out, manifest, indices, stats)
+    return write_page(out, tables), stats

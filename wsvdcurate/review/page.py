@@ -18,10 +18,10 @@ from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from ..inspect import source_line
-from ..manifest import Manifest, Shot
 from ..overrides import read_overrides
 from ..store import REVIEW_PAGE, THUMBS, OutStore
+from ..tables import Tables
+from ..tables.schema import SHOT_METRICS
 from .thumbs import ShotThumbs, colormap_stops
 
 log = logging.getLogger("wsvdcurate")
@@ -38,10 +38,6 @@ METRICS = {
 }
 
 
-def read_manifests(out: OutStore | Path) -> list[Manifest]:
-    return list(OutStore.of(out).manifests())
-
-
 def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
     """Each metric's threshold in a manifest's recipe (missing where the recipe lacks it)."""
     found = {}
@@ -52,10 +48,10 @@ def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
     return found
 
 
-def _pictures(out: OutStore, video_id: str, shot: Shot) -> dict[str, Any]:
+def _pictures(out: OutStore, video_id: str, index: int) -> dict[str, Any]:
     """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip)
     and the colour map's range."""
-    thumbs = ShotThumbs.of(out, video_id, shot.index)
+    thumbs = ShotThumbs.of(out, video_id, index)
     have = "".join(flag for flag, path in (("l", thumbs.left), ("d", thumbs.disparity),
                                            ("v", thumbs.valid), ("s", thumbs.strip))
                    if thumbs.has(path))
@@ -68,50 +64,64 @@ def _pictures(out: OutStore, video_id: str, shot: Shot) -> dict[str, Any]:
     return found
 
 
-def _reason(r: Any) -> list[Any]:
-    return [r.code, r.stage, r.value, r.threshold, r.message]
+def _by_video(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    grouped: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        grouped.setdefault(row["video_id"], []).append(row)
+    return grouped
 
 
-def shot_data(out: OutStore, video_id: str, shot: Shot) -> dict[str, Any]:
-    return {"i": shot.index, "a": shot.start_frame, "b": shot.end_frame, "s": shot.status,
-            "r": [_reason(r) for r in shot.reasons], "m": shot.metrics, "o": shot.override,
-            "k": len(shot.frames), **_pictures(out, video_id, shot)}
+def _metrics(shot: dict[str, Any]) -> dict[str, float]:
+    found = {name: shot[name] for name in SHOT_METRICS if shot[name] is not None}
+    return found | dict(shot["other_metrics"] or [])
 
 
-def video_data(out: OutStore, m: Manifest) -> dict[str, Any]:
-    fmt = m.format
-    return {
-        "id": m.video.id, "path": m.video.path, "status": m.status,
-        "source": source_line(m.video.source) if m.video.source else None,
-        "source_url": m.video.source.url if m.video.source else None,
-        "format": fmt.label if fmt else None,
-        "right_first": fmt.layout.right_first if fmt else None,
-        "reasons": [_reason(r) for r in m.reasons],
-        "error": f"{m.error.code}: {m.error.message}" if m.error else None,
-        "thresholds": thresholds(m.recipe),
-        "o": next((e.verdict for e in m.overrides if e.shot is None), None),
-        "shots": [shot_data(out, m.video.id, s) for s in m.shots],
-    }
+def page_data(out: OutStore, tables: Tables) -> dict[str, Any]:
+    """The page's data, from OUT's tables: every video and shot with its metrics, reasons and
+    pictures."""
+    recipes = {h: thresholds(r) for h, r in tables.recipes().items()}
+    videos = tables.read("videos").to_pylist()
+    shots = _by_video(tables.read("shots").to_pylist())
+    reasons = _by_video(tables.read("reasons").to_pylist())
+    frames = tables.read("frames", ["video_id", "shot"])
+    kept = {(r["video_id"], r["shot"]): r["shot_count"] for r in frames.group_by(
+        ["video_id", "shot"]).aggregate([("shot", "count")]).to_pylist()}
 
+    def reason(r: dict[str, Any]) -> list[Any]:
+        return [r["code"], r["stage"], r["value"], r["threshold"], r["message"]]
 
-def metric_specs(manifests: list[Manifest]) -> list[dict[str, Any]]:
-    """Each metric's histogram settings: its reason code, direction, and the threshold most
-    videos were run with."""
+    def shot_data(video_id: str, shot: dict[str, Any], of: list[dict[str, Any]]
+                  ) -> dict[str, Any]:
+        return {"i": shot["shot"], "a": shot["start_frame"], "b": shot["end_frame"],
+                "s": shot["status"], "r": [reason(r) for r in of], "m": _metrics(shot),
+                "o": shot["override"], "k": kept.get((video_id, shot["shot"]), 0),
+                **_pictures(out, video_id, shot["shot"])}
+
+    data = []
+    for v in videos:
+        vid = v["video_id"]
+        own = reasons.get(vid, [])
+        data.append({
+            "id": vid, "path": v["path"], "status": v["status"], "source": v["source"],
+            "source_url": v["source_url"], "format": v["format"],
+            "right_first": v["right_first"],
+            "reasons": [reason(r) for r in own if r["shot"] is None],
+            "error": f"{v['error_code']}: {v['error_message']}" if v["error_code"] else None,
+            "thresholds": recipes.get(v["recipe_hash"], {}),
+            "o": v["video_override"],
+            "shots": [shot_data(vid, s, [r for r in own if r["shot"] == s["shot"]])
+                      for s in shots.get(vid, [])],
+        })
     specs = []
     for metric, (_, _, code, rejects) in METRICS.items():
-        used = Counter(thresholds(m.recipe).get(metric) for m in manifests)
+        used = Counter(recipes.get(v["recipe_hash"], {}).get(metric) for v in videos)
         used.pop(None, None)
         threshold = used.most_common(1)[0][0] if used else None
         specs.append({"key": metric, "code": code, "rejects": rejects, "threshold": threshold})
-    return specs
-
-
-def page_data(out: OutStore, manifests: list[Manifest]) -> dict[str, Any]:
     return {
         "title": Path(out.resolved().url()).name,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
-        "colormap": colormap_stops(), "metrics": metric_specs(manifests),
-        "videos": [video_data(out, m) for m in manifests],
+        "colormap": colormap_stops(), "metrics": specs, "videos": data,
     }
 
 
@@ -144,10 +154,10 @@ def overrides_json(out: OutStore) -> str:
     return script_json([e.model_dump(mode="json") for e in read_overrides(out)])
 
 
-def write_page(out: OutStore, manifests: list[Manifest]) -> Path | str:
+def write_page(out: OutStore, tables: Tables) -> Path | str:
     """OUT/review/index.html, the static page (opens from disk, no buttons): its local path, or
     its URL for an OUT on a store (`copy_page` brings it to a folder)."""
-    html = render_page(script_json(page_data(out, manifests)), overrides_json(out), None)
+    html = render_page(script_json(page_data(out, tables)), overrides_json(out), None)
     out.write_text(REVIEW_PAGE, html)
     return out.location(REVIEW_PAGE)
 

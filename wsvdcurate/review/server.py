@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
-from ..manifest import Manifest
 from ..overrides import OverridesError, read_overrides, set_override
 from ..store import REVIEW_PAGE, OutStore
+from ..tables import Tables
 from .page import overrides_json, page_data, render_page, script_json
 
 log = logging.getLogger("wsvdcurate")
@@ -38,12 +38,16 @@ class ReviewServer(ThreadingHTTPServer):
 
     daemon_threads = True
 
-    def __init__(self, out: OutStore | Path, manifests: list[Manifest], port: int) -> None:
+    def __init__(self, out: OutStore | Path, tables: Tables, port: int) -> None:
         super().__init__((HOST, port), ReviewHandler)
         self.out = OutStore.of(out)
         self.token = secrets.token_urlsafe(32)
-        self.data_json = script_json(page_data(self.out, manifests))
-        self.shots = {m.video.id: {s.index for s in m.shots} for m in manifests}
+        self.data_json = script_json(page_data(self.out, tables))
+        self.shots: dict[str, set[int]] = {}
+        for row in tables.read("shots", ["video_id", "shot"]).to_pylist():
+            self.shots.setdefault(row["video_id"], set()).add(row["shot"])
+        for video_id in tables.read("videos", ["video_id"]).column(0).to_pylist():
+            self.shots.setdefault(video_id, set())
 
     @property
     def url(self) -> str:
@@ -150,9 +154,9 @@ class ReviewHandler(BaseHTTPRequestHandler):
         log.info("review: %s shot %s: %s", video, shot, verdict or "cleared")
 
 
-def serve(out: OutStore, manifests: list[Manifest], port: int, ready: Any = print) -> None:
+def serve(out: OutStore, tables: Tables, port: int, ready: Any = print) -> None:
     """Serve until interrupted; `ready(url)` is told where."""
-    server = ReviewServer(out, manifests, port)
+    server = ReviewServer(out, tables, port)
     ready(server.url)
     try:
         server.serve_forever()

@@ -22,6 +22,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("path", _TEXT, "the input path as given (`video.path`)"),
         ("sha256", _TEXT, "the content's sha256"),
         ("source_url", _TEXT, "the page it was fetched from (`video.source.url`), or null"),
+        ("source", _TEXT, "where it was fetched from in one line (page, title, uploader, "
+         "licence, clip), as `inspect --video` prints it; null unless fetched"),
         ("site_says_stereo", _BOOL, "the site marks it 3D/VR (`video.source.site_says_stereo`)"),
         ("status", _TEXT, "`ok`, `rejected` or `failed`"),
         ("error_code", _TEXT, "`error.code` of a failed video, or null"),
@@ -47,6 +49,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("reason_codes", pa.list_(_TEXT), "the video's reasons, or else its shots' (distinct, "
          "sorted): what `inspect` prints beside it"),
         ("overrides", _I32, "verdicts by hand the manifest honours"),
+        ("video_override", _TEXT, "the verdict given by hand to the whole video (reject, "
+         "swap_eyes, not_stereo), or null"),
         ("recipe_hash", _TEXT, "the recipe's hash (the `recipes` table holds the recipe)"),
         ("tool_version", _TEXT, "the wsvdcurate version that wrote the manifest"),
         ("manifest", _TEXT, "the manifest's key, relative to OUT"),
