@@ -145,6 +145,11 @@ def test_what_if_says_what_the_rerun_does(sample_run, tmp_path):
         return {s["index"]: len(s["frames"]) for s in m["shots"] if s["status"] == "accepted"}
 
     was, now = accepted(before), accepted(after)
+    # The rerun replaced the video's rows: no duplicates, the new verdicts
+    shots = pq.read_table(out / "tables" / "shots.parquet").to_pylist()
+    assert [(s["shot"], s["status"]) for s in shots] == [
+        (s["index"], s["status"]) for s in after["shots"]]
+    assert pq.read_table(out / "tables" / "frames.parquet").num_rows == sum(now.values())
     assert predicted["shots_rejected_to_accepted"] == len(now.keys() - was.keys()) == 1
     assert predicted["shots_accepted_to_rejected"] == len(was.keys() - now.keys())
     stayed = was.keys() & now.keys()
