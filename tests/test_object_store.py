@@ -317,6 +317,12 @@ def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
     with s3._lock:
         s3.failures.clear()
     s3.fail("PUT", "/faults/frames/", "503 Slow Down", times=3)  # a few: retried through
+    s3.fail("PUT", "/faults/manifests/", "500 Internal Server Error", times=10_000)  # driver's
+    code, output = run_cli(*args)
+    assert code == 1 and "error: the run stopped: writing" in output, output
+    assert "Traceback" not in output and "write_error" not in output  # the 503s went through
+    with s3._lock:
+        s3.failures.clear()
     code, output = run_cli(*args)
     assert code == 0 and "1 ok" in output, output
     assert not s3.failures

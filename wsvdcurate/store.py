@@ -24,11 +24,12 @@ done markers are the files themselves: a unit's cache entry, and a video's manif
 after everything it names. A store pickles to its root, so units carry it to workers.
 
 The file-system calls are this class's, on `path(key)`, and the writes go through `_replaced`
-and `atomic_write_text`. An object store (an fsspec filesystem) would replace them with
-whole-object puts and gets (and a local staging file for the libraries that write to a path:
-OpenImageIO, OpenCV); the stages, units and readers speak in keys. What still takes a local
-path from `path`: `frames --absolute`, the paths the training side's `Clip`s list, the review
-page's links to its pictures, and fetching into OUT/videos.
+and `atomic_write_text`. `objectstore.ObjectStore` replaces them for an OUT on a URL (s3://,
+gs://, memory://) with whole-object puts and gets (and a local staging file for OpenImageIO
+and OpenCV); `OutStore.of`, `for_run` and `existing` open either. The stages, units and readers
+speak in keys; `url(key)` and `location(key)` name one to a person or a reader outside the
+store. A key `<shard>#<member>` names a frame packed in a shard (`frame_shards.py`), read as a
+file's. Only fetching into OUT/videos needs a local OUT (`path`).
 """
 
 from __future__ import annotations
