@@ -289,7 +289,7 @@ def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_ru
     dead.wait()
     fs.pipe_file(lock, json.dumps({"pid": dead.pid, "host": socket.gethostname()}).encode())
     code, output = run_cli(*args)  # a lock its own machine's dead process left is taken over
-    assert code == 0 and "done before" in output, output
+    assert code == 0 and "1 ok" in output, output
     won = []
     racers = [threading.Thread(target=lambda: won.append(store._create_lock("race.lock")))
               for _ in range(6)]
