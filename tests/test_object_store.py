@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 from pathlib import Path
 
@@ -190,9 +191,10 @@ def test_a_store_that_cannot_be_used_is_named_with_what_to_check(s3, local_run, 
 @pytest.fixture(scope="module")
 def shards_run(local_run, tmp_path_factory) -> Path:
     """The same video run with `[output] frames = "shards"` into a local OUT."""
-    videos, _ = local_run
+    videos, files_out = local_run
     root = tmp_path_factory.mktemp("shards")
     (root / "shards.toml").write_text('[output]\nframes = "shards"\n')
+    shutil.copytree(files_out / "cache", root / "out" / "cache")  # the pass and checks: reused
     code, output = run_cli("run", str(videos), "--out", str(root / "out"), "--workers", "1",
                            "--recipe", str(root / "shards.toml"))
     assert code == 0, output
@@ -308,6 +310,9 @@ def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
     videos, _ = local_run
     (tmp_path / "stride.toml").write_text("[frames]\nstride = 8\n")
     out = f"s3://{BUCKET}/faults"
+    _, files_out = local_run
+    fsspec.filesystem("s3").put(str(files_out / "cache"), f"{BUCKET}/faults/cache",
+                                recursive=True)  # the pass and checks: only the frames are run
     no_client_retries = json.dumps({"config_kwargs": {"retries": {"max_attempts": 1}}})
     args = ("run", str(videos), "--out", out, "--workers", "1", "--recipe",
             str(tmp_path / "stride.toml"), "--storage-options", no_client_retries)
