@@ -9,6 +9,7 @@ import json
 import os
 import shutil
 import socket
+import time
 from pathlib import Path
 
 import fsspec
@@ -270,23 +271,34 @@ def _tar_payloads(folder: Path) -> dict[str, bytes]:
 
 # ------------------------------------------------------------------ the lock, and faults
 
-def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_run):
+def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_run,
+                                                                       monkeypatch):
     import subprocess
     import threading
 
+    from wsvdcurate import objectstore
     from wsvdcurate.store import RUN_LOCK, OutStore
 
     out = s3_run[0]
     store = OutStore.existing(out)
     args = ("run", f"s3://{BUCKET}/videos/", "--out", out, "--workers", "1")
+    fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/ds/{RUN_LOCK}"
+    monkeypatch.setattr(objectstore, "LOCK_REFRESH_S", 0.05)
     with store.run_lock():
         code, output = run_cli(*args)
         assert code == 2 and f"pid {os.getpid()} on {socket.gethostname()}" in output, output
-    fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/ds/{RUN_LOCK}"
+        first = fs.info(lock, refresh=True)["LastModified"]
+        time.sleep(1.2)  # S3's times are whole seconds
+        assert fs.info(lock, refresh=True)["LastModified"] > first  # refreshed while held
     assert not fs.exists(lock)
     fs.pipe_file(lock, json.dumps({"pid": 1, "host": "elsewhere", "since": "x"}).encode())
     code, output = run_cli(*args)
-    assert code == 2 and "on elsewhere" in output and f"{out}/{RUN_LOCK}: remove it" in output
+    assert code == 2 and "on elsewhere" in output and f"{out}/{RUN_LOCK}" in output, output
+    assert "taken over once not refreshed for 5 min" in output
+    monkeypatch.setattr(objectstore, "LOCK_STALE_S", 0.0)  # as if 5 minutes went by
+    code, output = run_cli(*args)
+    assert code == 0, output
+    monkeypatch.undo()
     dead = subprocess.Popen(["true"])
     dead.wait()
     fs.pipe_file(lock, json.dumps({"pid": dead.pid, "host": socket.gethostname()}).encode())

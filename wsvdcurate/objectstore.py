@@ -20,6 +20,7 @@ import os
 import posixpath
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager, suppress
@@ -41,6 +42,8 @@ from .storage import (
 from .store import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK, OutError, OutStore, RunLockedError
 
 INDEX_BLOCK = 1 << 16  # a shard's headers are read in blocks this small
+LOCK_REFRESH_S = 30.0  # the run's lock object is put again this often while it runs ...
+LOCK_STALE_S = 300.0   # ... and one not refreshed for this long is a killed run's
 LOCK_WAIT_S = 30.0   # the overrides lock: how long a writer waits for another to finish
 LOCK_POLL_S = 0.1
 
@@ -273,12 +276,26 @@ class ObjectStore(OutStore):
             holder = self._lock_holder(RUN_LOCK)
             raise RunLockedError(
                 f"{self.address} is in use by another wsvdcurate run ({holder}); wait for it "
-                f"to finish or pass a different --out (if no run is going on, a killed one left "
-                f"{self.url(RUN_LOCK)}: remove it)")
+                f"to finish or pass a different --out (a run killed elsewhere leaves "
+                f"{self.url(RUN_LOCK)}: it is taken over once not refreshed for "
+                f"{LOCK_STALE_S / 60:g} min, or remove it)")
+        stop = threading.Event()
+        refresher = threading.Thread(target=self._keep_fresh, args=(RUN_LOCK, stop),
+                                     name="wsvd-lock", daemon=True)
+        refresher.start()
         try:
             yield
         finally:
+            stop.set()
+            refresher.join()
             self.remove(RUN_LOCK)
+
+    def _keep_fresh(self, key: str, stop: threading.Event) -> None:
+        """Put the held lock again every LOCK_REFRESH_S: its modification time says the run is
+        alive (a lock left unrefreshed for LOCK_STALE_S is a killed run's)."""
+        while not stop.wait(LOCK_REFRESH_S):
+            with suppress(Exception):  # a missed refresh: the next one, or the run's end
+                self.fs.pipe_file(self._full(key), self._holder().encode())
 
     @contextmanager
     def overrides_lock(self) -> Iterator[None]:
@@ -295,8 +312,7 @@ class ObjectStore(OutStore):
     def _create_lock(self, key: str) -> bool:
         """Whether this process created the lock object (False: it exists). A lock a dead process
         of this machine left is taken over."""
-        holder = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                             "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        holder = self._holder()
         for _ in range(2):
             try:
                 retried(lambda: self.fs.pipe_file(self._full(key), holder.encode(),
@@ -308,6 +324,11 @@ class ObjectStore(OutStore):
                 self.remove(key)
         return False
 
+    def _holder(self) -> str:
+        since = self.__dict__.setdefault(
+            "_since", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+        return json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": since})
+
     def _lock_holder(self, key: str) -> str:
         data = self.read_json(key, {})
         if not isinstance(data, dict) or "pid" not in data:
@@ -315,8 +336,12 @@ class ObjectStore(OutStore):
         return f"pid {data['pid']} on {data.get('host', '?')} since {data.get('since', '?')}"
 
     def _left_by_dead_process(self, key: str) -> bool:
-        """Whether the lock object is stale: its process, on this machine, is gone; or it is
-        not one a store's run writes (a local OUT's lock file, copied up with the rest)."""
+        """Whether the lock object is stale: its process, on this machine, is gone; it was not
+        refreshed for LOCK_STALE_S (a run killed on another machine); or it is not one a
+        store's run writes (a local OUT's lock file, copied up with the rest)."""
+        modified = self.modified_ns(key)
+        if modified is not None and time.time() - modified / 1e9 > LOCK_STALE_S:
+            return True
         data = self.read_json(key, None)
         if not isinstance(data, dict) or "pid" not in data or "host" not in data:
             return True
