@@ -6,7 +6,7 @@ OUT    ?= dataset
 RECIPE ?= stages/wsvd.toml
 WORKERS ?=
 
-.PHONY: install test test-fast lint dataset bench schema docs figure accuracy clean
+.PHONY: install test test-fast lint dataset bench bench-scale schema docs figure accuracy clean
 
 $(BIN)/wsvdcurate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -47,6 +47,11 @@ endif
 # docs/bench-figures.md. BENCH_ARGS=--quick: shorter clips; --only SECTION: one section.
 bench: install
 	$(BIN)/python -m benchmarks --figures docs/bench-figures.md $(BENCH_ARGS)
+
+# The scale section alone (OUTs of 10,000 and 100,000 videos; about 2 GB under bench-out/),
+# into docs/scale-figures.md.
+bench-scale: install
+	$(BIN)/python -m benchmarks --only scale --figures docs/scale-figures.md
 
 # docs/recipe-settings.md: every recipe setting and backend option, from the code.
 docs: install
