@@ -77,6 +77,30 @@ def test_tables_rebuilds_them_from_the_manifests_alone(sample_run, tmp_path):
         assert after[name].equals(before[name]), name
 
 
+def test_a_rebuild_in_many_row_groups_has_each_row_once(sample_run, tmp_path, monkeypatch):
+    """A large OUT's rebuild writes its rows a group at a time: none twice, none lost."""
+    from wsvdcurate.tables import build
+
+    _, made = sample_run
+    out = tmp_path / "out"
+    shutil.copytree(made, out)
+    store = OutStore(out)
+    (m,) = store.manifests()
+    for n in range(6):
+        copy = m.model_copy(deep=True)
+        copy.video.id = f"{n:016x}"
+        store.write_manifest(copy)
+    monkeypatch.setattr(build, "ROW_GROUP_ROWS", 7)
+    monkeypatch.setattr(build, "DICT_ROWS", 5)
+    build.rebuild(store)
+    frames = pq.read_table(out / "tables" / "frames.parquet")
+    keys = list(zip(*(frames.column(c).to_pylist() for c in ("video_id", "shot", "frame")),
+                    strict=True))
+    assert len(keys) == len(set(keys)) == 7 * sum(len(s.frames) for s in m.shots)
+    assert keys == sorted(keys)
+    assert pq.ParquetFile(out / "tables" / "frames.parquet").metadata.num_row_groups > 1
+
+
 def test_a_killed_run_leaves_readable_tables_and_a_rerun_no_duplicates(sample_run, tmp_path):
     """A second video finished by a run killed before its end: its rows are parts, read with
     the compacted tables; the next run compacts them, with one row per video and shot."""

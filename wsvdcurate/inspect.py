@@ -18,32 +18,30 @@ _LINE_COLUMNS = ["video_id", "path", "status", "format", "shots", "accepted_shot
                  "kept_frames", "reason_codes", "error_code", "error_message", "overrides"]
 
 
-def _video_line(v: dict[str, Any]) -> dict[str, Any]:
-    error = ({"code": v["error_code"], "message": v["error_message"]}
-             if v["error_code"] is not None else None)
-    return {
-        "id": v["video_id"], "path": v["path"], "status": v["status"], "format": v["format"],
-        "shots": v["shots"], "accepted": v["accepted_shots"], "frames": v["kept_frames"],
-        "reasons": v["reason_codes"], "error": error,
-    }
-
-
 def summarise(tables: Tables) -> dict[str, Any]:
     videos = tables.read("videos", _LINE_COLUMNS)
+    c = {name: videos.column(name).to_pylist() for name in _LINE_COLUMNS}
     codes = tables.read("reasons", ["code"]).column("code")
     reasons = {r["values"]: r["counts"] for r in pc.value_counts(codes).to_pylist()}
-    rows = videos.to_pylist()
+    errors = [{"code": code, "message": message} if code is not None else None
+              for code, message in zip(c["error_code"], c["error_message"], strict=True)]
+    per_video = [
+        {"id": vid, "path": path, "status": status, "format": fmt, "shots": shots,
+         "accepted": accepted, "frames": frames, "reasons": codes_, "error": error}
+        for vid, path, status, fmt, shots, accepted, frames, codes_, error in zip(
+            c["video_id"], c["path"], c["status"], c["format"], c["shots"],
+            c["accepted_shots"], c["kept_frames"], c["reason_codes"], errors, strict=True)]
     return {
-        "videos": len(rows),
-        "by_status": dict(Counter(v["status"] for v in rows)),
-        "by_format": dict(Counter(v["format"] or "unknown" for v in rows)),
-        "shots": sum(v["shots"] for v in rows),
-        "shots_accepted": sum(v["accepted_shots"] for v in rows),
-        "frames": sum(v["kept_frames"] for v in rows),
+        "videos": len(per_video),
+        "by_status": dict(Counter(c["status"])),
+        "by_format": dict(Counter(f or "unknown" for f in c["format"])),
+        "shots": sum(c["shots"]),
+        "shots_accepted": sum(c["accepted_shots"]),
+        "frames": sum(c["kept_frames"]),
         "reasons": dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))),
-        "errors": dict(Counter(v["error_code"] for v in rows if v["error_code"])),
-        "overrides": sum(v["overrides"] for v in rows),
-        "per_video": [_video_line(v) for v in rows],
+        "errors": dict(Counter(code for code in c["error_code"] if code)),
+        "overrides": sum(c["overrides"]),
+        "per_video": per_video,
     }
 
 

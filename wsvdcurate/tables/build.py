@@ -31,6 +31,7 @@ from .schema import NAMES, SCHEMAS
 log = logging.getLogger("wsvdcurate")
 
 ROW_GROUP_ROWS = 128 * 1024  # rows buffered before a row group is written
+DICT_ROWS = 8192  # rows made into a table at a time in a rebuild
 COMPRESSION = "zstd"
 _PART_ORDER = ("frames", "reasons", "shots", "recipes", "videos")  # videos last
 _BY_VIDEO = tuple(name for name in NAMES if name != "recipes")
@@ -204,9 +205,9 @@ class _Writer:
 
     def add_rows(self, rows: list[dict]) -> None:
         self._dicts += rows
-        if len(self._dicts) >= 8192:
-            self.add(to_table(self.name, self._dicts))
-            self._dicts = []
+        if len(self._dicts) >= DICT_ROWS:
+            made, self._dicts = to_table(self.name, self._dicts), []
+            self.add(made)
 
     def _flush(self) -> None:
         if self._dicts:

@@ -68,5 +68,6 @@ class Tables:
     def missing_manifests(self, video_ids: set[str]) -> int:
         """How many manifests in OUT the tables do not hold (a run still writing, or
         manifests written by an older version or copied in)."""
-        listed = {Path(key).stem for key in self.store.list(MANIFESTS, "*.json")}
+        listed = {key.rsplit("/", 1)[-1].removesuffix(".json")
+                  for key in self.store.list(MANIFESTS, "*.json")}
         return len(listed - video_ids)
