@@ -245,6 +245,10 @@ def test_every_reader_reads_shards_locally_and_on_a_store(shards_run, local_run,
         assert code == 0, output
         rows = [json.loads(line) for line in output.splitlines()]
         assert rows and all(("#" in r["image"]) == (name != "files") for r in rows)
+        # A line names the shard, and the member within it
+        assert all(r["shard"] is None if name == "files" else
+                   r["shard"].endswith(".tar") and r["image"].startswith(r["shard"] + "#")
+                   for r in rows)
         code, output = run_cli("export", out, "--webdataset", str(tmp_path / name))
         assert code == 0, output
         exported[name] = _tar_payloads(tmp_path / name)

@@ -598,11 +598,10 @@ def frames(out: str, absolute: bool, storage_options: str | None) -> None:
 
     store = _out_store(out, options=storage_options)
     root = store.resolved().url() if absolute else None
-    stdout = click.get_text_stream("stdout")
     try:
         for lines in frame_lines(_tables(store), root):
-            stdout.write(lines)
-        stdout.flush()
+            sys.stdout.write(lines)
+        sys.stdout.flush()
     except BrokenPipeError:  # `frames OUT | head`: the reader has what it wanted
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (Python's docs' way)
         sys.exit(0)

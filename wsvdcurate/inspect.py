@@ -236,13 +236,14 @@ def _frame_batches(tables: Tables, root: Path | str | None) -> Iterator[list[dic
     sources = {}
     for b in tables.batches("videos", ["video_id", "path"]):
         sources.update(zip(*(c.to_pylist() for c in b.columns), strict=True))
-    columns = ["video_id", "shot", "frame", "time", "image", "disparity", "flow", *FRAME_FIELDS]
+    columns = ["video_id", "shot", "frame", "time", "image", "disparity", "flow", "shard",
+               *FRAME_FIELDS]
     for batch in tables.batches("frames", columns, batch_size=8192):
         c = {name: batch.column(name).to_pylist() for name in columns}
         place = {name: [f"{prefix}{p}" if p is not None else None for p in c[name]]
-                 for name in ("image", "disparity", "flow")}
+                 for name in ("image", "disparity", "flow", "shard")}
         yield [{"video": v, "source": sources.get(v), "shot": c["shot"][i],
                 "frame": c["frame"][i], "time": c["time"][i], "image": place["image"][i],
                 "disparity": place["disparity"][i], "flow": place["flow"][i],
-                **{k: c[k][i] for k in FRAME_FIELDS}}
+                "shard": place["shard"][i], **{k: c[k][i] for k in FRAME_FIELDS}}
                for i, v in enumerate(c["video_id"])]

@@ -63,6 +63,7 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
         frames += [{
             "video_id": m.video.id, "shot": s.index, "frame": f.frame, "time": f.time,
             "image": f.image, "disparity": f.disparity, "flow": f.flow,
+            "shard": f.disparity.partition("#")[0] if "#" in f.disparity else None,
             "valid_fraction": f.valid_fraction, "matched_fraction": f.matched_fraction,
             "disparity_min": f.disparity_min,
             "disparity_median": f.disparity_median, "disparity_max": f.disparity_max,

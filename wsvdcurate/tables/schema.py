@@ -88,6 +88,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("image", _TEXT, "the left view's key (JPEG), relative to OUT"),
         ("disparity", _TEXT, "the disparity EXR's key, relative to OUT"),
         ("flow", _TEXT, "the temporal flow EXR's key, or null"),
+        ("shard", _TEXT, "the WebDataset tar holding the frame's files (`[output] frames = "
+         "\"shards\"`: `image` and `disparity` are then `<shard>#<member>`), or null"),
         ("valid_fraction", _F64, "share of the frame's pixels marked valid (the EXR's `valid`)"),
         ("matched_fraction", _F64, "share of its pixels whose disparity rests on a textured, "
          "cross-checked match (the EXR's `matched`)"),
