@@ -210,3 +210,17 @@ def test_tables_reader_reads_parts_over_the_compacted_rows(run_copy):
     write_parts(store, m)  # the video written again, not yet compacted
     shots = Tables(store).read("shots", ["video_id", "shot", "lr_fraction"]).to_pylist()
     assert len(shots) == len(m.shots) and shots[0]["lr_fraction"] == 0.123
+
+
+def test_tables_an_older_version_wrote_are_read_and_made_again(run_copy):
+    """A table without a column this version has (written before it): readers see nulls there,
+    and the next compaction makes the tables again from the manifests."""
+    _, out = run_copy
+    path = out / "tables" / "frames.parquet"
+    full = pq.read_table(path)
+    pq.write_table(full.drop_columns(["shard", "matched_fraction"]), path)
+    frames = Tables(OutStore(out)).read("frames", ["video_id", "matched_fraction"])
+    assert frames.num_rows == full.num_rows
+    assert frames.column("matched_fraction").null_count == full.num_rows
+    compact(OutStore(out))
+    assert pq.read_table(path).equals(full)

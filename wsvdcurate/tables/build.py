@@ -61,6 +61,10 @@ def part_ids(store: OutStore) -> list[str]:
 def compact(store: OutStore) -> BuildStats:
     """Merge the parts into the compacted tables, with the manifests the tables lack or hold
     older versions of; drop the rows of videos whose manifests are gone."""
+    if _older(store):  # another version's columns: made again, from the manifests
+        log.info("%s: the tables have another version's columns; rebuilding them from the "
+                 "manifests", store)
+        return rebuild(store)
     live = {Path(key).stem: ns for key, ns in store.modified(MANIFESTS, "*.json").items()}
     stats = BuildStats()
     known = _recorded_times(store)
@@ -71,6 +75,10 @@ def compact(store: OutStore) -> BuildStats:
             except (OSError, ValueError) as exc:
                 stats.skipped.append((store.manifest_key(video_id), _why(exc)))
     parts = [i for i in part_ids(store) if i in live]
+    if not parts and set(known) <= set(live) and all(store.is_file(store.table_key(n))
+                                                     for n in NAMES):
+        stats.videos = len(known)
+        return stats  # nothing new, nothing gone: the tables are as they are
     bad = {Path(key).stem for key, _ in stats.skipped}
     keep = pa.array(sorted(set(live) - set(parts) - bad), pa.string())
     for name in _BY_VIDEO:
@@ -155,19 +163,48 @@ def _merge_recipes(store: OutStore, parts: list[str]) -> int:
 
 def compacted_batches(store: OutStore, name: str, columns: list[str] | None = None,
                       batch_size: int = 64 * 1024) -> Iterator[pa.RecordBatch]:
+    """The compacted table's rows, in this version's columns (a column an older version did
+    not write reads as nulls)."""
     key = store.table_key(name)
     if not store.is_file(key):
         return
+    wanted = columns or SCHEMAS[name].names
     with store.open(key) as f:
-        yield from pq.ParquetFile(f).iter_batches(batch_size=batch_size, columns=columns)
+        file = pq.ParquetFile(f)
+        have = [c for c in wanted if c in file.schema_arrow.names]
+        for batch in file.iter_batches(batch_size=batch_size, columns=have):
+            yield _conformed(batch, name, wanted)
 
 
 def read_part(store: OutStore, name: str, video_id: str,
               columns: list[str] | None = None) -> pa.Table:
     key = store.table_part_key(name, video_id)
+    wanted = columns or SCHEMAS[name].names
     if not store.is_file(key):  # a part the run was killed before writing: the video has none
-        return SCHEMAS[name].empty_table().select(columns or SCHEMAS[name].names)
-    return pq.read_table(store.open(key), columns=columns, schema=SCHEMAS[name])
+        return SCHEMAS[name].empty_table().select(wanted)
+    table = pq.read_table(store.open(key))
+    return pa.Table.from_batches([_conformed(b, name, wanted) for b in table.to_batches()],
+                                 pa.schema([SCHEMAS[name].field(c) for c in wanted]))
+
+
+def _conformed(batch: pa.RecordBatch, name: str, columns: list[str]) -> pa.RecordBatch:
+    """A batch with exactly these columns of the table's schema, nulls where it has none."""
+    schema = SCHEMAS[name]
+    arrays = [batch.column(c).cast(schema.field(c).type) if c in batch.schema.names
+              else pa.nulls(batch.num_rows, schema.field(c).type) for c in columns]
+    return pa.RecordBatch.from_arrays(arrays, schema=pa.schema([schema.field(c)
+                                                                for c in columns]))
+
+
+def _older(store: OutStore) -> bool:
+    """Whether a compacted table was written with other columns (by another version)."""
+    for name in NAMES:
+        key = store.table_key(name)
+        if store.is_file(key):
+            with store.open(key) as f:
+                if pq.ParquetFile(f).schema_arrow != SCHEMAS[name]:
+                    return True
+    return False
 
 
 def _recorded_times(store: OutStore) -> dict[str, int | None]:
