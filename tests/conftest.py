@@ -78,6 +78,15 @@ def pytest_terminal_summary(terminalreporter):
 SERIAL = pytest.mark.xdist_group("serial")
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """`-n auto`: one worker more than the cores. The SERIAL group's tests spend much of their
+    time waiting (on Ray nodes starting, a browser, a signalled run stopping), and a worker per
+    core left a third of the CPU idle; PYTEST_XDIST_AUTO_NUM_WORKERS still decides if set."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return int(os.environ["PYTEST_XDIST_AUTO_NUM_WORKERS"])
+    return len(os.sched_getaffinity(0)) + 1
+
+
 def _group(item: pytest.Item) -> str:
     return item.get_closest_marker("xdist_group").args[0]
 
