@@ -4,6 +4,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 from collections.abc import Callable
 from pathlib import Path
 
@@ -42,6 +43,14 @@ def shared() -> Path:
     from fixtures import require_test_data
 
     return require_test_data()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The Ctrl-C tests' children must see SIGINT: a shell starts a background job (`make test
+    &`, nohup) with SIGINT ignored, which every child would inherit. A handler of this process
+    is reset to the default in a child that execs, where an ignored signal stays ignored."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
