@@ -11,7 +11,7 @@ from typing import Any
 
 import pyarrow.compute as pc
 
-from .manifest import Manifest, Override, SourceInfo
+from .manifest import Manifest, Override
 from .tables import Tables
 
 _LINE_COLUMNS = ["video_id", "path", "status", "format", "shots", "accepted_shots",
@@ -103,30 +103,12 @@ def override_lines(m: Manifest, entries: list[Override] | None = None) -> list[s
     return lines
 
 
-def source_line(source: SourceInfo) -> str:
-    """Where a fetched video came from, in one line: page, title, uploader, licence, clip."""
-    parts = [source.url]
-    if source.title:
-        parts.append(f'"{source.title}"')
-    if source.uploader:
-        parts.append(f"by {source.uploader}")
-    if source.license:
-        parts.append(f"licence: {source.license}")
-    if source.start is not None or source.end is not None:
-        end = "end" if source.end is None else f"{source.end:g} s"
-        clip = f"clip {source.start or 0:g} s to {end}"
-        if source.clip_start_s is not None:
-            clip += f" (the file starts at {source.clip_start_s:g} s, a key frame)"
-        parts.append(clip)
-    return ", ".join(parts)
-
-
 def render_video(m: Manifest, entries: list[Override] | None = None) -> str:
     """One video: its verdict, format, and every shot with its reasons, values and thresholds."""
     fmt = m.format
     lines = [f"{m.video.path}  (id {m.video.id})", f"status: {m.status}"]
     if m.video.source is not None:
-        lines.append(f"source: {source_line(m.video.source)}")
+        lines.append(f"source: {m.video.source.line()}")
     if m.error:
         lines.append(f"error: {m.error.code}: {m.error.message}")
     if fmt:

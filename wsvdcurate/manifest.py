@@ -82,6 +82,23 @@ class SourceInfo(_Model):
         None, description="the site marks the video 3D/VR (its title, tags or formats); true "
         "with format `mono` means the format fetched carries one eye: fetch another")
 
+    def line(self) -> str:
+        """Where the video came from, in one line: page, title, uploader, licence, clip."""
+        parts = [self.url]
+        if self.title:
+            parts.append(f'"{self.title}"')
+        if self.uploader:
+            parts.append(f"by {self.uploader}")
+        if self.license:
+            parts.append(f"licence: {self.license}")
+        if self.start is not None or self.end is not None:
+            end = "end" if self.end is None else f"{self.end:g} s"
+            clip = f"clip {self.start or 0:g} s to {end}"
+            if self.clip_start_s is not None:
+                clip += f" (the file starts at {self.clip_start_s:g} s, a key frame)"
+            parts.append(clip)
+        return ", ".join(parts)
+
 
 class VideoInfo(_Model):
     path: str = Field(description="the input path as given on the command line")

@@ -7,7 +7,7 @@ from typing import Any
 
 import pyarrow as pa
 
-from ..manifest import Manifest, SourceInfo
+from ..manifest import Manifest
 from .schema import SCHEMAS, SHOT_METRICS
 
 Rows = dict[str, list[dict[str, Any]]]
@@ -21,7 +21,7 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
     video = {
         "video_id": m.video.id, "path": m.video.path, "sha256": m.video.sha256,
         "source_url": source.url if source else None,
-        "source": source_line(source) if source else None,
+        "source": source.line() if source else None,
         "site_says_stereo": getattr(source, "site_says_stereo", None) if source else None,
         "status": m.status,
         "error_code": m.error.code if m.error else None,
@@ -73,12 +73,6 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
                 "recipe": json.dumps(m.recipe, sort_keys=True)}] if m.recipe_hash else []
     return {"videos": [video], "shots": shots, "reasons": reasons, "frames": frames,
             "recipes": recipes}
-
-
-def source_line(source: SourceInfo) -> str:
-    from ..inspect import source_line as line  # (inspect reads the tables: imported late)
-
-    return line(source)
 
 
 def _reason(video_id: str, shot: int | None, r: Any) -> dict[str, Any]:
