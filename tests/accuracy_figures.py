@@ -1,4 +1,4 @@
-"""The figures of docs/accuracy.md, measured (`make accuracy`; about 30 s on 2 cores).
+"""The figures of docs/accuracy.md, measured (`make accuracy`; about 35 s on 2 cores).
 
     python tests/accuracy_figures.py docs/accuracy-figures.md
 
@@ -7,15 +7,18 @@ measured the same way (its `_score`): the default backend on every case, DIS med
 the unshifted ones, and the random piecewise-planar scenes; then, per ground-truth set, what each
 valid mask (recipe `[frames] valid`) lets through: the share of its pixels more than 1 and 3 px
 off, the share of the truly visible pixels it covers, its mean error and the share of the
-occluded pixels it marks valid (`truth_scores`). Needs the real test data (WSVD_TEST_DATA) for
-the ground-truth pairs. Lives beside the tests because it reuses their fixtures; it asserts
-nothing.
+occluded pixels it marks valid (`truth_scores`); and the ceiling of any mask: the share of the
+visible pixels within 3 px of the truth, for the default and for the costlier sgbm settings
+(`VARIANTS`), with each one's CPU time per pair against the default's. Needs the real test
+data (WSVD_TEST_DATA) for the ground-truth pairs. Lives beside the tests because it reuses their
+fixtures; it asserts nothing.
 """
 
 from __future__ import annotations
 
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +112,59 @@ def mask_rows(by_set: dict[str, list[dict]]) -> list[str]:
     return rows
 
 
+# sgbm settings costlier than the default, scored for their ceiling (the figures' last table)
+VARIANTS = {"full resolution (`scale = 1.0`)": {"scale": 1.0},
+            "8 paths (`mode = \"hh\"`)": {"mode": "hh"}}
+
+
+def set_scores(work: Path, backend) -> dict[str, list[dict]]:
+    """Every set's frames scored with `backend` (the pan clips as shot and swapped)."""
+    by_set: dict[str, list[dict]] = {}
+    for name, offset, window in CASES:
+        by_set.setdefault(name, []).extend(_score(name, work, offset, window, backend))
+    by_set["planar"] = planar_scene_scores(work, backend=backend)
+    by_set["pan"] = [f for swapped in (False, True)
+                     for f in pan_clip_scores(work, swapped, backend=backend)]
+    return by_set
+
+
+def cpu_per_pair(backend, repeats: int = 5) -> float:
+    """CPU seconds (every thread's) of one Middlebury pair's disparity at 640 px."""
+    from fixtures import VIEW, stereo_gt_pair
+
+    from wsvdcurate.sample import render_views
+    from wsvdcurate.stages.stereo_checks import compute_disparity
+
+    pair, _ = stereo_gt_pair("middlebury")
+    view = list(render_views(pair, VIEW, 2))[1]
+    compute_disparity(view.left, view.right, backend, 1.0)  # its matchers made
+    start = time.process_time()
+    for _ in range(repeats):
+        compute_disparity(view.left, view.right, backend, 1.0)
+    return (time.process_time() - start) / repeats
+
+
+def ceiling_rows(work: Path, by_set: dict[str, list[dict]]) -> list[str]:
+    """Per set: the share of the visible pixels within 3 px of the truth with the default and
+    each of VARIANTS (the most any mask over that disparity covers with none wrong), beside the
+    left-right check's coverage of them (`checked`), and each one's CPU per pair against the
+    default's."""
+    default = create_backend(Recipe().flow.backend)
+    base_cpu = cpu_per_pair(default)
+    settings = {"default": (by_set, 1.0)}
+    for label, options in VARIANTS.items():
+        backend = create_backend(Recipe().flow.backend, **options)
+        settings[label] = (set_scores(work, backend), cpu_per_pair(backend) / base_cpu)
+    rows = []
+    for name in by_set:
+        checked = np.mean([f["modes"]["checked"]["visible_coverage"] for f in by_set[name]])
+        for label, (scores, cpu) in settings.items():
+            within = np.mean([f["within_3"] for f in scores[name]])
+            rows.append(f"| {SETS[name]} | {label} | {100 * within:.1f} % | "
+                        f"{100 * checked:.1f} % | \N{MULTIPLICATION SIGN}{cpu:.2f} |")
+    return rows
+
+
 def planar_row(scenes: list[dict]) -> str:
     def mean(key: str) -> float:
         return float(np.mean([s[key] for s in scenes]))
@@ -126,6 +182,7 @@ def figures() -> str:
         by_set["planar"] = scenes
         by_set["pan"] = [f for swapped in (False, True)
                          for f in pan_clip_scores(Path(work), swapped)]
+        ceilings = ceiling_rows(Path(work), by_set)
     return "\n".join([
         "<!-- Written by `make accuracy` (tests/accuracy_figures.py): do not edit by hand. -->",
         f"Measured with wsvdcurate {__version__}, OpenCV {cv2.__version__}, default recipe "
@@ -152,6 +209,16 @@ def figures() -> str:
         "error | occluded marked valid |",
         "|---|---|---|---|---|---|---|",
         *mask_rows(by_set),
+        "",
+        "What any mask could reach: the share of the truly visible pixels whose disparity is "
+        "within 3 px of the truth, the most a mask over that disparity can cover with no pixel "
+        "more than 3 px off; beside it, the left-right check's coverage of them (`checked`), and "
+        "the setting's CPU time for one pair's disparity against the default's.",
+        "",
+        "| set | sgbm setting | visible pixels within 3 px | left-right check's coverage | "
+        "CPU per pair |",
+        "|---|---|---|---|---|",
+        *ceilings,
         "",
     ])
 

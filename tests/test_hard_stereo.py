@@ -76,14 +76,18 @@ def truth_scores(valid: np.ndarray, disparity: np.ndarray, truth: np.ndarray,
     the valid pixels of known truth, the share of the known pixels marked valid ("coverage"),
     the share of the truly visible ones (their match inside the other view) marked valid, and
     the share of the occluded ones (known, their match inside the view, not seen) marked
-    valid."""
+    valid; and, whatever the mask, the share of the truly visible pixels whose disparity is
+    within 3 px ("within_3"): the most a mask over this disparity can cover with no pixel more
+    than 3 px off."""
     known = np.isfinite(truth)
     match_x = np.arange(truth.shape[1])[None, :] - truth
     in_view = known & (match_x >= 0) & (match_x <= truth.shape[1] - 1)
     seen, hidden = in_view & visible, in_view & ~visible
     scored = known & valid
-    error = np.abs(disparity - truth)[scored]
-    return {"error": float(error.mean()), "wrong_1": float((error > 1).mean()),
+    off = np.abs(disparity - truth)
+    error = off[scored]
+    return {"within_3": float((seen & (off <= 3)).sum() / seen.sum()),
+            "error": float(error.mean()), "wrong_1": float((error > 1).mean()),
             "wrong_3": float((error > 3).mean()), "coverage": float(scored.sum() / known.sum()),
             "visible_coverage": float((valid & seen).sum() / seen.sum()),
             "occluded_valid": float((valid & hidden).sum() / max(hidden.sum(), 1))}
@@ -371,13 +375,15 @@ def test_random_planar_scenes_with_flat_surfaces(tmp_path):
     assert np.mean([s["visible_coverage"] for s in scenes]) >= 0.84, scenes
 
 
-def planar_scene_scores(folder: Path, mode: str | None = None) -> list[dict[str, float]]:
+def planar_scene_scores(folder: Path, mode: str | None = None, backend=None
+                        ) -> list[dict[str, float]]:
     """Per scene of the 16 random planar ones, through H.264 (its clips written in `folder`):
     `truth_scores` over the EXR's valid mask (recipe `[frames] valid`, or `mode`), and the mean
-    error over the visible pixels marked valid ("visible_error")."""
+    error over the visible pixels marked valid ("visible_error"); `backend`, the default's if
+    None."""
     from planar_scenes import random_surfaces, render
 
-    backend = create_backend(Recipe().flow.backend)
+    backend = backend or create_backend(Recipe().flow.backend)
     mode = mode or Recipe().frames.valid
     scenes = []
     for seed in range(16):
@@ -397,12 +403,12 @@ PAN_OFFSET = 20.0  # the eye-order clips' convergence shift (test_eye_order.py)
 PAN_FRAMES = (0, 6, 12, 18)
 
 
-def pan_clip_scores(folder: Path, swapped: bool, mode: str | None = None
+def pan_clip_scores(folder: Path, swapped: bool, mode: str | None = None, backend=None
                     ) -> list[dict[str, float]]:
     """The Middlebury pair panned as half SBS with a convergence shift (disparities of both
     signs, as `test_eye_order.py` makes it), its halves swapped or not, decoded at the working
     size a run decodes it at and split in the eye order the run finds: `truth_scores` of
-    PAN_FRAMES over the EXR's valid mask."""
+    PAN_FRAMES over the EXR's valid mask; `backend`, the default's if None."""
     pair, visible = stereo_gt_pair("middlebury")
     views = list(render_views(pair, VIEW, 24, offset_px=PAN_OFFSET))
     seen = visible.astype(np.float32)
@@ -411,7 +417,7 @@ def pan_clip_scores(folder: Path, swapped: bool, mode: str | None = None
     clip = encode(folder / f"pan_swapped_{swapped}.mp4",
                   [side_by_side(v.right, v.left) if swapped else side_by_side(v.left, v.right)
                    for v in views])
-    backend, cfg = create_backend(Recipe().flow.backend), Recipe().stereo_checks
+    backend, cfg = backend or create_backend(Recipe().flow.backend), Recipe().stereo_checks
     mode = mode or Recipe().frames.valid
     scores = []
     for index, rgb in decode_frames(clip, (2 * VIEW[0], VIEW[1])):
