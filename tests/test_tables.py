@@ -224,3 +224,31 @@ def test_tables_an_older_version_wrote_are_read_and_made_again(run_copy):
     assert frames.column("matched_fraction").null_count == full.num_rows
     compact(OutStore(out))
     assert pq.read_table(path).equals(full)
+
+
+def test_the_checks_map_says_what_the_stages_decide():
+    """`stages.checks.SHOT_CHECKS`, which --what-if and the review page work verdicts out from,
+    names real recipe settings, and a metric just either side of the default threshold gives
+    the stage's reason exactly where the map says it fails."""
+    from wsvdcurate.recipe import Recipe
+    from wsvdcurate.stages.brightness import check_brightness
+    from wsvdcurate.stages.checks import SHOT_CHECKS
+    from wsvdcurate.stages.stereo_checks import stereo_reasons
+
+    recipe = Recipe()
+    passing = {"vertical_fraction": 0.0, "disparity_range": 50.0, "lr_fraction": 1.0}
+    for check in SHOT_CHECKS:
+        threshold = getattr(getattr(recipe, check.section), check.setting)
+        if check.enabled:
+            section, name = check.enabled.split(".")
+            assert isinstance(getattr(getattr(recipe, section), name), bool), check
+        for value in (threshold * 0.9 - 1, threshold * 1.1 + 1):
+            expected = bool(check.fails(np.array(value), np.array(threshold)))
+            if check.section == "stereo_checks":
+                codes = [r.code for r in stereo_reasons(passing | {check.metric: value},
+                                                        recipe.stereo_checks)]
+                assert (check.code in codes) == expected, (check, value, codes)
+            elif check.section == "brightness":
+                grey = np.full((8, 8, 3), round(value), np.uint8)
+                _, reason = check_brightness(grey, recipe.brightness)
+                assert (reason is not None and reason.code == check.code) == expected, check

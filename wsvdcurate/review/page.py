@@ -19,6 +19,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from ..overrides import read_overrides
+from ..stages.checks import SHOT_CHECKS
 from ..store import REVIEW_PAGE, THUMBS, OutStore
 from ..tables import Tables
 from ..tables.schema import SHOT_METRICS
@@ -28,23 +29,13 @@ log = logging.getLogger("wsvdcurate")
 STATIC = Path(__file__).with_name("static")
 _PLACEHOLDER = re.compile(r"__(NONCE|TOKEN|STYLE|SCRIPT|DATA|OVERRIDES)__")
 
-# metric: (recipe section, setting, reason code, rejects when the value is "below" or "above")
-METRICS = {
-    "middle_mean_luma": ("brightness", "min_mean_luma", "dark", "below"),
-    "text_coverage": ("text", "max_coverage", "text", "above"),
-    "vertical_fraction": ("stereo_checks", "max_vertical_fraction", "vertical_disparity", "above"),
-    "disparity_range": ("stereo_checks", "min_range_px", "disparity_range", "below"),
-    "lr_fraction": ("stereo_checks", "min_lr_fraction", "lr_consistency", "below"),
-}
-
-
 def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
     """Each metric's threshold in a manifest's recipe (missing where the recipe lacks it)."""
     found = {}
-    for metric, (section, setting, _, _) in METRICS.items():
-        value = recipe.get(section, {}).get(setting)
+    for check in SHOT_CHECKS:
+        value = recipe.get(check.section, {}).get(check.setting)
         if isinstance(value, int | float):
-            found[metric] = float(value)
+            found[check.metric] = float(value)
     return found
 
 
@@ -113,11 +104,12 @@ def page_data(out: OutStore, tables: Tables) -> dict[str, Any]:
                       for s in shots.get(vid, [])],
         })
     specs = []
-    for metric, (_, _, code, rejects) in METRICS.items():
-        used = Counter(recipes.get(v["recipe_hash"], {}).get(metric) for v in videos)
+    for check in SHOT_CHECKS:
+        used = Counter(recipes.get(v["recipe_hash"], {}).get(check.metric) for v in videos)
         used.pop(None, None)
         threshold = used.most_common(1)[0][0] if used else None
-        specs.append({"key": metric, "code": code, "rejects": rejects, "threshold": threshold})
+        specs.append({"key": check.metric, "code": check.code, "rejects": check.rejects,
+                      "threshold": threshold})
     return {
         "title": Path(out.resolved().url()).name,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -13,40 +13,18 @@ metric would decide, the shot is counted unknown. A threshold that changes what 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from ..stages.checks import SHOT_CHECKS
 from .read import Tables
 
-
-@dataclass(frozen=True)
-class Check:
-    key: str  # the recipe's section.name
-    code: str  # the reason it gives
-    metric: str  # the shots table's column it compares
-    below: bool  # fails when the metric is below the threshold (else above)
-    enabled: str | None = None  # the recipe setting that turns the check off
-
-    def fails(self, metric: np.ndarray, threshold: np.ndarray) -> np.ndarray:
-        with np.errstate(invalid="ignore"):
-            return metric < threshold if self.below else metric > threshold
-
-
-CHECKS = (
-    Check("brightness.min_mean_luma", "dark", "middle_mean_luma", below=True),
-    Check("text.max_coverage", "text", "text_coverage", below=False, enabled="text.enabled"),
-    Check("stereo_checks.max_vertical_fraction", "vertical_disparity", "vertical_fraction",
-          below=False),
-    Check("stereo_checks.min_range_px", "disparity_range", "disparity_range", below=True),
-    Check("stereo_checks.min_lr_fraction", "lr_consistency", "lr_fraction", below=True),
-)
 STATIC = "frames.static_max_flow_px"  # per frame: a frame under it is dropped
-SUPPORTED = (*(c.key for c in CHECKS), STATIC)
-_SHOT_CODES = {c.code for c in CHECKS} | {"static"}
+SUPPORTED = (*(c.key for c in SHOT_CHECKS), STATIC)
+_SHOT_CODES = {c.code for c in SHOT_CHECKS} | {"static"}
 
 
 class WhatIfError(ValueError):
@@ -88,9 +66,9 @@ def what_if(tables: Tables, changes: dict[str, float]) -> dict[str, Any]:
     def column(name: str) -> np.ndarray:
         return shots.column(name).to_numpy(zero_copy_only=False).astype(float)
 
-    metrics = {c.metric: column(c.metric) for c in CHECKS}
-    enabled = {c.key: setting(c.enabled, True) > 0 if c.enabled else None for c in CHECKS}
-    old = {c.key: setting(c.key, math.nan) for c in CHECKS}  # each shot's recipe's
+    metrics = {c.metric: column(c.metric) for c in SHOT_CHECKS}
+    enabled = {c.key: setting(c.enabled, True) > 0 if c.enabled else None for c in SHOT_CHECKS}
+    old = {c.key: setting(c.key, math.nan) for c in SHOT_CHECKS}  # each shot's recipe's
     new = {k: np.full(len(hashes), changes[k]) if k in changes else v for k, v in old.items()}
     carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)
     was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
@@ -101,7 +79,7 @@ def what_if(tables: Tables, changes: dict[str, float]) -> dict[str, Any]:
         """Which shots fail a check, and which reach a check that was never measured."""
         fails = carried.copy()
         unknown = np.zeros(len(hashes), dtype=bool)
-        for c in CHECKS:
+        for c in SHOT_CHECKS:
             on = enabled[c.key] if enabled[c.key] is not None else True
             measured = ~np.isnan(metrics[c.metric])
             fails |= on & measured & c.fails(metrics[c.metric], thresholds[c.key])
@@ -132,7 +110,7 @@ def what_if(tables: Tables, changes: dict[str, float]) -> dict[str, Any]:
     stride = setting("frames.stride", 1)
     span = column("end_frame") - column("start_frame") - 1  # the last frame is never kept
     per_check = []
-    for c in CHECKS:
+    for c in SHOT_CHECKS:
         if c.key not in changes:
             continue
         on = enabled[c.key] if enabled[c.key] is not None else True
@@ -172,7 +150,7 @@ def _shots(tables: Tables, static: float | None) -> pa.Table:
     videos = tables.read("videos", ["video_id", "status", "recipe_hash"])
     videos = videos.filter(pc.equal(videos.column("status"), "ok")).drop_columns(["status"])
     columns = ["video_id", "shot", "start_frame", "end_frame", "status", "override",
-               "reason_codes", *(c.metric for c in CHECKS), "frames_kept", "frames_static"]
+               "reason_codes", *(c.metric for c in SHOT_CHECKS), "frames_kept", "frames_static"]
     shots = tables.read("shots", columns)
     codes = shots.column("reason_codes").to_pylist()  # a list column cannot pass a join
     shots = shots.drop_columns(["reason_codes"]).append_column(
