@@ -1,0 +1,5 @@
+"""`python -m wsvdcurate.cli`."""
+
+from . import main
+
+main()
