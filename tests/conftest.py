@@ -81,14 +81,19 @@ def pytest_terminal_summary(terminalreporter):
 # ------------------------------------------------------------------ how the tests are spread
 # `make test` runs them on pytest-xdist workers (`-n auto --dist loadgroup`, docs/testing.md),
 # a group of tests (xdist_group) at a time. Unmarked, a test is in its module's group, so a
-# module's fixtures (a run of its clips) are made on one worker only. SERIAL is the group of the
-# tests that start Ray clusters, send signals or time themselves: one worker runs them one after
-# another, as they wait on processes and clocks that two of them at once would race for.
+# module's fixtures (a run of its clips) are made on one worker only. Two groups wait more than
+# they compute, and start first, each on a worker of its own: SERIAL, the tests that send
+# signals or time themselves, one after another, as they wait on processes and clocks that two
+# of them at once would race for; and RAY, the tests that start Ray clusters (each cluster lives
+# in a network namespace and a RAY_TMPDIR of its own, so one beside a SERIAL test races for
+# nothing but CPU).
 SERIAL = pytest.mark.xdist_group("serial")
+RAY = pytest.mark.xdist_group("ray")
+WAITING = ("serial", "ray")
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """`-n auto`: one worker more than the cores. The SERIAL group's tests spend much of their
+    """`-n auto`: one worker more than the cores. The WAITING groups' tests spend much of their
     time waiting (on Ray nodes starting, a browser, a signalled run stopping), and a worker per
     core left a third of the CPU idle; PYTEST_XDIST_AUTO_NUM_WORKERS still decides if set."""
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
@@ -101,14 +106,15 @@ def _group(item: pytest.Item) -> str:
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Every test in a group; SERIAL's first, then the groups with slow tests, then the rest, so
-    that the longest work starts first and what starts last is short (the Makefile's
-    --no-loadscope-reorder keeps this order)."""
+    """Every test in a group; the WAITING groups' first, then the groups with slow tests, then
+    the rest, so that the longest work starts first and what starts last is short (the
+    Makefile's --no-loadscope-reorder keeps this order)."""
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
     slow = {_group(item) for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: (_group(item) != "serial", _group(item) not in slow))
+    items.sort(key=lambda item: (_group(item) not in WAITING, _group(item) != "ray",
+                                 _group(item) not in slow))
 
 
 def built_once(factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]

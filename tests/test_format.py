@@ -17,11 +17,16 @@ from fixtures import (
     mono_video,
 )
 
+# One shot a video and no text check: the format is what these tests read. A stride past the
+# clips' length keeps a shot's first frame alone (its disparity and EXR are most of a frame's
+# cost, and no test here reads them).
 RECIPE_FORMAT_ONLY = """
 [shots]
 min_scene_len = 1000
 [text]
 enabled = false
+[frames]
+stride = 1000
 """
 
 

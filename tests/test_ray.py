@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SERIAL, manifests, run_cli
+from conftest import RAY, manifests, run_cli
 from fixtures import cuts_video, middlebury_sbs, mono_video
 
 from wsvdcurate.executors.loopback_cluster import ADDRESS, LoopbackCluster, sessions
 from wsvdcurate.outputs import read_exr
 
-pytestmark = [pytest.mark.slow, SERIAL]
+pytestmark = [pytest.mark.slow, RAY]
 pytest.importorskip("ray")
 
 FINISHED_SHOTS = "*/shot_[0-9][0-9][0-9][0-9].json"
@@ -65,8 +65,23 @@ def recipe(videos: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reference(videos: Path, recipe: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The local pool's run."""
+def booting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LoopbackCluster]:
+    """A head and a worker node, one CPU each, started (not yet up); stopped afterwards,
+    whatever happened."""
+    made = LoopbackCluster(tmp_path_factory.mktemp("ray"))
+    try:
+        made.start_node(head=True)
+        time.sleep(1)
+        made.start_node()
+        yield made
+    finally:
+        made.stop()
+
+
+@pytest.fixture(scope="module")
+def reference(videos: Path, recipe: Path, booting: LoopbackCluster,
+              tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The local pool's run, made while the cluster's nodes come up."""
     out = tmp_path_factory.mktemp("reference")
     code, output = run_cli("run", str(videos), "--out", str(out), "--recipe", str(recipe),
                            "--workers", "2")
@@ -75,17 +90,10 @@ def reference(videos: Path, recipe: Path, tmp_path_factory: pytest.TempPathFacto
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LoopbackCluster]:
-    """A head and a worker node, one CPU each; stopped afterwards, whatever happened."""
-    made = LoopbackCluster(tmp_path_factory.mktemp("ray"))
-    try:
-        made.start_node(head=True)
-        time.sleep(1)
-        made.start_node()
-        made.wait_for(2)
-        yield made
-    finally:
-        made.stop()
+def cluster(booting: LoopbackCluster, reference: Path) -> LoopbackCluster:
+    """The two nodes, up."""
+    booting.wait_for(2)
+    return booting
 
 
 def _run(cluster: LoopbackCluster, videos: Path, out: Path, recipe: Path, *extra: str,

@@ -22,12 +22,12 @@ from pathlib import Path
 
 import pytest
 import skimage.data as skdata
-from conftest import SERIAL
+from conftest import RAY
 from fixtures import mono_video
 
 from wsvdcurate.executors.loopback_cluster import LoopbackCluster
 
-pytestmark = [pytest.mark.slow, SERIAL]
+pytestmark = [pytest.mark.slow, RAY]
 pytest.importorskip("ray")
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "ray-cluster.md"

@@ -10,13 +10,13 @@ import subprocess
 import sys
 
 import pytest
-from conftest import SERIAL, manifests, run_cli
+from conftest import RAY, manifests, run_cli
 from fixtures import middlebury_sbs
 from test_ray import RECIPE, _exrs
 
 from wsvdcurate.executors.loopback_cluster import ADDRESS, LoopbackCluster
 
-pytestmark = [pytest.mark.slow, SERIAL]
+pytestmark = [pytest.mark.slow, RAY]
 pytest.importorskip("ray")
 
 PORT = 9000  # free: nothing else lives in the cluster's namespace
