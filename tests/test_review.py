@@ -13,6 +13,8 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from browser import browser_page, nonblank
 from conftest import manifests, run_cli, sample_run_in
@@ -70,8 +72,14 @@ def test_the_static_page_shows_every_shot_and_runs_nothing_from_files(run_copy):
         assert problems == []
 
 
+def _masks(out: Path) -> dict[str, np.ndarray]:
+    return {str(p.relative_to(out)): cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 127
+            for p in sorted((out / "review" / "thumbs").rglob("*.valid.png"))}
+
+
 def test_review_makes_the_pictures_a_run_did_not(run_copy):
     _, out = run_copy
+    by_the_checks = _masks(out)
     shutil.rmtree(out / "review")
     code, output = run_cli("review", str(out))
     assert code == 0, output
@@ -79,6 +87,12 @@ def test_review_makes_the_pictures_a_run_did_not(run_copy):
     assert "1 from kept frames, 3 decoded again, 1 strips" in output
     # 4 left views, the disparities of the 3 shots the stereo checks measured, 1 strip
     assert len(list((out / "review" / "thumbs").rglob("*.jpg"))) == 4 + 3 + 1
+    # Shot 0's mask, pictured by its check and read back from the kept frame's EXR, is the one
+    # the EXR holds both times: 1.7 % of the pixels differ (the check and the frame search
+    # different windows); 7.2 % did when the check pictured the left-right check alone
+    [(name, checked)] = [(k, v) for k, v in by_the_checks.items() if "shot_0000" in k]
+    agree = float((_masks(out)[name] == checked).mean())
+    assert agree >= 0.98, agree
     code, output = run_cli("review", str(out))
     assert "0 from kept frames, 0 decoded again, 0 strips" in output
 

@@ -63,7 +63,7 @@ def _from_kept_frame(out: OutStore, m: Manifest, shot: Shot, thumbs: ShotThumbs)
         return False
     valid = channels["valid"] > 0.5
     disp = Disparity(channels["disparity"], channels["vertical"], valid, valid)
-    write_check_thumbnails(thumbs, cv2.cvtColor(left, cv2.COLOR_BGR2RGB), disp)
+    write_check_thumbnails(thumbs, cv2.cvtColor(left, cv2.COLOR_BGR2RGB), disp, valid)
     return True
 
 

@@ -83,21 +83,24 @@ def colormap_stops(count: int = 11) -> list[str]:
     return [f"#{r:02x}{g:02x}{b:02x}" for b, g, r in bgr.tolist()]
 
 
-def write_check_thumbnails(thumbs: ShotThumbs, left_rgb: np.ndarray,
-                           disp: Disparity | None) -> None:
+def write_check_thumbnails(thumbs: ShotThumbs, left_rgb: np.ndarray, disp: Disparity | None,
+                           valid: np.ndarray | None = None) -> None:
     """The middle frame's pictures; without a disparity (the shot was rejected before the
-    stereo checks) only the left view."""
+    stereo checks) only the left view. `valid` is the mask pictured, the one an EXR of the
+    frame holds (`Disparity.supervision` of the recipe's `[frames] valid`)."""
     left = _small(cv2.cvtColor(left_rgb, cv2.COLOR_RGB2BGR), THUMB_WIDTH)
     thumbs.write(thumbs.left, left, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     meta: dict[str, float | None] = {"disparity_min": None, "disparity_max": None}
     if disp is not None:
-        colours, lo, hi = disparity_colours(disp.disparity, disp.valid)
+        if valid is None:
+            raise ValueError("a disparity's pictures need the valid mask its EXR holds")
+        colours, lo, hi = disparity_colours(disp.disparity, valid)
         thumbs.write(thumbs.disparity, _small(colours, THUMB_WIDTH),
                      [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        mask = _small(disp.valid.astype(np.uint8) * 255, THUMB_WIDTH, cv2.INTER_NEAREST)
+        mask = _small(valid.astype(np.uint8) * 255, THUMB_WIDTH, cv2.INTER_NEAREST)
         thumbs.write(thumbs.valid, mask, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         meta = {"disparity_min": round(lo, 3), "disparity_max": round(hi, 3),
-                "valid_fraction": round(float(disp.valid.mean()), 4)}
+                "valid_fraction": round(float(valid.mean()), 4)}
     else:
         for stale in (thumbs.disparity, thumbs.valid):
             thumbs.store.remove(stale)

@@ -15,7 +15,7 @@ from typing import Any
 from .. import __version__
 from ..fold import shot_overrides, video_override
 from ..manifest import Override
-from ..recipe import Recipe
+from ..recipe import FramesConfig, Recipe
 from ..video import sha256_file
 
 
@@ -40,7 +40,8 @@ class Keys:
     """What each cached result depends on. The decode pass: format (with the eye order, voted on
     with the disparity flow), shots, letterbox. A shot's
     checks: those and the shot filters, stereo checks and flow (so a recipe that changes only
-    how frames are kept, such as preview.toml's stride, reuses them). Frames and whole shots:
+    how frames are kept, such as preview.toml's stride, reuses them), and the valid mask its
+    review pictures show where it is not the default. Frames and whole shots:
     all of the recipe, and the content of each model file it names."""
 
     analysis: str
@@ -55,8 +56,11 @@ class Keys:
         # The eye order is voted on with the disparity backend, so the decode pass depends on it.
         analysis = digest([__version__, data["stereo_format"], data["shots"], data["letterbox"],
                            data["flow"], flow])
+        # The check pictures the valid mask an EXR holds (`[frames] valid`); the default's adds
+        # nothing, so the checks cached before it counted are reused.
+        valid = recipe.frames.valid
         checks = digest([analysis, data["brightness"], data["text"], data["stereo_checks"],
-                         data["flow"], flow])
+                         data["flow"], flow, *([valid] if valid != FramesConfig().valid else [])])
         # The static check's flow, where it is a model file: its hash too (a recipe without
         # one keeps the key it had before it counted).
         temporal = _model_hash(recipe.frames.temporal_flow.backend, "temporal_model_sha256")

@@ -85,7 +85,7 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
         return rejected(shot, [failed]), bars, None
     disp, metrics, reasons, rig = stereo
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
-    write_check_thumbnails(thumbs, left, disp)
+    write_check_thumbnails(thumbs, left, disp, disp.supervision(recipe.frames.valid))
     shot.metrics.update(metrics)
     return (rejected(shot, reasons) if reasons else shot), bars, rig
 
@@ -122,7 +122,8 @@ def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) ->
     if with_disparity:
         disp = compute_disparity(left, right, flow_backend(recipe.flow),
                                  recipe.stereo_checks.lr_tolerance_px)
-    write_check_thumbnails(ShotThumbs.of(task.store, task.video_id, task.index), left, disp)
+    write_check_thumbnails(ShotThumbs.of(task.store, task.video_id, task.index), left, disp,
+                           disp.supervision(recipe.frames.valid) if disp is not None else None)
 
 
 def _text_reason(left: np.ndarray, right: np.ndarray, recipe: Recipe, shot: Shot) -> Reason | None:

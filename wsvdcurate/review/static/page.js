@@ -188,7 +188,7 @@
     pics.append(shot.p.includes("l") ? picture(thumb(video.id, shot.i, "left.jpg"), `left view, frame ${middle}`, "left view")
       : el("figure", {}, el("div", { class: "none", text: "no picture (run `wsvdcurate review` with the video in place)" })));
     pics.append(disparityPicture(video, shot));
-    if (shot.p.includes("v")) pics.append(picture(thumb(video.id, shot.i, "valid.png"), "valid (left-right consistent)", "valid mask"));
+    if (shot.p.includes("v")) pics.append(picture(thumb(video.id, shot.i, "valid.png"), "valid (the EXR's mask)", "valid mask"));
     const card = el("article", { class: "card", "data-video": video.id, "data-shot": String(shot.i) }, head, pics,
       metricTable(video, shot));
     if (shot.r.length) card.append(reasonList(shot.r));
