@@ -162,6 +162,7 @@ def test_output_that_cannot_be_written_fails_the_video_and_a_rerun_retries_it(tm
     (m,) = manifests(out).values()
     assert m["status"] == "failed" and m["error"]["code"] == "write_error"
     assert str(out / "frames") in m["error"]["message"] and "rerun" in m["error"]["message"]
+    assert "free space or fix the output folder" in m["error"]["message"]
     (out / "frames").unlink()
     code, output = run_cli(*args)
     assert code == 0, output

@@ -335,6 +335,7 @@ def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
     s3.fail("PUT", "/faults/frames/", "500 Internal Server Error", times=10_000)
     code, output = run_cli(*args)
     assert code == 1 and "write_error" in output and "failed 5 times" in output, output
+    assert "endpoint and credentials" in output and "output folder" not in output, output
     with s3._lock:
         s3.failures.clear()
     s3.fail("PUT", "/faults/frames/", "503 Slow Down", times=3)  # a few: retried through

@@ -125,10 +125,16 @@ def rejected(shot: Shot, reasons: list[Reason]) -> Shot:
 
 
 def write_error(task: ShotTask, exc: OSError) -> VideoError:
-    """Decoding errors are VideoErrors already: an OSError in a unit is the output side."""
+    """Decoding errors are VideoErrors already: an OSError in a unit is the output side. What
+    to fix depends on where OUT is: a folder (its space, its permissions) or a store (its
+    endpoint, the credentials; its writes were retried already)."""
+    from ..storage import is_url
+
     where = exc.filename or task.store
+    fix = ("check the store's endpoint and credentials (the writes were retried)"
+           if is_url(str(task.store)) else "free space or fix the output folder")
     return VideoError(
         "write_error",
-        f"cannot write {where}: {exc.strerror or exc}; free space or fix the output folder, "
-        "then rerun (failed videos are retried)",
+        f"cannot write {where}: {exc.strerror or exc}; {fix}, then rerun (failed videos are "
+        "retried)",
     )
