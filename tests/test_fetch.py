@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from browser import browser_page
 from conftest import SERIAL, manifests, run_cli
+from fixtures import middlebury_sbs
 from web_site import Route, VideoSite, hls_master_routes, hls_routes, moving_clip
 
 from wsvdcurate.fetch import read_list
@@ -343,3 +344,25 @@ def test_run_on_a_list_fetches_then_names_each_source(site: VideoSite, tmp_path:
         assert link.get_attribute("href") == site.url("/videos/stereo.mp4")
         assert '"stereo"' in page.locator("section.video .source").text_content()
         assert problems == []
+
+
+def test_run_fetches_searches_and_ids_and_reads_what_exists_here(tmp_path: Path, monkeypatch,
+                                                                 site: VideoSite) -> None:
+    """`run` hands a yt-dlp search, a YouTube id and a URL to the fetch step (checked without
+    asking any site: the fetch is replaced), and reads a folder of its own whose name looks
+    like an id as the folder it is."""
+    import wsvdcurate.cli.acquire as acquire
+    from wsvdcurate.fetch import FetchSummary
+
+    asked: list[list[str]] = []
+    monkeypatch.setattr(acquire, "_fetch", lambda sources, *_: asked.append(sources)
+                        or FetchSummary())
+    local = tmp_path / "abcdefghijk"  # 11 letters: an id's shape
+    middlebury_sbs(local / "pan.mp4", frames=4)
+    code, output = run_cli("run", "ytsearch3:vr180 3d", "dQw4w9WgXcQ",
+                           site.url("/videos/stereo.mp4"), str(local), "--out",
+                           str(tmp_path / "out"), "--workers", "1", "--log-level", "warning")
+    assert asked == [["ytsearch3:vr180 3d", "dQw4w9WgXcQ", site.url("/videos/stereo.mp4")]]
+    assert code == 0 and "does not exist" not in output, output
+    (manifest,) = manifests(tmp_path / "out").values()
+    assert Path(manifest["video"]["path"]) == local / "pan.mp4"

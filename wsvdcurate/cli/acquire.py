@@ -20,7 +20,7 @@ from ..fetch import (
     SourceError,
     SourceRecord,
     expand,
-    is_list_file,
+    is_web_source,
 )
 from ..fetch import fetch as fetch_sources
 from ..ingest import discover
@@ -250,8 +250,9 @@ def _interrupt(signum: int, _frame: object) -> None:
 def run(paths: tuple[str, ...], out: str, recipes: tuple[Path, ...], workers: int | None,
         threads: int | None, executor: str, ray_address: str | None, chunk_frames: int,
         force: bool, log_level: str, storage_options: str | None) -> None:
-    """Process videos (files or folders, searched recursively) into OUT. Source lists and URLs
-    (as `wsvdcurate fetch` takes them) are fetched into OUT/videos first."""
+    """Process videos (files or folders, searched recursively) into OUT. Source lists, URLs,
+    video ids and searches (as `wsvdcurate fetch` takes them) are fetched into OUT/videos
+    first."""
     if ray_address is not None and executor != "ray":
         raise click.UsageError("--ray-address is for --executor ray")
     store = out_store(out, for_run=True, options=storage_options)
@@ -260,7 +261,7 @@ def run(paths: tuple[str, ...], out: str, recipes: tuple[Path, ...], workers: in
     except RecipeError as exc:
         raise click.UsageError(str(exc)) from exc
     stored = [p for p in paths if is_url(p)]
-    web = [p for p in paths if p not in stored and (is_list_file(Path(p)) or "://" in p)]
+    web = [p for p in paths if p not in stored and is_web_source(p)]
     local = [Path(p) for p in paths if p not in web and p not in stored]
     for path in (p for p in local if not p.exists()):
         click.echo(f"warning: {path} does not exist (skipped)", err=True)

@@ -37,11 +37,12 @@ from .records import (
     is_complete,
     now_utc,
 )
-from .sources import Source, SourceError, expand, is_list_file, read_list
+from .sources import Source, SourceError, expand, is_list_file, is_web_source, read_list
 
 __all__ = ["PARTIAL_DIR", "PERMANENT", "RECORDS_FILE", "RETRYABLE", "STATUS_MEANING",
            "FetchOptions", "FetchSummary", "Listed", "Pace", "Source", "SourceError",
-           "SourceLookup", "SourceRecord", "expand", "fetch", "is_list_file", "read_list"]
+           "SourceLookup", "SourceRecord", "expand", "fetch", "is_list_file", "is_web_source",
+           "read_list"]
 
 log = logging.getLogger("wsvdcurate")
 CANCEL_WAIT_S = 5.0

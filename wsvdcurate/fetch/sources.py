@@ -138,6 +138,15 @@ def is_list_file(path: Path) -> bool:
     return path.is_file() and path.suffix.lower() in LIST_SUFFIXES
 
 
+def is_web_source(text: str) -> bool:
+    """What `wsvdcurate run` fetches rather than reads: a list file, a URL with a scheme, a
+    yt-dlp search or a YouTube id, where no file or folder of that name exists."""
+    path = Path(text)
+    if is_list_file(path) or "://" in text:
+        return True
+    return not path.exists() and bool(SEARCH.match(text.strip()) or YOUTUBE_ID.match(text.strip()))
+
+
 def read_list(path: Path) -> list[Source]:
     """Every entry of a list file, in order; entries that cannot be fetched carry their problem."""
     try:
