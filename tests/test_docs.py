@@ -57,7 +57,9 @@ def test_the_settings_reference_is_what_the_code_says():
 
 
 def _commands(group: click.Group, prefix: tuple[str, ...] = ()):
-    for name, command in group.commands.items():
+    ctx = click.Context(group)
+    for name in group.list_commands(ctx):
+        command = group.get_command(ctx, name)
         yield (*prefix, name)
         if isinstance(command, click.Group):
             yield from _commands(command, (*prefix, name))
@@ -84,3 +86,26 @@ def test_the_bench_writes_what_it_prints_to_its_figures_file(tmp_path, monkeypat
     text = figures.read_text()
     assert text.startswith("<!-- Written by `make bench`")
     assert "Load average (1 min)" in text and "```\ntable\n1  2\n```\n" in text
+
+
+def test_a_command_loads_its_own_module_and_every_command_is_listed():
+    """`wsvdcurate inspect` starts without the pipeline, the executors and the fetcher (the
+    group imports a command's module when it is asked for), and the group's map of commands to
+    modules names each command the modules add, no more."""
+    import importlib
+    import subprocess
+    import sys
+
+    from wsvdcurate.cli.group import COMMANDS
+
+    probe = ("import sys\nfrom click.testing import CliRunner\nfrom wsvdcurate.cli import main\n"
+             "result = CliRunner().invoke(main, ['inspect', '--help'])\n"
+             "assert result.exit_code == 0, result.output\n"
+             "print(sorted(m for m in sys.modules if m.startswith(('wsvdcurate.run.', "
+             "'wsvdcurate.fetch', 'wsvdcurate.executors', 'wsvdcurate.units', 'scipy'))))\n")
+    loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True).stdout.strip()
+    assert loaded == "[]", loaded
+    for module in set(COMMANDS.values()):
+        importlib.import_module(f"wsvdcurate.cli.{module}")
+    assert set(main.commands) == set(COMMANDS)

@@ -1,7 +1,7 @@
 """The command line: fetch, run, inspect, review, override, frames, tables, export, recipe show,
-sample, schema. `main` is the group (`group.py`); each module below adds its commands to it."""
+sample, schema. `main` is the group (`group.py`); the modules `acquire`, `read` and `tools` add
+their commands to it, each imported when one of its commands is asked for."""
 
-from . import acquire, read, tools  # noqa: F401  (each adds its commands to main)
 from .group import main
 
 __all__ = ["main"]

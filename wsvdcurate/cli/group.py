@@ -1,15 +1,20 @@
 """The `wsvdcurate` command group and what its commands share: OUT's store and tables, the
---storage-options flag, the examples epilogs and the log handler."""
+--storage-options flag, the examples epilogs and the log handler.
+
+The group imports a command's module when that command is asked for (`COMMANDS`): `wsvdcurate
+inspect` loads the readers of an OUT, not the pipeline, its executors and the fetcher (0.6 s of
+every command's start otherwise)."""
 
 from __future__ import annotations
 
+import importlib
 import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import click
 
-from ..run import EXIT_USAGE
+from ..exit_codes import EXIT_USAGE
 from ..storage import StorageError, parse_options
 from ..store import OutError, OutStore
 
@@ -77,7 +82,30 @@ MAIN_EPILOG = examples(
 ) + "\nEach command's --help has its own. Docs: README.md and docs/ beside the package's source."
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=MAIN_EPILOG)
+# Each command's module in this package, imported when the command is asked for.
+COMMANDS = {
+    "fetch": "acquire", "run": "acquire",
+    "inspect": "read", "review": "read", "override": "read", "frames": "read",
+    "tables": "read", "export": "read",
+    "recipe": "tools", "sample": "tools", "schema": "tools",
+}
+
+
+class LazyGroup(click.Group):
+    """A group whose commands are added by their modules (`COMMANDS`) as they are imported,
+    which `get_command` does for the one asked for (`--help` lists them all, so imports all)."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in COMMANDS and name not in self.commands:
+            importlib.import_module(f"{__package__}.{COMMANDS[name]}")
+        return super().get_command(ctx, name)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]},
+             epilog=MAIN_EPILOG)
 @click.version_option(package_name="wsvdcurate")
 def main() -> None:
     """Curate a depth-supervision dataset from stereo 3D videos (the WSVD pipeline)."""

@@ -12,11 +12,11 @@ from typing import get_args
 
 import click
 
+from ..exit_codes import EXIT_USAGE
 from ..manifest import ReasonCode
 from ..overrides import OverridesError, read_overrides
-from ..run import EXIT_USAGE, RunLockedError
 from ..storage import is_url
-from ..store import OVERRIDES
+from ..store import OVERRIDES, RunLockedError
 from .group import (
     examples,
     main,

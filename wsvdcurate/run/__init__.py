@@ -3,8 +3,9 @@
 `record`) once all its shots are in; `jobs` is the ingest and what the run knows of each video.
 """
 
+from ..exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from ..store import RunLockedError
-from .jobs import EXIT_FAILED, EXIT_OK, EXIT_USAGE, RunSummary
+from .jobs import RunSummary
 from .schedule import Run
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "Run", "RunLockedError", "RunSummary"]

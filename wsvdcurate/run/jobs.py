@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..exit_codes import EXIT_FAILED, EXIT_OK
 from ..fetch.records import SourceLookup
 from ..ingest import Digest, content_digests
 from ..manifest import Manifest, Override, Shot, VideoInfo
@@ -20,7 +21,6 @@ from ..video import Probe, VideoError
 from .keys import Keys
 
 log = logging.getLogger("wsvdcurate")
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 UNREADABLE_PREFIX = "unreadable-"  # the id of a file that could not be read, from its path
 
 
