@@ -44,9 +44,10 @@ endif
 	$(BIN)/wsvdcurate inspect $(OUT)
 
 # Speed and memory (benchmarks/, read in docs/performance.md); what it prints also goes to
-# docs/bench-figures.md. BENCH_ARGS=--quick: shorter clips; --only SECTION: one section.
+# docs/bench-figures.md. BENCH_ARGS=--quick: shorter clips; --only SECTION: one section. The
+# scale section is bench-scale's (its own file).
 bench: install
-	$(BIN)/python -m benchmarks --figures docs/bench-figures.md $(BENCH_ARGS)
+	$(BIN)/python -m benchmarks --figures docs/bench-figures.md --skip scale $(BENCH_ARGS)
 
 # The scale section alone (OUTs of 10,000 and 100,000 videos; about 2 GB under bench-out/),
 # into docs/scale-figures.md.

@@ -101,6 +101,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--only", choices=list(SECTIONS), metavar="SECTION",
                         help="one section: " + "; ".join(
                             f"{name}, {what}" for name, (what, _) in SECTIONS.items()))
+    parser.add_argument("--skip", choices=list(SECTIONS), metavar="SECTION", action="append",
+                        default=[], help="leave this section out (repeatable; make bench: "
+                        "scale, which make bench-scale writes to a file of its own)")
     parser.add_argument("--figures", type=Path, default=None,
                         help="also write what it prints to this Markdown file (make bench: "
                         "docs/bench-figures.md, which docs/performance.md links)")
@@ -114,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print_environment(scale, args.out)
     bench = Bench(args.out, scale)
     for name, (_, section) in SECTIONS.items():
-        if args.only in (None, name):
+        if args.only in (None, name) and name not in args.skip:
             section(bench)
     print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")
 
