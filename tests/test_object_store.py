@@ -318,6 +318,46 @@ def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_ru
     assert sorted(won) == [False] * 5 + [True]  # If-None-Match: * lets one create it
 
 
+def test_of_two_runs_taking_over_one_stale_lock_one_wins(s3, monkeypatch):
+    """Both judged the same lock stale (a killed run's on another machine) before either acted:
+    the first takes it over with a put conditional on that version (If-Match), and the second's
+    put on the same version is refused. Removing it and creating it again, as before, let the
+    second remove the first's new lock and both run."""
+    from wsvdcurate import objectstore
+    from wsvdcurate.store import RUN_LOCK, OutStore
+
+    out = f"s3://{BUCKET}/takeover"
+    fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/takeover/{RUN_LOCK}"
+    fs.pipe_file(lock, json.dumps({"pid": 1, "host": "elsewhere", "since": "x"}).encode())
+    monkeypatch.setattr(objectstore, "LOCK_STALE_S", 0.0)  # as if 5 minutes went by
+    first, second = OutStore.for_run(out), OutStore.for_run(out)
+    judged = second._stale_version(RUN_LOCK)
+    assert judged and judged == first._stale_version(RUN_LOCK)
+    monkeypatch.setattr(second, "_stale_version", lambda key: judged)  # judged before: acts late
+    assert first._create_lock(RUN_LOCK)
+    assert not second._create_lock(RUN_LOCK)
+    assert json.loads(fs.cat(lock))["pid"] == os.getpid()
+    assert fs.info(lock, refresh=True)["ETag"] != judged
+
+
+def test_a_run_whose_lock_another_took_over_stops_and_leaves_it(s3, monkeypatch):
+    """The holder's refreshes are conditional on its own last version: where another run has
+    put its lock since, the holder stops as Ctrl-C stops it, and leaves the other's lock."""
+    from wsvdcurate import objectstore
+    from wsvdcurate.store import RUN_LOCK, OutStore
+
+    out = f"s3://{BUCKET}/lost"
+    fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/lost/{RUN_LOCK}"
+    monkeypatch.setattr(objectstore, "LOCK_REFRESH_S", 0.05)
+    other = json.dumps({"pid": 1, "host": "elsewhere", "since": "now"}).encode()
+    with pytest.raises(KeyboardInterrupt), OutStore.for_run(out).run_lock():
+        fs.pipe_file(lock, other)  # taken over, as if this run had stalled for 5 minutes
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert fs.cat(lock) == other
+
+
 def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
         s3, local_run, tmp_path, monkeypatch):
     from wsvdcurate import storage

@@ -8,14 +8,19 @@ video's manifest is still put after everything it names. OpenImageIO and OpenCV 
 staging file whose bytes are then put. A failed put is tried again with a doubling pause
 (`storage.retried`); what still fails raises OSError, which a unit reports as `write_error`.
 The run's lock is an object created with a conditional put (If-None-Match: *): of two runs, one
-creates it and the other is refused.
+creates it and the other is refused. A stale lock (a killed run's) is taken over with a put
+conditional on the version that was judged stale (S3's If-Match), so of two runs taking it over
+at once one wins; and the holder's refreshes are conditional on its own last version, so a run
+whose lock another took over stops.
 """
 
 from __future__ import annotations
 
+import _thread
 import fnmatch
 import io
 import json
+import logging
 import os
 import posixpath
 import socket
@@ -41,6 +46,7 @@ from .storage import (
 )
 from .store import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK, OutError, OutStore, RunLockedError
 
+log = logging.getLogger("wsvdcurate")
 INDEX_BLOCK = 1 << 16  # a shard's headers are read in blocks this small
 LOCK_REFRESH_S = 30.0  # the run's lock object is put again this often while it runs ...
 LOCK_STALE_S = 300.0   # ... and one not refreshed for this long is a killed run's
@@ -271,7 +277,8 @@ class ObjectStore(OutStore):
     @contextmanager
     def run_lock(self) -> Iterator[None]:
         """Refuse a second run on the same OUT: the lock object is created only where it does
-        not exist (a conditional put), and removed when the run ends."""
+        not exist (a conditional put), and removed when the run ends (unless another run took
+        it over)."""
         if not self._create_lock(RUN_LOCK):
             holder = self._lock_holder(RUN_LOCK)
             raise RunLockedError(
@@ -279,8 +286,8 @@ class ObjectStore(OutStore):
                 f"to finish or pass a different --out (a run killed elsewhere leaves "
                 f"{self.url(RUN_LOCK)}: it is taken over once not refreshed for "
                 f"{LOCK_STALE_S / 60:g} min, or remove it)")
-        stop = threading.Event()
-        refresher = threading.Thread(target=self._keep_fresh, args=(RUN_LOCK, stop),
+        stop, lost = threading.Event(), threading.Event()
+        refresher = threading.Thread(target=self._keep_fresh, args=(RUN_LOCK, stop, lost),
                                      name="wsvd-lock", daemon=True)
         refresher.start()
         try:
@@ -288,14 +295,30 @@ class ObjectStore(OutStore):
         finally:
             stop.set()
             refresher.join()
-            self.remove(RUN_LOCK)
+            if not lost.is_set():
+                self.remove(RUN_LOCK)
 
-    def _keep_fresh(self, key: str, stop: threading.Event) -> None:
+    def _keep_fresh(self, key: str, stop: threading.Event, lost: threading.Event) -> None:
         """Put the held lock again every LOCK_REFRESH_S: its modification time says the run is
-        alive (a lock left unrefreshed for LOCK_STALE_S is a killed run's)."""
+        alive (a lock left unrefreshed for LOCK_STALE_S is a killed run's). Each put is
+        conditional on the version the last one left; where another run has put its own since
+        (it took the lock over), this run is stopped as Ctrl-C stops it, keeping what finished."""
+        version = self._version(key)
         while not stop.wait(LOCK_REFRESH_S):
-            with suppress(Exception):  # a missed refresh: the next one, or the run's end
-                self.fs.pipe_file(self._full(key), self._holder().encode())
+            try:
+                if self._versioned(version):
+                    self._put_if(key, self._holder().encode(), version)
+                    version = self._version(key)
+                else:  # no version to hold it to: put as it is
+                    self.fs.pipe_file(self._full(key), self._holder().encode())
+            except LockLost:
+                lost.set()
+                log.error("%s: another run took this run's lock over (%s); this run stops, "
+                          "keeping what finished", self.url(key), self._lock_holder(key))
+                _thread.interrupt_main()
+                return
+            except Exception:  # a missed refresh: the next one, or the run's end
+                continue
 
     @contextmanager
     def overrides_lock(self) -> Iterator[None]:
@@ -310,19 +333,58 @@ class ObjectStore(OutStore):
             self.remove(OVERRIDES_LOCK)
 
     def _create_lock(self, key: str) -> bool:
-        """Whether this process created the lock object (False: it exists). A lock a dead process
-        of this machine left is taken over."""
-        holder = self._holder()
-        for _ in range(2):
+        """Whether this process holds the lock object now (False: another does). It creates it
+        where there is none; a stale one (`_stale_version`) it puts its own over, on the
+        condition that it is still the version judged stale: of several takeovers of one
+        stale lock, one wins."""
+        holder = self._holder().encode()
+        try:
+            retried(lambda: self.fs.pipe_file(self._full(key), holder, mode="create"),
+                    f"creating {self.url(key)}")
+            return True
+        except FileExistsError:
+            pass
+        stale = self._stale_version(key)
+        if stale is None:
+            return False
+        try:
+            self._put_if(key, holder, stale)
+        except (LockLost, FileNotFoundError):
+            return False
+        return True
+
+    def _put_if(self, key: str, data: bytes, version: str | None) -> None:
+        """Put `data` at key only if the object there is still `version` (its ETag; S3's
+        If-Match), else raise LockLost. A store without conditional puts on a version (memory://,
+        or no version known) removes the object and creates it again: there two runs taking
+        over one stale lock at the same moment can both win."""
+        path = self._full(key)
+        if not self._versioned(version):
+            self.fs.rm_file(path)
             try:
-                retried(lambda: self.fs.pipe_file(self._full(key), holder.encode(),
-                                                  mode="create"), f"creating {self.url(key)}")
-                return True
+                self.fs.pipe_file(path, data, mode="create")
             except FileExistsError:
-                if not self._left_by_dead_process(key):
-                    return False
-                self.remove(key)
-        return False
+                raise LockLost(key) from None
+            return
+        try:
+            self.fs.pipe_file(path, data, IfMatch=version)
+        except FileNotFoundError:
+            raise LockLost(key) from None
+        except OSError as exc:
+            if _precondition_failed(exc):
+                raise LockLost(key) from None
+            raise
+
+    def _versioned(self, version: str | None) -> bool:
+        """Whether a put can be made conditional on `version` here (S3's If-Match)."""
+        return bool(version) and "s3" in _protocols(self.fs)
+
+    def _version(self, key: str) -> str | None:
+        """The object's version (its ETag), None where the store gives none."""
+        try:
+            return self.fs.info(self._full(key), refresh=True).get("ETag")
+        except (OSError, NotImplementedError, TypeError):
+            return None
 
     def _holder(self) -> str:
         since = self.__dict__.setdefault(
@@ -335,25 +397,30 @@ class ObjectStore(OutStore):
             return "another process"
         return f"pid {data['pid']} on {data.get('host', '?')} since {data.get('since', '?')}"
 
-    def _left_by_dead_process(self, key: str) -> bool:
-        """Whether the lock object is stale: its process, on this machine, is gone; it was not
-        refreshed for LOCK_STALE_S (a run killed on another machine); or it is not one a
-        store's run writes (a local OUT's lock file, copied up with the rest)."""
-        modified = self.modified_ns(key)
-        if modified is not None and time.time() - modified / 1e9 > LOCK_STALE_S:
-            return True
+    def _stale_version(self, key: str) -> str | None:
+        """The version (ETag, or "" where the store gives none) of the lock object if it is
+        stale, else None: its process, on this machine, is gone; it was not refreshed for
+        LOCK_STALE_S (a run killed on another machine); or it is not one a store's run writes (a
+        local OUT's lock file, copied up with the rest)."""
+        try:
+            info = self.fs.info(self._full(key), refresh=True)
+        except FileNotFoundError:
+            return None
+        version = info.get("ETag") or ""
+        if time.time() - _modified_ns(info) / 1e9 > LOCK_STALE_S:
+            return version
         data = self.read_json(key, None)
         if not isinstance(data, dict) or "pid" not in data or "host" not in data:
-            return True
+            return version
         if data["host"] != socket.gethostname():
-            return False
+            return None
         try:
             os.kill(int(data["pid"]), 0)
         except ProcessLookupError:
-            return True
+            return version
         except (OSError, KeyError, TypeError, ValueError):
-            return False
-        return False
+            return None
+        return None
 
     def storage_problem(self) -> str | None:
         key = f"cache/.storage-check.{socket.gethostname()}.{os.getpid()}"
@@ -363,6 +430,23 @@ class ObjectStore(OutStore):
         except Exception as exc:
             return f"cannot write to {self.address} at {endpoint(self.fs)}: {exc}"
         return None
+
+
+class LockLost(Exception):
+    """The lock object is not the version this process put or judged stale: another run's."""
+
+
+def _protocols(fs: Any) -> tuple[str, ...]:
+    protocol = fs.protocol
+    return (protocol,) if isinstance(protocol, str) else tuple(protocol)
+
+
+def _precondition_failed(exc: BaseException) -> bool:
+    """Whether a store's error is a refused condition (S3's 412 PreconditionFailed), which s3fs
+    raises as an OSError with the client's error as its cause."""
+    cause = exc.__cause__ or exc.__context__
+    code = getattr(cause, "response", {}).get("Error", {}).get("Code")
+    return code in ("PreconditionFailed", "412") or "pre-condition" in str(exc).lower()
 
 
 def _modified_ns(info: Mapping[str, Any]) -> int:
