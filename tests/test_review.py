@@ -226,3 +226,40 @@ def test_the_figure_is_the_page_s_pictures_of_an_accepted_shot(run_copy, tmp_pat
     np = pytest.importorskip("numpy")
     middle = figure[CAPTION:CAPTION + height, width + 8:2 * width + 8]
     assert np.abs(middle.astype(int) - disparity.astype(int)).mean() < 3  # PNG of the JPEG
+
+
+def _page(out: Path) -> dict:
+    html = (out / "review" / "index.html").read_text()
+    found = re.search(r'<script id="wsvd-data" type="application/json">(.*?)</script>', html,
+                      re.S)
+    return json.loads(found.group(1))
+
+
+def test_a_page_of_the_shots_selected_makes_only_their_pictures(run_copy):
+    """`review --reason text` holds the title card's shot alone and decodes only its picture
+    again; `--status accepted --sample 1` draws one accepted shot, the same for the same seed;
+    a --video that matches nothing exits 2 saying what does."""
+    _, out = run_copy
+    shutil.rmtree(out / "review")
+    code, output = run_cli("review", str(out), "--reason", "text")
+    assert code == 0 and "1 shots (shots, rejected text)" in output, output
+    assert "0 from kept frames, 1 decoded again, 0 strips" in output, output
+    page = _page(out)
+    [video] = page["videos"]
+    [shot] = video["shots"]
+    assert shot["s"] == "rejected" and [r[0] for r in shot["r"]] == ["text"]
+    assert page["title"].endswith(": shots, rejected text")
+    made = {p.name.split(".")[0] for p in (out / "review" / "thumbs").rglob("*.jpg")}
+    assert made == {f"shot_{shot['i']:04d}"}, made  # of the 4 shots, this one's pictures alone
+
+    drawn = []
+    for _ in range(2):
+        code, output = run_cli("review", str(out), "--status", "accepted", "--sample", "1",
+                               "--seed", "3")
+        assert code == 0 and "1 shots (accepted shots, 1 at random (seed 3))" in output, output
+        [video] = _page(out)["videos"]
+        drawn += [(video["id"], s["i"], s["s"]) for s in video["shots"]]
+    assert len(drawn) == 2 and drawn[0] == drawn[1] and drawn[0][2] == "accepted"
+
+    code, output = run_cli("review", str(out), "--video", "no-such-video")
+    assert code == 2 and "no video match 'no-such-video'" in output, output

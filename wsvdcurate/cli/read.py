@@ -97,6 +97,7 @@ def inspect(out: str, video: str | None, reason: str | None, what_if: tuple[str,
 @main.command(epilog=examples(
     "wsvdcurate review dataset/           # then open dataset/review/index.html",
     "wsvdcurate review dataset/ --serve   # http://127.0.0.1:8765, with verdict buttons",
+    "wsvdcurate review dataset/ --reason lr_consistency --sample 200   # a page of 200 of them",
 ))
 @click.argument("out")
 @click.option("--serve", is_flag=True, help="serve the page on 127.0.0.1, with buttons that "
@@ -106,22 +107,38 @@ def inspect(out: str, video: str | None, reason: str | None, what_if: tuple[str,
 @click.option("--page-dir", type=click.Path(path_type=Path), default=Path("review"),
               show_default=True, help="for an OUT on a store: the local folder the page and its "
               "pictures are copied to, to open from disk")
+@click.option("--status", type=click.Choice(["accepted", "rejected"]), default=None,
+              help="only the shots of this status")
+@click.option("--reason", default=None, type=click.Choice(get_args(ReasonCode)),
+              help="only the shots rejected for this reason")
+@click.option("--video", default=None, metavar="ID|NAME", help="only this video's shots")
+@click.option("--sample", type=click.IntRange(min=1), default=None,
+              help="at most this many of the shots selected, drawn at random")
+@click.option("--seed", type=int, default=0, show_default=True, help="the --sample's draw")
 @with_storage_options
-def review(out: str, serve: bool, port: int, page_dir: Path, storage_options: str | None
-           ) -> None:
+def review(out: str, serve: bool, port: int, page_dir: Path, status: str | None,
+           reason: str | None, video: str | None, sample: int | None, seed: int,
+           storage_options: str | None) -> None:
     """Write OUT/review/index.html: every video and shot with its pictures, metrics against
-    their thresholds and reasons (pictures a run did not make are made first). For an OUT on a
-    store, the page and its pictures are copied to --page-dir too."""
+    their thresholds and reasons (pictures a run did not make are made first), or only the
+    shots selected (--status, --reason, --video, --sample: the pictures of those alone are
+    made). For an OUT on a store, the page and its pictures are copied to --page-dir too."""
     from ..review.build import build_review
     from ..review.page import copy_page
+    from ..review.select import Selection
     from ..review.server import serve as serve_page
 
     store = out_store(out, options=storage_options)
     open_tables(store)  # exits saying how to build them where they are missing
-    page, stats = build_review(store)
+    selection = Selection(status, reason, video, sample, seed)
+    try:
+        page, stats = build_review(store, selection)
+    except LookupError as exc:
+        raise click.UsageError(str(exc)) from exc
     if is_url(out):
         page = copy_page(store, page_dir)
-    click.echo(f"{page}: {stats.shots} shots; pictures made now: "
+    chosen = "" if selection.everything else f" ({selection.describe()})"
+    click.echo(f"{page}: {stats.shots} shots{chosen}; pictures made now: "
                f"{stats.pictures_from_frames} from kept frames, {stats.pictures_decoded} "
                f"decoded again, {stats.strips} strips" + (
                    f"; {stats.pictures_missing} without (video not readable)"
@@ -130,7 +147,7 @@ def review(out: str, serve: bool, port: int, page_dir: Path, storage_options: st
         return
     try:
         serve_page(store, open_tables(store), port,
-                   lambda url: click.echo(f"serving {url} (Ctrl-C to stop)"))
+                   lambda url: click.echo(f"serving {url} (Ctrl-C to stop)"), selection)
     except OSError as exc:
         raise click.UsageError(f"cannot serve on 127.0.0.1:{port}: {exc}; "
                                "try another --port") from exc

@@ -26,6 +26,7 @@ from ..units.check import write_shot_pictures
 from ..units.tasks import ShotTask
 from ..video import VideoError, probe
 from .page import write_page
+from .select import EVERY_SHOT, Selection
 from .thumbs import ShotThumbs, write_check_thumbnails, write_strip
 
 log = logging.getLogger("wsvdcurate")
@@ -115,12 +116,15 @@ def video_pictures(out: OutStore, m: Manifest, indices: set[int], stats: ReviewS
         _decoded(out, m, to_decode, stats)
 
 
-def build_review(out: OutStore | Path) -> tuple[Path | str, ReviewStats]:
+def build_review(out: OutStore | Path, selection: Selection = EVERY_SHOT
+                 ) -> tuple[Path | str, ReviewStats]:
     """Make what pictures are missing and write OUT/review/index.html, from OUT's tables (a
-    video's manifest is read only where its shots lack pictures)."""
+    video's manifest is read only where its shots lack pictures); with a `selection`, for its
+    shots only, and the page holds only them."""
     out = OutStore.of(out)
     tables = Tables(out)
     stats = ReviewStats()
+    selected = selection.shots(tables)
     images: dict[tuple[str, int], list[str]] = {}
     for batch in tables.batches("frames", ["video_id", "shot", "image"]):
         for video_id, shot, image in zip(*(c.to_pylist() for c in batch.columns), strict=True):
@@ -128,6 +132,8 @@ def build_review(out: OutStore | Path) -> tuple[Path | str, ReviewStats]:
     missing: dict[str, set[int]] = {}
     for batch in tables.batches("shots", ["video_id", "shot"]):
         for video_id, shot in zip(*(c.to_pylist() for c in batch.columns), strict=True):
+            if selected is not None and (video_id, shot) not in selected:
+                continue
             stats.shots += 1
             thumbs = ShotThumbs.of(out, video_id, shot)
             if not thumbs.has(thumbs.left):
@@ -142,4 +148,5 @@ def build_review(out: OutStore | Path) -> tuple[Path | str, ReviewStats]:
             stats.pictures_missing += len(indices)
             continue
         video_pictures(out, manifest, indices, stats)
-    return write_page(out, tables), stats
+    return write_page(out, tables, selected,
+                      "" if selection.everything else selection.describe()), stats

@@ -23,6 +23,7 @@ from ..stages.checks import SHOT_CHECKS
 from ..store import REVIEW_PAGE, THUMBS, OutStore
 from ..tables import Tables
 from ..tables.schema import SHOT_METRICS
+from .select import Shots
 from .thumbs import ShotThumbs, colormap_stops
 
 log = logging.getLogger("wsvdcurate")
@@ -67,12 +68,19 @@ def _metrics(shot: dict[str, Any]) -> dict[str, float]:
     return found | dict(shot["other_metrics"] or [])
 
 
-def page_data(out: OutStore, tables: Tables) -> dict[str, Any]:
+def page_data(out: OutStore, tables: Tables, selected: Shots | None = None,
+              selection: str = "") -> dict[str, Any]:
     """The page's data, from OUT's tables: every video and shot with its metrics, reasons and
-    pictures."""
+    pictures; `selected`, only those shots and their videos (`select.Selection`, described in
+    the title by `selection`)."""
     recipes = {h: thresholds(r) for h, r in tables.recipes().items()}
     videos = tables.read("videos").to_pylist()
-    shots = _by_video(tables.read("shots").to_pylist())
+    shot_rows = tables.read("shots").to_pylist()
+    if selected is not None:
+        shot_rows = [s for s in shot_rows if (s["video_id"], s["shot"]) in selected]
+        with_shots = {video_id for video_id, _ in selected}
+        videos = [v for v in videos if v["video_id"] in with_shots]
+    shots = _by_video(shot_rows)
     reasons = _by_video(tables.read("reasons").to_pylist())
     frames = tables.read("frames", ["video_id", "shot"])
     kept = {(r["video_id"], r["shot"]): r["shot_count"] for r in frames.group_by(
@@ -110,8 +118,9 @@ def page_data(out: OutStore, tables: Tables) -> dict[str, Any]:
         threshold = used.most_common(1)[0][0] if used else None
         specs.append({"key": check.metric, "code": check.code, "rejects": check.rejects,
                       "threshold": threshold})
+    title = Path(out.resolved().url()).name
     return {
-        "title": Path(out.resolved().url()).name,
+        "title": f"{title}: {selection}" if selection else title,
         "generated": datetime.now(UTC).isoformat(timespec="seconds"),
         "colormap": colormap_stops(), "metrics": specs, "videos": data,
     }
@@ -146,10 +155,13 @@ def overrides_json(out: OutStore) -> str:
     return script_json([e.model_dump(mode="json") for e in read_overrides(out)])
 
 
-def write_page(out: OutStore, tables: Tables) -> Path | str:
+def write_page(out: OutStore, tables: Tables, selected: Shots | None = None,
+               selection: str = "") -> Path | str:
     """OUT/review/index.html, the static page (opens from disk, no buttons): its local path, or
-    its URL for an OUT on a store (`copy_page` brings it to a folder)."""
-    html = render_page(script_json(page_data(out, tables)), overrides_json(out), None)
+    its URL for an OUT on a store (`copy_page` brings it to a folder); `selected`: only those
+    shots (`page_data`)."""
+    html = render_page(script_json(page_data(out, tables, selected, selection)),
+                       overrides_json(out), None)
     out.write_text(REVIEW_PAGE, html)
     return out.location(REVIEW_PAGE)
 

@@ -21,6 +21,7 @@ from ..overrides import OverridesError, read_overrides, set_override
 from ..store import REVIEW_PAGE, OutStore
 from ..tables import Tables
 from .page import overrides_json, page_data, render_page, script_json
+from .select import EVERY_SHOT, Selection
 
 log = logging.getLogger("wsvdcurate")
 HOST = "127.0.0.1"
@@ -38,11 +39,14 @@ class ReviewServer(ThreadingHTTPServer):
 
     daemon_threads = True
 
-    def __init__(self, out: OutStore | Path, tables: Tables, port: int) -> None:
+    def __init__(self, out: OutStore | Path, tables: Tables, port: int,
+                 selection: Selection = EVERY_SHOT) -> None:
         super().__init__((HOST, port), ReviewHandler)
         self.out = OutStore.of(out)
         self.token = secrets.token_urlsafe(32)
-        self.data_json = script_json(page_data(self.out, tables))
+        self.data_json = script_json(page_data(
+            self.out, tables, selection.shots(tables),
+            "" if selection.everything else selection.describe()))
         self.shots: dict[str, set[int]] = {}
         for row in tables.read("shots", ["video_id", "shot"]).to_pylist():
             self.shots.setdefault(row["video_id"], set()).add(row["shot"])
@@ -154,9 +158,10 @@ class ReviewHandler(BaseHTTPRequestHandler):
         log.info("review: %s shot %s: %s", video, shot, verdict or "cleared")
 
 
-def serve(out: OutStore, tables: Tables, port: int, ready: Any = print) -> None:
-    """Serve until interrupted; `ready(url)` is told where."""
-    server = ReviewServer(out, tables, port)
+def serve(out: OutStore, tables: Tables, port: int, ready: Any = print,
+          selection: Selection = EVERY_SHOT) -> None:
+    """Serve until interrupted; `ready(url)` is told where; the page holds the `selection`."""
+    server = ReviewServer(out, tables, port, selection)
     ready(server.url)
     try:
         server.serve_forever()
