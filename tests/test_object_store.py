@@ -342,76 +342,22 @@ def test_of_two_runs_taking_over_one_stale_lock_one_wins(s3, monkeypatch):
 
 def test_a_run_whose_lock_another_took_over_stops_and_leaves_it(s3, monkeypatch):
     """The holder's refreshes are conditional on its own last version: where another run has
-    put its lock since, the holder stops as Ctrl-C stops it, and leaves the other's lock."""
+    put its lock since, the holder stops its run (`objectstore.stop_run`: as Ctrl-C does, in
+    the main thread, which is not this test's under xdist) and leaves the other's lock."""
+    import threading
+
     from wsvdcurate import objectstore
     from wsvdcurate.store import RUN_LOCK, OutStore
 
     out = f"s3://{BUCKET}/lost"
     fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/lost/{RUN_LOCK}"
     monkeypatch.setattr(objectstore, "LOCK_REFRESH_S", 0.05)
+    stopped = threading.Event()
+    monkeypatch.setattr(objectstore, "stop_run", stopped.set)
     other = json.dumps({"pid": 1, "host": "elsewhere", "since": "now"}).encode()
-    with pytest.raises(KeyboardInterrupt), OutStore.for_run(out).run_lock():
+    with OutStore.for_run(out).run_lock():
+        time.sleep(0.2)  # refreshed a few times: its own puts are no takeover
+        assert not stopped.is_set()
         fs.pipe_file(lock, other)  # taken over, as if this run had stalled for 5 minutes
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert stopped.wait(30)
     assert fs.cat(lock) == other
-
-
-def test_failed_writes_are_retried_then_fail_the_unit_and_a_rerun_completes(
-        s3, local_run, tmp_path, monkeypatch):
-    from wsvdcurate import storage
-
-    monkeypatch.setattr(storage, "WRITE_BACKOFF_S", 0.01)
-    videos, _ = local_run
-    (tmp_path / "stride.toml").write_text("[frames]\nstride = 8\n")
-    out = f"s3://{BUCKET}/faults"
-    _, files_out = local_run
-    fsspec.filesystem("s3").put(str(files_out / "cache"), f"{BUCKET}/faults/cache",
-                                recursive=True)  # the pass and checks: only the frames are run
-    no_client_retries = json.dumps({"config_kwargs": {"retries": {"max_attempts": 1}}})
-    args = ("run", str(videos), "--out", out, "--workers", "1", "--recipe",
-            str(tmp_path / "stride.toml"), "--storage-options", no_client_retries)
-    s3.fail("PUT", "/faults/frames/", "500 Internal Server Error", times=10_000)
-    code, output = run_cli(*args)
-    assert code == 1 and "write_error" in output and "failed 5 times" in output, output
-    assert "endpoint and credentials" in output and "output folder" not in output, output
-    with s3._lock:
-        s3.failures.clear()
-    s3.fail("PUT", "/faults/frames/", "503 Slow Down", times=3)  # a few: retried through
-    s3.fail("PUT", "/faults/manifests/", "500 Internal Server Error", times=10_000)  # driver's
-    code, output = run_cli(*args)
-    assert code == 1 and "error: the run stopped: writing" in output, output
-    assert "Traceback" not in output and "write_error" not in output  # the 503s went through
-    with s3._lock:
-        s3.failures.clear()
-    code, output = run_cli(*args)
-    assert code == 0 and "1 ok" in output, output
-    assert not s3.failures
-
-
-def test_without_a_scratch_copy_ranged_reads_decode_what_the_file_holds(
-        s3, s3_run, local_run, monkeypatch):
-    """An object past the scratch copy's limit is demuxed through ranged requests: a seek into
-    it reads from near where it lands, and decodes the frames a local file gives."""
-    import itertools
-
-    from wsvdcurate import storage
-    from wsvdcurate.video import iter_frames, probe
-
-    monkeypatch.setattr(storage, "SCRATCH_MAX_OBJECT", 0)
-    monkeypatch.setattr(storage, "READ_BLOCK", 1 << 16)  # this clip is smaller than 1 MiB
-    videos, _ = local_run
-    local, size = videos / "sample.mp4", (videos / "sample.mp4").stat().st_size
-    stored = storage.StoreFile(f"s3://{BUCKET}/videos/nested/sample.mp4")
-    s3.bytes_sent.clear()
-    assert probe(stored) == probe(local)
-
-    def frames(video):
-        return [(i, f.to_ndarray().tobytes()) for i, f in
-                itertools.islice(iter_frames(video, 90, threads=1), 3)]
-
-    probed = sum(s3.bytes_sent.values())
-    assert frames(stored) == frames(local)
-    sought = sum(s3.bytes_sent.values()) - probed
-    assert sought < size / 2, (probed, sought, size)

@@ -315,7 +315,7 @@ class ObjectStore(OutStore):
                 lost.set()
                 log.error("%s: another run took this run's lock over (%s); this run stops, "
                           "keeping what finished", self.url(key), self._lock_holder(key))
-                _thread.interrupt_main()
+                stop_run()
                 return
             except Exception:  # a missed refresh: the next one, or the run's end
                 continue
@@ -430,6 +430,12 @@ class ObjectStore(OutStore):
         except Exception as exc:
             return f"cannot write to {self.address} at {endpoint(self.fs)}: {exc}"
         return None
+
+
+def stop_run() -> None:
+    """Stop the run in this process as Ctrl-C does (a KeyboardInterrupt in the main thread, where
+    `wsvdcurate run` runs): it keeps what finished."""
+    _thread.interrupt_main()
 
 
 class LockLost(Exception):
