@@ -307,8 +307,7 @@ class ObjectStore(OutStore):
         while not stop.wait(LOCK_REFRESH_S):
             try:
                 if self._versioned(version):
-                    self._put_if(key, self._holder().encode(), version)
-                    version = self._version(key)
+                    version = self._put_if(key, self._holder().encode(), version)
                 else:  # no version to hold it to: put as it is
                     self.fs.pipe_file(self._full(key), self._holder().encode())
             except LockLost:
@@ -353,11 +352,13 @@ class ObjectStore(OutStore):
             return False
         return True
 
-    def _put_if(self, key: str, data: bytes, version: str | None) -> None:
+    def _put_if(self, key: str, data: bytes, version: str | None) -> str | None:
         """Put `data` at key only if the object there is still `version` (its ETag; S3's
-        If-Match), else raise LockLost. A store without conditional puts on a version (memory://,
-        or no version known) removes the object and creates it again: there two runs taking
-        over one stale lock at the same moment can both win."""
+        If-Match), else raise LockLost; the version put, as the store's answer gives it (read
+        after the put, another run's put in between would pass for this one's). A store
+        without conditional puts on a version (memory://, or no version known) removes the
+        object and creates it again: there two runs taking over one stale lock at the same
+        moment can both win."""
         path = self._full(key)
         if not self._versioned(version):
             self.fs.rm_file(path)
@@ -365,15 +366,16 @@ class ObjectStore(OutStore):
                 self.fs.pipe_file(path, data, mode="create")
             except FileExistsError:
                 raise LockLost(key) from None
-            return
+            return None
         try:
-            self.fs.pipe_file(path, data, IfMatch=version)
+            answer = self.fs.pipe_file(path, data, IfMatch=version)
         except FileNotFoundError:
             raise LockLost(key) from None
         except OSError as exc:
             if _precondition_failed(exc):
                 raise LockLost(key) from None
             raise
+        return answer.get("ETag") if isinstance(answer, dict) else None
 
     def _versioned(self, version: str | None) -> bool:
         """Whether a put can be made conditional on `version` here (S3's If-Match)."""
