@@ -69,8 +69,9 @@ def frame_costs(clip: Path, out: Path,
         tiny = scaled_size(width, height, recipe.frames.temporal_width)
         a, b = (cv2.resize(v, tiny, interpolation=cv2.INTER_AREA) for v in (left, right))
         disp = compute_disparity(left, right, disparity, recipe.stereo_checks.lr_tolerance_px)
-        channels = {"disparity": disp.disparity, "vertical": disp.vertical,
-                    "valid": disp.valid.astype(np.float32)}
+        channels = {"disparity": disp.disparity, "vertical": disp.vertical,  # as a run writes
+                    "valid": disp.supervision(recipe.frames.valid).astype(np.float32),
+                    "matched": disp.matched.astype(np.float32)}
         scratch = out / "scratch"
         scratch.mkdir(parents=True, exist_ok=True)  # the writers take a folder that exists
         costs = [
@@ -84,8 +85,8 @@ def frame_costs(clip: Path, out: Path,
                 lambda: compute_disparity(left, right, disparity, 1.0), 10)),
             (f"temporal flow: DIS {recipe.frames.temporal_flow.preset} at {tiny[0]} px",
              _per_call_ms(lambda: temporal.flow(a, b), 20)),
-            (f"EXR write ({recipe.frames.exr_compression}, 3 {recipe.frames.exr_pixel_type} "
-             "channels)", _per_call_ms(
+            (f"EXR write ({recipe.frames.exr_compression}, {len(channels)} "
+             f"{recipe.frames.exr_pixel_type} channels)", _per_call_ms(
                 lambda: write_exr(scratch / "f.exr", channels, {}, recipe.frames.exr_compression,
                                   recipe.frames.exr_pixel_type),
                 10)),
