@@ -137,7 +137,7 @@ def review(out: str, serve: bool, port: int, page_dir: Path, status: str | None,
         raise click.UsageError(str(exc)) from exc
     if is_url(out):
         page = copy_page(store, page_dir)
-    chosen = "" if selection.everything else f" ({selection.describe()})"
+    chosen = f" ({selection.describe()})" if selection.describe() else ""
     click.echo(f"{page}: {stats.shots} shots{chosen}; pictures made now: "
                f"{stats.pictures_from_frames} from kept frames, {stats.pictures_decoded} "
                f"decoded again, {stats.strips} strips" + (

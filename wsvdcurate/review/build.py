@@ -148,5 +148,4 @@ def build_review(out: OutStore | Path, selection: Selection = EVERY_SHOT
             stats.pictures_missing += len(indices)
             continue
         video_pictures(out, manifest, indices, stats)
-    return write_page(out, tables, selected,
-                      "" if selection.everything else selection.describe()), stats
+    return write_page(out, tables, selected, selection.describe()), stats

@@ -30,7 +30,10 @@ class Selection:
         return self == Selection(seed=self.seed)
 
     def describe(self) -> str:
-        """The selection in words, for the page's title and the command's line."""
+        """The selection in words, for the page's title and the command's line ("" for every
+        shot)."""
+        if self.everything:
+            return ""
         parts = [f"{self.status} shots" if self.status else "shots"]
         if self.reason:
             parts.append(f"rejected {self.reason}")

@@ -44,9 +44,8 @@ class ReviewServer(ThreadingHTTPServer):
         super().__init__((HOST, port), ReviewHandler)
         self.out = OutStore.of(out)
         self.token = secrets.token_urlsafe(32)
-        self.data_json = script_json(page_data(
-            self.out, tables, selection.shots(tables),
-            "" if selection.everything else selection.describe()))
+        self.data_json = script_json(page_data(self.out, tables, selection.shots(tables),
+                                               selection.describe()))
         self.shots: dict[str, set[int]] = {}
         for row in tables.read("shots", ["video_id", "shot"]).to_pylist():
             self.shots.setdefault(row["video_id"], set()).add(row["shot"])
