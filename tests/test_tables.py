@@ -233,6 +233,7 @@ def test_the_checks_map_says_what_the_stages_decide():
     from wsvdcurate.recipe import Recipe
     from wsvdcurate.stages.brightness import check_brightness
     from wsvdcurate.stages.checks import SHOT_CHECKS
+    from wsvdcurate.stages.rectify import misaligned_reason
     from wsvdcurate.stages.stereo_checks import stereo_reasons
 
     recipe = Recipe()
@@ -248,6 +249,9 @@ def test_the_checks_map_says_what_the_stages_decide():
                 codes = [r.code for r in stereo_reasons(passing | {check.metric: value},
                                                         recipe.stereo_checks)]
                 assert (check.code in codes) == expected, (check, value, codes)
+            elif check.section == "rectify":
+                reason = misaligned_reason({check.metric: value}, recipe.rectify)
+                assert (reason is not None and reason.code == check.code) == expected, check
             elif check.section == "brightness":
                 grey = np.full((8, 8, 3), round(value), np.uint8)
                 _, reason = check_brightness(grey, recipe.brightness)

@@ -21,6 +21,7 @@ ReasonCode = Literal[
     "vertical_disparity",
     "disparity_range",
     "lr_consistency",
+    "misaligned",
     "static",
     "flow_error",
     "manual",
@@ -202,6 +203,31 @@ class Format(_Model):
     )
 
 
+class Rectification(_Model):
+    """The right view's correction of a shot (`[rectify]`), in pixels of the view the frames are
+    written at: the right view as decoded is the corrected one rolled by `roll_deg`, scaled
+    vertically by `scale_y` and shifted down by `offset_y_px` (docs/rectify.md)."""
+
+    applied: bool = Field(
+        description="the right view was corrected before any disparity; false: below the noise "
+        "floor, too few matches, or [rectify] off"
+    )
+    offset_y_px: float = 0.0
+    roll_deg: float = 0.0
+    scale_y: float = 1.0
+    keystone: float = Field(0.0, description="vertical scale change per px of x (if fitted)")
+    matches: int = Field(0, description="point matches the correction levels (all found, if none)")
+    residual_before_px: float | None = Field(
+        None, description="median |vertical offset| of those matches as decoded"
+    )
+    residual_after_px: float | None = Field(
+        None, description="the same once corrected (as before where not applied)"
+    )
+    largest_shift_px: float | None = Field(
+        None, description="how far the correction moves a pixel (at a corner)"
+    )
+
+
 class Crop(_Model):
     """Letterbox/pillarbox crop of one view, in source pixels of that view."""
 
@@ -277,6 +303,9 @@ class Shot(_Model):
     reasons: list[Reason] = Field(default_factory=list)
     metrics: dict[str, float] = Field(default_factory=dict)
     crop: Crop | None = None
+    rectification: Rectification | None = Field(
+        None, description="the right view's correction (null: [rectify] off, or not reached)"
+    )
     view: View | None = Field(
         None, description="the perspective view of an equirectangular video this shot is of"
     )

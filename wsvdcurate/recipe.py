@@ -158,6 +158,38 @@ class StereoChecksConfig(_Stage):
     lr_tolerance_px: float = Field(1.0, gt=0, description="|f_LR + f_RL| for a consistent pixel")
 
 
+class RectifyConfig(_Stage):
+    enabled: bool = Field(
+        True, description="correct the right view's vertical offset, roll and vertical scale, "
+        "estimated per shot from point matches of its sampled frames, before any disparity; "
+        "false: the paper's behaviour (a misaligned rig fails vertical_disparity)",
+    )
+    sample_frames: int = Field(
+        3, ge=1, description="frames of the shot whose matches are pooled: the middle one and "
+        "those decoded on the way to it, spread over the shot",
+    )
+    min_matches: int = Field(30, ge=4, description="fewer agreeing matches: no correction")
+    inlier_px: float = Field(
+        1.0, gt=0, description="a match agrees with a correction that levels it to this, px"
+    )
+    min_shift_px: float = Field(
+        0.5, ge=0, description="noise floor: a correction that moves no pixel this far (px, at "
+        "a corner) is not applied, and aligned footage is left as decoded",
+    )
+    max_offset_px: float = Field(
+        16.0, ge=0, description="the largest vertical offset corrected, px of the working view; "
+        "beyond it (or the roll or scale limit) the shot is rejected `misaligned`",
+    )
+    max_roll_deg: float = Field(3.0, ge=0, description="the largest roll corrected, degrees")
+    max_scale: float = Field(
+        0.03, ge=0, description="the largest vertical scale difference corrected (0.03: 3 %)"
+    )
+    keystone: bool = Field(
+        False, description="also fit a vertical keystone (the vertical scale changing across "
+        "the width, as toed-in cameras see)",
+    )
+
+
 class FramesConfig(_Stage):
     temporal_flow: FlowConfig = Field(
         default_factory=lambda: FlowConfig(preset="fast"),
@@ -210,6 +242,7 @@ class Recipe(_Stage):
         default_factory=lambda: FlowConfig(backend="sgbm"),
         description="matches the left and right views: disparity and the stereo checks",
     )
+    rectify: RectifyConfig = Field(default_factory=RectifyConfig)
     stereo_checks: StereoChecksConfig = Field(default_factory=StereoChecksConfig)
     frames: FramesConfig = Field(default_factory=FramesConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)

@@ -429,6 +429,16 @@ def iter_frames(
             yield index, frame
 
 
+def frames_to(path: Path, frame_number: int, fps: float | None = None,
+              threads: int | None = None) -> Iterator[tuple[int, av.VideoFrame]]:
+    """Every frame decoded on the way to frame_number (from the key frame before it) and then
+    that frame, each with its number (`threads`: as `iter_frames`)."""
+    for index, frame in _decode_from(path, frame_number, fps, threads):
+        yield index, frame
+        if index >= frame_number:
+            return
+
+
 def seek_frame(path: Path, frame_number: int, fps: float | None = None
                ) -> tuple[av.VideoFrame | None, int, int]:
     """The frame at frame_number (or the last one, if the stream ends before it), its number,

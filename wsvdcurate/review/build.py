@@ -83,7 +83,7 @@ def _decoded(out: OutStore, m: Manifest, shots: list[Shot], stats: ReviewStats) 
         task = ShotTask(source, m.video.id, out, info, m.format, _bars(m, shot),
                         shot.index, shot.start_frame, shot.end_frame, shot.view, shot.source_shot)
         try:
-            write_shot_pictures(task, recipe, "lr_fraction" in shot.metrics)
+            write_shot_pictures(task, recipe, shot)
             stats.pictures_decoded += 1
         except VideoError as exc:
             log.warning("%s shot %d: no pictures (%s)", m.video.path, shot.index, exc)

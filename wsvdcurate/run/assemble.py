@@ -16,7 +16,7 @@ from ..units.geometry import crop_of, disparity_scale
 from .jobs import VideoJob
 from .keys import flow_identity
 
-SHOT_STAGES = ["shots", "letterbox", "brightness", "text", "stereo_checks", "frames"]
+SHOT_STAGES = ["shots", "letterbox", "brightness", "rectify", "text", "stereo_checks", "frames"]
 
 
 def build_manifest(job: VideoJob, recipe: Recipe, recipe_hash: str) -> Manifest:

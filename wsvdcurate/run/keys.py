@@ -59,8 +59,9 @@ class Keys:
         # The check pictures the valid mask an EXR holds (`[frames] valid`); the default's adds
         # nothing, so the checks cached before it counted are reused.
         valid = recipe.frames.valid
-        checks = digest([analysis, data["brightness"], data["text"], data["stereo_checks"],
-                         data["flow"], flow, *([valid] if valid != FramesConfig().valid else [])])
+        checks = digest([analysis, data["brightness"], data["text"], data["rectify"],
+                         data["stereo_checks"], data["flow"], flow,
+                         *([valid] if valid != FramesConfig().valid else [])])
         # The static check's flow, where it is a model file: its hash too (a recipe without
         # one keeps the key it had before it counted).
         temporal = _model_hash(recipe.frames.temporal_flow.backend, "temporal_model_sha256")

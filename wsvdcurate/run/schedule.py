@@ -17,6 +17,7 @@ from ..executors import ExecutorSpec, Unit, open_executor
 from ..fold import effective_format, rejects_video, shot_overrides, shot_to_finish
 from ..overrides import read_overrides
 from ..recipe import Recipe, RecipeError
+from ..stages.rectify import Correction
 from ..stages.stereo_format import STEREO_LABELS
 from ..store import OutStore
 from ..tables import compact
@@ -191,7 +192,8 @@ class Run:
             return
         result = CheckResult(shot, result.bars, result.flow, result.rig)
         job.checks[task.index] = result
-        chunks = frame_chunks(task, result.bars, self.chunk_frames, result.rig)
+        chunks = frame_chunks(task, result.bars, self.chunk_frames, result.rig,
+                              Correction.of(shot.rectification))
         job.chunks[task.index], job.chunks_expected[task.index] = {}, len(chunks)
         cache = Cache(self.store, job.id)
         for chunk in chunks:

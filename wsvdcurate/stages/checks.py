@@ -42,6 +42,11 @@ class ShotCheck:
 # In the order the pipeline runs them (a shot the first rejects is not measured by the rest).
 SHOT_CHECKS = (
     ShotCheck("middle_mean_luma", "brightness", "min_mean_luma", "dark", below=True),
+    *(ShotCheck(metric, "rectify", setting, "misaligned", below=False,
+                enabled="rectify.enabled")
+      for metric, setting in (("rectify_offset_px", "max_offset_px"),
+                              ("rectify_roll_deg", "max_roll_deg"),
+                              ("rectify_scale", "max_scale"))),
     ShotCheck("text_coverage", "text", "max_coverage", "text", below=False,
               enabled="text.enabled"),
     ShotCheck("vertical_fraction", "stereo_checks", "max_vertical_fraction",

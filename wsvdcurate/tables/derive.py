@@ -7,8 +7,8 @@ from typing import Any
 
 import pyarrow as pa
 
-from ..manifest import Manifest
-from .schema import SCHEMAS, SHOT_METRICS
+from ..manifest import Manifest, Rectification
+from .schema import RECTIFICATION_FIELDS, SCHEMAS, SHOT_METRICS
 
 Rows = dict[str, list[dict[str, Any]]]
 
@@ -56,6 +56,7 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
             "reason_codes": [r.code for r in s.reasons],
             **{name: metrics.pop(name, None) for name in SHOT_METRICS},
             "other_metrics": sorted(metrics.items()),
+            **_rectification(s.rectification),
         })
         reasons += [_reason(m.video.id, s.index, r) for r in s.reasons]
         if s.status != "accepted":
@@ -82,3 +83,10 @@ def _reason(video_id: str, shot: int | None, r: Any) -> dict[str, Any]:
 
 def to_table(name: str, rows: list[dict[str, Any]]) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=SCHEMAS[name])
+
+
+def _rectification(record: Rectification | None) -> dict[str, Any]:
+    """A shot's rectification as the shots table's columns (nulls where none was estimated)."""
+    return {"rectification_applied": record.applied if record else None,
+            **{f"rectification_{name}": getattr(record, name) if record else None
+               for name, _ in RECTIFICATION_FIELDS}}

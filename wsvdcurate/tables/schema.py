@@ -8,12 +8,18 @@ import pyarrow as pa
 # The shot metrics that have columns of their own (manifests/README.md, "metrics"); any other
 # a check records goes to `other_metrics`.
 SHOT_METRICS = (
-    "middle_mean_luma", "text_coverage", "lr_fraction", "vertical_fraction", "vertical_support",
+    "middle_mean_luma", "rectify_offset_px", "rectify_roll_deg", "rectify_scale",
+    "text_coverage", "lr_fraction", "vertical_fraction", "vertical_support",
     "disparity_range", "disparity_min", "disparity_max", "misalignment_px", "span_search",
     "frames_kept", "frames_static",
 )
 
 _TEXT, _F64, _I64, _I32, _BOOL = pa.string(), pa.float64(), pa.int64(), pa.int32(), pa.bool_()
+
+# The shot's right-view correction (`rectification`), a column each
+RECTIFICATION_FIELDS = (("offset_y_px", _F64), ("roll_deg", _F64), ("scale_y", _F64),
+                        ("keystone", _F64), ("matches", _I32), ("residual_before_px", _F64),
+                        ("residual_after_px", _F64))
 
 # name: [(column, type, meaning)]
 COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
@@ -70,6 +76,10 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("reason_codes", pa.list_(_TEXT), "its reasons' codes, in the manifest's order"),
         *((name, _F64, f"`metrics.{name}`, null where not measured") for name in SHOT_METRICS),
         ("other_metrics", pa.map_(_TEXT, _F64), "any other metric the shot records"),
+        ("rectification_applied", _BOOL, "its right view was corrected "
+         "(`rectification.applied`), or null where not estimated"),
+        *((f"rectification_{name}", kind, f"`rectification.{name}`, or null")
+          for name, kind in RECTIFICATION_FIELDS),
     ],
     "reasons": [
         ("video_id", _TEXT, "the video"),

@@ -66,8 +66,16 @@ def what_if(tables: Tables, changes: dict[str, float]) -> dict[str, Any]:
     def column(name: str) -> np.ndarray:
         return shots.column(name).to_numpy(zero_copy_only=False).astype(float)
 
+    def switched_on(key: str) -> np.ndarray:
+        """A check's switch per shot; off in a recipe without its section (a version before
+        the stage ran none of it)."""
+        section, name = key.split(".")
+        values = {h: recipes[h].get(section, {}).get(name, section in recipes[h])
+                  if h in recipes else True for h in set(hashes)}
+        return np.array([bool(values[h]) for h in hashes])
+
     metrics = {c.metric: column(c.metric) for c in SHOT_CHECKS}
-    enabled = {c.key: setting(c.enabled, True) > 0 if c.enabled else None for c in SHOT_CHECKS}
+    enabled = {c.key: switched_on(c.enabled) if c.enabled else None for c in SHOT_CHECKS}
     old = {c.key: setting(c.key, math.nan) for c in SHOT_CHECKS}  # each shot's recipe's
     new = {k: np.full(len(hashes), changes[k]) if k in changes else v for k, v in old.items()}
     carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)

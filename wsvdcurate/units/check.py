@@ -8,8 +8,10 @@ a `VideoError`. Writes the review page's pictures of the middle frame (OUT/revie
 
 from __future__ import annotations
 
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numpy as np
 
 from ..flow.onnx import FlowModelError
@@ -21,6 +23,7 @@ from ..recipe import Recipe
 from ..review.thumbs import ShotThumbs, write_check_thumbnails
 from ..stages.brightness import check_brightness
 from ..stages.letterbox import Bars, bars_differ, detect_bars
+from ..stages.rectify import Correction, misaligned_reason, rectify_shot
 from ..stages.stereo_checks import (
     Disparity,
     compute_disparity,
@@ -28,7 +31,7 @@ from ..stages.stereo_checks import (
     stereo_reasons,
     texture_strength,
 )
-from ..video import VideoError, decode_frames
+from ..video import VideoError, frames_to, to_rgb
 from .geometry import crop_of, decode_size, views
 from .tasks import CheckResult, Rig, ShotTask, rejected, write_error
 from .worker import flow_backend, flow_provenance, text_detector
@@ -36,9 +39,26 @@ from .worker import flow_backend, flow_provenance, text_detector
 
 def read_frame(task: ShotTask, size: tuple[int, int], frame_number: int,
                 threads: int | None = None) -> np.ndarray:
-    for index, rgb in decode_frames(task.path, size, frame_number, task.probe.fps, threads):
+    return read_frames(task, size, frame_number, 1, threads)[-1]
+
+
+_MIN_SAMPLE_GAP = 5  # frames between the sampled frames of a shot, at least
+
+
+def read_frames(task: ShotTask, size: tuple[int, int], frame_number: int, count: int,
+                threads: int | None = None) -> list[np.ndarray]:
+    """The frame `frame_number` (last) and up to count - 1 frames of the shot decoded on the way
+    to it from the key frame before it, spread over that stretch: a shot's sampled frames at
+    the cost of the one (only the kept ones are converted)."""
+    gap = max(_MIN_SAMPLE_GAP, (frame_number - task.start_frame) // max(count, 1))
+    before: deque[np.ndarray] = deque(maxlen=count - 1)
+    last = -gap
+    for index, frame in frames_to(task.path, frame_number, task.probe.fps, threads):
         if index >= frame_number:
-            return rgb
+            return [*before, to_rgb(frame, size)]
+        if count > 1 and index >= task.start_frame and index - last >= gap:
+            before.append(to_rgb(frame, size))
+            last = index
     raise VideoError("decode_error", f"frame {frame_number} of {task.path} cannot be reached by "
                      "decoding: the stream ends early or is damaged; re-encode it")
 
@@ -50,7 +70,10 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     middle = (task.start_frame + task.end_frame - 1) // 2
     # Every frame of the shot waits for its check: the way to its middle frame (from the key
     # frame before it, a few hundred ms at 1080p) decodes on FFmpeg's own threads.
-    rgb = read_frame(task, decode_size(task, recipe), middle, threads=0)
+    sampled = read_frames(task, decode_size(task, recipe), middle,
+                          recipe.rectify.sample_frames if recipe.rectify.enabled else 1,
+                          threads=0)
+    rgb = sampled[-1]
     bars = task.bars
     own = (detect_bars([views(task, rgb, Bars())[0]], recipe.letterbox) if task.view is None
            else Bars())
@@ -62,6 +85,11 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
                 status="accepted", crop=crop_of(bars, task.format) if bars != task.bars else None)
     luma, reason = check_brightness(left, recipe.brightness)
     shot.metrics["middle_mean_luma"] = round(luma, 3)
+    if reason is None and recipe.rectify.enabled:
+        reason = _rectify(task, sampled, (left, right), bars, recipe, shot)
+        correction = Correction.of(shot.rectification)
+        if correction is not None:
+            right = correction.apply(right)
     if reason is not None:
         write_check_thumbnails(ShotThumbs.of(task.store, task.video_id, task.index), left, None)
         return rejected(shot, [reason]), bars, None
@@ -90,6 +118,17 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     return (rejected(shot, reasons) if reasons else shot), bars, rig
 
 
+def _rectify(task: ShotTask, sampled: list[np.ndarray], middle: tuple[np.ndarray, np.ndarray],
+             bars: Bars, recipe: Recipe, shot: Shot) -> Reason | None:
+    """The shot's rectification from its sampled frames (the middle one's views given), recorded
+    on the shot; a `misaligned` reason where it is beyond the recipe's limits."""
+    pairs = [views(task, rgb, bars) for rgb in sampled[:-1]] + [middle]
+    grey = [tuple(cv2.cvtColor(view, cv2.COLOR_RGB2GRAY) for view in pair) for pair in pairs]
+    shot.rectification, metrics = rectify_shot(grey, recipe.rectify)
+    shot.metrics.update(metrics)
+    return misaligned_reason(metrics, recipe.rectify)
+
+
 def _stereo_side(left: np.ndarray, right: np.ndarray, recipe: Recipe
                  ) -> tuple[Disparity, dict[str, float], list[Reason], Rig | None] | FlowModelError:
     """The check's disparity of the middle frame, its stereo metrics and reasons, and the rig
@@ -113,11 +152,14 @@ def _stereo_side(left: np.ndarray, right: np.ndarray, recipe: Recipe
     return disp, metrics, reasons, rig
 
 
-def write_shot_pictures(task: ShotTask, recipe: Recipe, with_disparity: bool) -> None:
+def write_shot_pictures(task: ShotTask, recipe: Recipe, shot: Shot) -> None:
     """The review page's pictures of a shot checked before the checks made them: its middle
-    frame decoded again, and its disparity computed again where its checks measured one."""
+    frame decoded again, its right view corrected as its check did, and its disparity computed
+    again where its checks measured one."""
     middle = (task.start_frame + task.end_frame - 1) // 2
-    left, right = views(task, read_frame(task, decode_size(task, recipe), middle), task.bars)
+    left, right = views(task, read_frame(task, decode_size(task, recipe), middle), task.bars,
+                        Correction.of(shot.rectification))
+    with_disparity = "lr_fraction" in shot.metrics
     disp = None
     if with_disparity:
         disp = compute_disparity(left, right, flow_backend(recipe.flow),

@@ -128,7 +128,7 @@ def _chunk_frames(chunk: ChunkTask, recipe: Recipe, size: tuple[int, int],
             break
         take = index < chunk.stop and (index - task.start_frame) % stride == 0
         if take or follows:
-            left, right = views(task, to_rgb(frame, size), chunk.bars)
+            left, right = views(task, to_rgb(frame, size), chunk.bars, chunk.correction)
             small = motion_of.prepare(left)
             motion = motion_of(taken, small) if taken is not None else None
             yield _ChunkFrame(index, take, left, right, motion)

@@ -17,6 +17,7 @@ from ..manifest import (
 )
 from ..recipe import Recipe
 from ..stages.letterbox import Bars
+from ..stages.rectify import Correction
 from ..stages.reproject import (
     panorama_size,
     to_perspective,
@@ -71,12 +72,18 @@ def disparity_scale(probe: Probe, fmt: Format, working_width: int) -> DisparityS
                           display_px_per_px=stored * fmt.layout.squeeze_x)
 
 
-def views(task: ShotTask, rgb: np.ndarray, bars: Bars) -> tuple[np.ndarray, np.ndarray]:
+def views(task: ShotTask, rgb: np.ndarray, bars: Bars, correction: Correction | None = None
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """A frame's left and right views at working size: split, cropped to the bars (or the
+    perspective views of equirectangular eyes), the right one corrected where the shot's
+    rectification was applied (`stages.rectify`); the left stays as decoded."""
     left, right = split_views(rgb, task.format.label, task.format.layout.right_first)
     if task.view is not None:
-        return (to_perspective(left, task.format.projection, task.view),
-                to_perspective(right, task.format.projection, task.view))
-    return bars.apply(left), bars.apply(right)
+        left, right = (to_perspective(left, task.format.projection, task.view),
+                       to_perspective(right, task.format.projection, task.view))
+    else:
+        left, right = bars.apply(left), bars.apply(right)
+    return left, right if correction is None else correction.apply(right)
 
 
 def crop_of(bars: Bars, fmt: Format) -> Crop | None:

@@ -15,6 +15,7 @@ from typing import Any
 from ..manifest import Format, Frame, Reason, Shot, View
 from ..recipe import Recipe
 from ..stages.letterbox import Bars
+from ..stages.rectify import Correction
 from ..stages.reproject import views_for
 from ..store import OutStore
 from ..video import Probe, VideoError
@@ -76,6 +77,7 @@ class ChunkTask:
     start: int
     stop: int
     rig: Rig | None = None  # the misalignment the shot's check measured; None: every frame's own
+    correction: Correction | None = None  # the right view's, where the shot's check applied one
 
 
 @dataclass
@@ -91,10 +93,11 @@ CHUNK_FRAMES = 240
 
 
 def frame_chunks(task: ShotTask, bars: Bars, size: int = CHUNK_FRAMES,
-                 rig: Rig | None = None) -> list[ChunkTask]:
+                 rig: Rig | None = None, correction: Correction | None = None
+                 ) -> list[ChunkTask]:
     """The shot's frames in chunks of `size`, so that a long shot is shared out between the
     workers and a kill loses at most the chunks in flight. The result does not depend on it."""
-    return [ChunkTask(task, bars, a, min(a + size, task.end_frame), rig)
+    return [ChunkTask(task, bars, a, min(a + size, task.end_frame), rig, correction)
             for a in range(task.start_frame, task.end_frame, size)]
 
 
