@@ -223,3 +223,30 @@ def _cells(found: dict) -> str:
 
 def _verdict(found: dict) -> str:
     return ", ".join(found["reasons"]) or "passes"
+
+
+HAND_HELD = ("converted/genji/native/Test_Dog.jpg", "converted/genji/native/Test_Hydrant.jpg",
+             "converted/genji/native/Test_90596.jpg", "stereopi_tutorial/photo.png")
+
+
+@pytest.mark.parametrize("photo", HAND_HELD)
+def test_a_hand_held_pair_rolled_a_degree_is_side_by_side_not_mono(shared, photo):
+    """Real stereo photos (hand-held cross-view pairs, a StereoPi capture) with their second
+    view rolled a further degree are side-by-side: the format test levels their matches as one
+    rig would (a roll and a vertical scale allowed), where a common offset alone judged the
+    first two mono (scores 0.045 and 0.039 against 0.06). Their score keeps three quarters of
+    the unrolled pair's (it kept a third to two thirds)."""
+    from wsvdcurate.recipe import StereoFormatConfig
+    from wsvdcurate.stages.stereo_format import detect_format, sample_scores
+    from wsvdcurate.video import scaled_size
+
+    cfg = StereoFormatConfig()
+    image = cv2.cvtColor(cv2.imread(str(shared / photo), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    h, w = image.shape[:2]
+    image = cv2.resize(image, scaled_size(w, h, cfg.analysis_width), interpolation=cv2.INTER_AREA)
+    first, second = image[:, : image.shape[1] // 2], image[:, image.shape[1] // 2:]
+    rolled = np.hstack([first, misaligned(second, Correction(roll_deg=1.0))])
+    fmt = detect_format([rolled], w, h, cfg)
+    assert fmt.label == "sbs", fmt.scores
+    level = sample_scores(image, cfg)["sbs"]
+    assert fmt.scores["sbs"] >= 0.75 * level, (fmt.scores, level)

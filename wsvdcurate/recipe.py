@@ -33,7 +33,16 @@ class StereoFormatConfig(_Stage):
     )
     ratio_test: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio for feature matches")
     vertical_tolerance_px: float = Field(
-        1.5, gt=0, description="|dy| of a match from the median dy, at analysis size"
+        1.5, gt=0, description="|dy| of a match from the rig's level (a vertical offset, and a "
+        "roll and vertical scale up to the two limits below), at analysis size",
+    )
+    level_max_roll_deg: float = Field(
+        3.0, ge=0, description="the largest roll between the views that still reads as one rig "
+        "(a hand-held pair; [rectify] corrects it)",
+    )
+    level_max_scale: float = Field(
+        0.03, ge=0, description="the largest vertical scale difference that still reads as one "
+        "rig",
     )
     coherence_px: float = Field(
         2.0, gt=0, description="|dx| of a match from its neighbours' median dx, at analysis size"

@@ -181,6 +181,27 @@ def fit_correction(matches: Matches, cfg: RectifyConfig) -> Fit | None:
                float(np.median(np.abs(basis @ coefficients - y_r)[inliers])))
 
 
+def level_matches(left: np.ndarray, right: np.ndarray, size: tuple[int, int], inlier_px: float,
+                  max_roll_deg: float, max_scale: float) -> np.ndarray:
+    """Which point matches (x, y rows of a view pair of `size` = (width, height)) one rig
+    levels: a roll and a vertical scale up to the limits and any vertical offset, to within
+    inlier_px; at least those level with the median offset (a rectified pair's test)."""
+    dy = right[:, 1] - left[:, 1]
+    around_median = np.abs(dy - np.median(dy)) <= inlier_px if len(dy) else np.zeros(0, bool)
+    (w, h), n = size, len(dy)
+    if n < 3:
+        return around_median
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    basis = _basis(right[:, 0] - cx, left[:, 1] - cy, False)
+    inliers = _ransac(basis, right[:, 1] - cy, np.ones(n, bool), inlier_px)
+    if inliers.sum() <= around_median.sum():
+        return around_median
+    slope, scale, _ = np.linalg.lstsq(basis[inliers], right[inliers, 1] - cy, rcond=None)[0]
+    if abs(math.degrees(math.atan(slope))) > max_roll_deg or abs(scale - 1) > max_scale:
+        return around_median
+    return inliers
+
+
 def _basis(x_r: np.ndarray, y_l: np.ndarray, keystone: bool) -> np.ndarray:
     columns = [x_r, y_l, np.ones_like(x_r)] + ([x_r * y_l] if keystone else [])
     return np.stack(columns, axis=1)

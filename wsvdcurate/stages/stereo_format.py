@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from ..manifest import ContainerStereo, Format, Layout
 from ..recipe import StereoFormatConfig
 from ..video import SIDE_BY_SIDE, split_views
+from .rectify import level_matches
 
 PACKED_LABELS = ("sbs", "top_bottom")  # the layouts that the frames' content can tell
 # A multiview stream (MV-HEVC) codes both eyes; decoded, they are packed side by side at full
@@ -64,8 +65,9 @@ class SparseMatches:
 
 
 def coherent_matches(a: np.ndarray, b: np.ndarray, cfg: StereoFormatConfig) -> SparseMatches:
-    """ORB matches of a and b that pass Lowe's ratio test, lie level with the others and agree
-    with their neighbours' horizontal offset (the format test; also how far apart a pair's
+    """ORB matches of a and b that pass Lowe's ratio test, lie level with the others (as one
+    rig, rolled or scaled a little, levels them: `rectify.level_matches`) and agree with their
+    neighbours' horizontal offset (the format test; also how far apart a pair's
     views are, for a matcher that needs its range beforehand)."""
     none = SparseMatches(np.empty((0, 2), np.float32), np.empty(0, np.float32), 0)
     orb = cv2.ORB_create(nfeatures=_ORB_FEATURES, fastThreshold=10)
@@ -80,8 +82,10 @@ def coherent_matches(a: np.ndarray, b: np.ndarray, cfg: StereoFormatConfig) -> S
         return SparseMatches(none.points, none.dx, keypoints)
     pa = np.array([keys_a[m.queryIdx].pt for m in good], np.float32)
     pb = np.array([keys_b[m.trainIdx].pt for m in good], np.float32)
-    dy, dx = pb[:, 1] - pa[:, 1], pb[:, 0] - pa[:, 0]
-    level = np.abs(dy - np.median(dy)) <= cfg.vertical_tolerance_px
+    dx = pb[:, 0] - pa[:, 0]
+    size = (a.shape[1], a.shape[0])
+    level = level_matches(pa, pb, size, cfg.vertical_tolerance_px, cfg.level_max_roll_deg,
+                          cfg.level_max_scale)
     if level.sum() < _MIN_MATCHES:
         return SparseMatches(none.points, none.dx, keypoints)
     pa, dx = pa[level], dx[level]
