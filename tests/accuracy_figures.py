@@ -32,6 +32,7 @@ from test_hard_stereo import (
     pan_clip_scores,
     planar_scene_scores,
 )
+from test_rectify import rectify_rows
 
 from wsvdcurate import __version__
 from wsvdcurate.flow import create_backend
@@ -183,6 +184,7 @@ def figures() -> str:
         by_set["pan"] = [f for swapped in (False, True)
                          for f in pan_clip_scores(Path(work), swapped)]
         ceilings = ceiling_rows(Path(work), by_set)
+        rectified = rectify_rows(Path(work))
     return "\n".join([
         "<!-- Written by `make accuracy` (tests/accuracy_figures.py): do not edit by hand. -->",
         f"Measured with wsvdcurate {__version__}, OpenCV {cv2.__version__}, default recipe "
@@ -219,6 +221,21 @@ def figures() -> str:
         "CPU per pair |",
         "|---|---|---|---|---|",
         *ceilings,
+        "",
+        "Misaligned copies (`[rectify]`): each set's pan with every right view offset, rolled "
+        "and scaled vertically by a known amount, against the same pan aligned: mean error and "
+        "coverage (of the known pixels, over the EXR's mask) of frames 2, 4 and 7 with the "
+        "correction the shot's check estimates applied; the correction recorded minus the one "
+        "applied on top of the set's own (the first row of each set: the sets are not "
+        "rectified to the pixel themselves, and their own correction is under the noise floor, "
+        "so not applied); the matches' median vertical residual before and after; the middle "
+        "frame's checks; and the same pan with `[rectify] enabled = false` (the paper's "
+        "checks on the views as decoded).",
+        "",
+        "| set | right view | mean error / coverage | recorded - applied (offset, roll, scale) | "
+        "vertical residual | checks | not corrected: error / coverage, checks |",
+        "|---|---|---|---|---|---|---|",
+        *rectified,
         "",
     ])
 

@@ -25,7 +25,12 @@ from wsvdcurate.manifest import Rectification
 from wsvdcurate.recipe import Recipe, RectifyConfig
 from wsvdcurate.sample import Pair, encode, render_views, side_by_side
 from wsvdcurate.stages.rectify import Correction, misaligned_reason, rectify_shot
-from wsvdcurate.stages.stereo_checks import compute_disparity, stereo_metrics, stereo_reasons
+from wsvdcurate.stages.stereo_checks import (
+    compute_disparity,
+    stereo_metrics,
+    stereo_reasons,
+    texture_strength,
+)
 from wsvdcurate.video import decode_frames
 
 # What a real rig does, as the misalignments measured on real rigs and hand-held pairs
@@ -62,11 +67,11 @@ def _copy_clip(folder: Path, name: str, c: Correction | None, half: bool = False
                    for v in views])
 
 
-def copy_scores(folder: Path, name: str, c: Correction | None) -> dict:
+def copy_scores(folder: Path, name: str, c: Correction | None, correct: bool = True) -> dict:
     """A set's copy misaligned by `c` (None: aligned), as a shot's check and frames see it: the
-    correction estimated on its sampled frames and applied; the scored frames' mean error and
-    coverage of the EXR's mask against the truth, the correction recorded and the verdict of
-    the middle frame's checks."""
+    correction estimated on its sampled frames and applied (`correct=False`: not, as with
+    `[rectify] enabled = false`); the scored frames' mean error and coverage of the EXR's mask
+    against the truth, the correction recorded and the verdict of the middle frame's checks."""
     pair, visible = stereo_gt_pair(name)
     truths = [v.disparity for v in render_views(pair, VIEW, FRAMES)]
     seen = visible.astype(np.float32) if visible is not None else None
@@ -77,7 +82,7 @@ def copy_scores(folder: Path, name: str, c: Correction | None) -> dict:
     recipe = Recipe()
     grey = [tuple(cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in pair_) for pair_ in decoded]
     record, sizes = rectify_shot([grey[0], grey[2], grey[len(grey) // 2]], recipe.rectify)
-    correction = Correction.of(record)
+    correction = Correction.of(record) if correct else None
     backend, cfg = create_backend(recipe.flow.backend), recipe.stereo_checks
     scores = []
     for i in SCORED:
@@ -90,9 +95,9 @@ def copy_scores(folder: Path, name: str, c: Correction | None) -> dict:
         scores.append(truth_scores(disp.supervision(recipe.frames.valid), disp.disparity, truth,
                                    hidden))
         if i == len(decoded) // 2:
-            metrics = stereo_metrics(disp, cfg)
+            metrics = stereo_metrics(disp, cfg, texture_strength(left))
             reasons = [r.code for r in stereo_reasons(metrics, cfg)]
-            if (limit := misaligned_reason(sizes, recipe.rectify)) is not None:
+            if correct and (limit := misaligned_reason(sizes, recipe.rectify)) is not None:
                 reasons.insert(0, limit.code)
     return {"error": float(np.mean([s["error"] for s in scores])),
             "coverage": float(np.mean([s["coverage"] for s in scores])),
@@ -175,6 +180,8 @@ def test_a_misaligned_rigs_clip_is_kept_and_the_switch_gives_the_papers_verdict(
     assert record["applied"] and abs(record["roll_deg"] - applied.roll_deg) <= ROLL_DEG
     assert abs(record["scale_y"] - applied.scale_y) <= SCALE
     assert shot["frames"] and all(f["vertical_fraction"] < 0.05 for f in shot["frames"])
+    code, output = run_cli("inspect", str(tmp_path / "out"), "--video", clip.name)
+    assert code == 0 and "right view corrected: offset" in output, output
     row = _shots_table(tmp_path / "out")[0]
     assert row["rectification_applied"] and row["rectification_roll_deg"] == record["roll_deg"]
 
@@ -203,9 +210,10 @@ def rectify_rows(folder: Path) -> list[str]:
         own = base["record"]
         rows.append(f"| {name} | none (the set as it is) | {_cells(base)} | "
                     f"{own.offset_y_px:+.2f} px, {own.roll_deg:+.3f}\N{DEGREE SIGN}, "
-                    f"{own.scale_y:.4f} (not applied) | | {_verdict(base)} |")
+                    f"{own.scale_y:.4f} (not applied) | | {_verdict(base)} | |")
         for what, applied in MISALIGNMENTS.items():
             found = copy_scores(folder, name, applied)
+            paper = copy_scores(folder, name, applied, correct=False)
             r, expected = found["record"], expected_record(applied, own)
             rows.append(
                 f"| {name} | {what} | {_cells(found)} | "
@@ -213,7 +221,7 @@ def rectify_rows(folder: Path) -> list[str]:
                 f"{r.roll_deg - expected.roll_deg:+.4f}\N{DEGREE SIGN}, "
                 f"{r.scale_y - expected.scale_y:+.5f} | "
                 f"{r.residual_before_px:.2f} \N{RIGHTWARDS ARROW} {r.residual_after_px:.2f} px | "
-                f"{_verdict(found)} |")
+                f"{_verdict(found)} | {_cells(paper)}, {_verdict(paper)} |")
     return rows
 
 

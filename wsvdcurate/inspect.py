@@ -141,6 +141,8 @@ def render_video(m: Manifest, entries: list[Override] | None = None) -> str:
         if s.status == "accepted":
             lines.append(f"{head} {len(s.frames)} frames kept, "
                          f"{int(s.metrics.get('frames_static', 0))} static")
+        if s.rectification is not None and s.rectification.applied:
+            lines.append(f"{head} {s.rectification.line()}")
         overruled = " (overruled by hand)" if s.status == "accepted" else ""
         for r in s.reasons:
             lines.append(f"{head} {r.code} ({r.stage}): {r.message}{overruled}")

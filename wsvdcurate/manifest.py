@@ -227,6 +227,18 @@ class Rectification(_Model):
         None, description="how far the correction moves a pixel (at a corner)"
     )
 
+    def line(self) -> str:
+        """The correction in one line, as `inspect --video` prints it under its shot."""
+        if self.residual_before_px is None:
+            return f"right view not corrected: {self.matches} matches, too few agree on a rig"
+        made = (f"offset {self.offset_y_px:+.2f} px, roll {self.roll_deg:+.3f}\N{DEGREE SIGN}, "
+                f"vertical scale {self.scale_y:.4f}")
+        if not self.applied:
+            return f"right view left as decoded: {made} is under the noise floor"
+        return (f"right view corrected: {made} ({self.matches} matches; vertical residual "
+                f"{self.residual_before_px:.2f} \N{RIGHTWARDS ARROW} "
+                f"{self.residual_after_px:.2f} px)")
+
 
 class Crop(_Model):
     """Letterbox/pillarbox crop of one view, in source pixels of that view."""
