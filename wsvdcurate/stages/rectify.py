@@ -71,10 +71,12 @@ class Correction:
         return x_r + cx, y_r + cy
 
     def apply(self, right: np.ndarray) -> np.ndarray:
-        """The right view as an aligned rig would have seen it (bicubic: a bilinear resampling
-        by a fraction of a pixel blurs the texture the matcher needs)."""
-        map_x, map_y = _maps(self, *right.shape[:2])
-        return cv2.remap(right, map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        """The right view as an aligned rig would have seen it. Bilinear, on fixed-point maps
+        (1/32 px): 1.2 ms a 640 x 360 view, against 5 ms bicubic, whose sharper resampling
+        moved the misaligned copies' coverage by 0.3 points at most and their error by less
+        than 0.03 px, either way (tests/test_rectify.py)."""
+        maps = _maps(self, *right.shape[:2])
+        return cv2.remap(right, *maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def largest_shift_px(self, h: int, w: int) -> float:
         """How far the correction moves any pixel of an h x w view: at a corner."""
@@ -88,14 +90,16 @@ _MAPS: dict[tuple[Correction, int, int], tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _maps(correction: Correction, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """The remap tables of a correction at a view size: a shot's frames share one."""
+    """The remap tables of a correction at a view size, fixed-point: a shot's frames share
+    them."""
     key = (correction, h, w)
     if key not in _MAPS:
         if len(_MAPS) > 8:
             _MAPS.clear()
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
         map_x, map_y = correction.source_of(xs, ys, h, w)
-        _MAPS[key] = (map_x.astype(np.float32), map_y.astype(np.float32))
+        _MAPS[key] = cv2.convertMaps(map_x.astype(np.float32), map_y.astype(np.float32),
+                                     cv2.CV_16SC2)
     return _MAPS[key]
 
 
