@@ -45,9 +45,15 @@ endif
 
 # Speed and memory (benchmarks/, read in docs/performance.md); what it prints also goes to
 # docs/bench-figures.md. BENCH_ARGS=--quick: shorter clips; --only SECTION: one section. The
-# scale section is bench-scale's (its own file).
+# scale section is bench-scale's (its own file). BASE=COMMIT: this tree against COMMIT's, as
+# ratios (printed only; docs/performance.md).
+BASE ?=
 bench: install
+ifeq ($(strip $(BASE)),)
 	$(BIN)/python -m benchmarks --figures docs/bench-figures.md --skip scale $(BENCH_ARGS)
+else
+	$(BIN)/python -m benchmarks --base $(BASE) --skip scale $(BENCH_ARGS)
+endif
 
 # The scale section alone (OUTs of 10,000 and 100,000 videos; about 2 GB under bench-out/),
 # into docs/scale-figures.md.

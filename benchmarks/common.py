@@ -205,11 +205,12 @@ class TreeMemory(threading.Thread):
         return self.peak_kib / 1024
 
 
-def run_child(command: Sequence[str], env: dict[str, str] | None = None) -> Child:
+def run_child(command: Sequence[str], env: dict[str, str] | None = None,
+              cwd: Path | None = None) -> Child:
     """Run a command: wall and CPU seconds (wait4), and the peak memory of its process tree."""
     start = time.perf_counter()
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=env)
+                            env=env, cwd=cwd)
     memory = TreeMemory(proc.pid)
     memory.start()
     assert proc.stdout is not None

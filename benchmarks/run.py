@@ -9,6 +9,7 @@ asserted about wall-clock times: targets are reported as met or not.
     python -m benchmarks --out DIR  # where clips and outputs go [default: bench-out]
     python -m benchmarks --only kept-frame  # the run against the matcher alone
     python -m benchmarks --only workers     # one worker against two
+    python -m benchmarks --only kept-frame --base main  # this tree against another commit
 
 Generated clips are kept in the output folder and reused by a later run with the same settings.
 """
@@ -26,6 +27,7 @@ from pathlib import Path
 from .accuracy import bench_accuracy
 from .clips import make_main_clip
 from .common import FULL, QUICK, Scale, decode_only, print_environment
+from .compare import compare
 from .decode_pass import bench_mono, bench_pass, bench_shots
 from .end_to_end import bench_throughput
 from .kept_frame import bench_kept_frame
@@ -104,6 +106,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--skip", choices=list(SECTIONS), metavar="SECTION", action="append",
                         default=[], help="leave this section out (repeatable; make bench: "
                         "scale, which make bench-scale writes to a file of its own)")
+    parser.add_argument("--base", metavar="COMMIT", default=None,
+                        help="compare this tree with COMMIT's (checked out once under --out), "
+                        "section by section, in CPU seconds, alternating runs (make bench BASE=)")
     parser.add_argument("--figures", type=Path, default=None,
                         help="also write what it prints to this Markdown file (make bench: "
                         "docs/bench-figures.md, which docs/performance.md links)")
@@ -116,9 +121,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     start = time.perf_counter()
     print_environment(scale, args.out)
     bench = Bench(args.out, scale)
-    for name, (_, section) in SECTIONS.items():
-        if args.only in (None, name) and name not in args.skip:
-            section(bench)
+    chosen = [name for name in SECTIONS if args.only in (None, name) and name not in args.skip]
+    if args.base:
+        compare(args.base, chosen, lambda: bench.clip, scale, args.out)
+    else:
+        for name in chosen:
+            SECTIONS[name][1](bench)
     print(f"\nbenchmark finished in {time.perf_counter() - start:.0f} s")
 
 
