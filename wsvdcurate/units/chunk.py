@@ -241,7 +241,7 @@ def _write_disparity(store: OutStore, key: str, match: StereoMatch, left: np.nda
     valid = disp.supervision(cfg.valid)
     store.put_exr(key, {
         "disparity": disp.disparity, "vertical": disp.vertical,
-        "valid": valid.astype(np.float32), "matched": disp.matched.astype(np.float32),
+        "valid": valid, "matched": disp.matched,  # masks: the writer stores them as 1/0
     }, attributes, cfg.exr_compression, cfg.exr_pixel_type)
     return (frame_statistics(replace(disp, valid=valid), checks.vertical_px)
             | {"matched_fraction": round(float(disp.matched.mean()), 4)})
