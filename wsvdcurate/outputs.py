@@ -61,7 +61,10 @@ def _openexr() -> Any:
     import OpenEXR
 
     if not _OPENEXR["applied"]:
-        OpenEXR.set_global_thread_count(_OPENEXR["threads"])
+        # one thread: compress on the calling one (a pool of one only hands the work over)
+        threads = _OPENEXR["threads"]
+        if threads:  # else the bindings' default
+            OpenEXR.set_global_thread_count(0 if threads == 1 else threads)
         _OPENEXR["applied"] = True
     return OpenEXR
 
@@ -96,6 +99,10 @@ def _plane(channel: np.ndarray, pixel_type: str) -> np.ndarray:
     """A channel as the contiguous plane of `pixel_type` the file stores."""
     if pixel_type == "half" and channel.dtype == np.bool_:
         return (channel.view(np.uint8) * _HALF_ONE).view(np.float16)  # 20 times astype's speed
+    if pixel_type == "half" and channel.dtype == np.float32 and channel.flags.c_contiguous:
+        # OpenCV's conversion rounds as numpy's (NaN, infinities and signed zeros alike: the
+        # test checks it against OpenImageIO's) at a tenth of its CPU: 0.07 against 0.8 ms
+        return cv2.multiply(channel, 1.0, dtype=cv2.CV_16F)
     dtype = {"float": np.float32, "half": np.float16}[pixel_type]
     with np.errstate(over="ignore"):  # beyond half's range is infinity, as OpenImageIO has it
         return np.ascontiguousarray(channel, dtype)
