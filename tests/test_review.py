@@ -20,6 +20,7 @@ from browser import browser_page, nonblank
 from conftest import manifests, run_cli, sample_run_in
 
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
+from wsvdcurate.stages.checks import SHOT_CHECKS
 from wsvdcurate.store import OutStore
 from wsvdcurate.tables import Tables
 
@@ -61,7 +62,8 @@ def test_the_static_page_shows_every_shot_and_runs_nothing_from_files(run_copy):
                                ".map(i => i.getAttribute('src'))")
         assert broken == [] and page.locator("img").count() == len(thumbs)
         assert page.locator(".controls").count() == 0  # static: no buttons
-        assert page.locator(".histogram").count() == 5
+        # one histogram a threshold check (stages/checks.py)
+        assert page.locator(".histogram").count() == len(SHOT_CHECKS)
         counts = page.locator(".histogram p[data-metric=disparity_range]")
             # shots 0 and 3 were measured, and the title card (its stereo side is kept)
         assert "1 of 3 shots pass" in counts.text_content()
