@@ -13,6 +13,7 @@ metric would decide, the shot is counted unknown. A threshold that changes what 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -54,99 +55,149 @@ def parse(assignments: list[str]) -> dict[str, float]:
 
 def what_if(tables: Tables, changes: dict[str, float]) -> dict[str, Any]:
     """How many shots and kept frames each threshold change would flip, either way."""
-    shots = _shots(tables, changes.get(STATIC))
-    recipes = tables.recipes()
-    hashes = shots.column("recipe_hash").to_pylist()
+    return ShotVerdicts(tables).what_if(changes)
 
-    def setting(key: str, default: Any) -> np.ndarray:
+
+class ShotVerdicts:
+    """The shots of processed videos, read from the tables once, with what a verdict under
+    other thresholds takes: their metrics, their recipes' thresholds, their kept frames'
+    static metric. `under(changes)` answers for any thresholds (`what_if` for one set, the
+    report's threshold curves for many)."""
+
+    def __init__(self, tables: Tables) -> None:
+        shots, self.frame_shot, self.max_flow = _shots(tables)
+        recipes = tables.recipes()
+        self.hashes = shots.column("recipe_hash").to_pylist()
+        self.count = len(self.hashes)
+
+        def column(name: str) -> np.ndarray:
+            return shots.column(name).to_numpy(zero_copy_only=False).astype(float)
+
+        self.metrics = {c.metric: column(c.metric) for c in SHOT_CHECKS}
+        self._recipes = recipes
+        self.enabled = {c.key: self.setting(c.enabled, True) > 0 if c.enabled else None
+                        for c in SHOT_CHECKS}
+        self.thresholds = {c.key: self.setting(c.key, math.nan) for c in SHOT_CHECKS}
+        self.carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)
+        self.was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
+        self.status = np.array(shots.column("status").to_pylist())
+        self.override = np.array(shots.column("override").to_pylist(), dtype=object)
+        self.kept = np.bincount(self.frame_shot, minlength=self.count).astype(np.int64)
+        self.static_best = column("static_best")  # the largest max flow of a shot rejected static
+        self.static = self.setting(STATIC, math.nan)
+        self.stride = self.setting("frames.stride", 1)
+        self.span = column("end_frame") - column("start_frame") - 1  # the last is never kept
+        self.kept_share = _kept_share(shots)
+
+    def setting(self, key: str, default: Any) -> np.ndarray:
+        """Each shot's recipe's value of `section.name` (`default` where it has none)."""
         section, name = key.split(".")
-        values = {h: recipes.get(h, {}).get(section, {}).get(name, default) for h in set(hashes)}
-        return np.array([values[h] for h in hashes], dtype=float)
+        values = {h: self._recipes.get(h, {}).get(section, {}).get(name, default)
+                  for h in set(self.hashes)}
+        return np.array([values[h] for h in self.hashes], dtype=float)
 
-    def column(name: str) -> np.ndarray:
-        return shots.column(name).to_numpy(zero_copy_only=False).astype(float)
+    def measured(self, key: str) -> np.ndarray:
+        """The shots a check (its threshold's key) measured, where it is on."""
+        check = next(c for c in SHOT_CHECKS if c.key == key)
+        on = self.enabled[key] if self.enabled[key] is not None else True
+        return on & ~np.isnan(self.metrics[check.metric])
 
-    metrics = {c.metric: column(c.metric) for c in SHOT_CHECKS}
-    enabled = {c.key: setting(c.enabled, True) > 0 if c.enabled else None for c in SHOT_CHECKS}
-    old = {c.key: setting(c.key, math.nan) for c in SHOT_CHECKS}  # each shot's recipe's
-    new = {k: np.full(len(hashes), changes[k]) if k in changes else v for k, v in old.items()}
-    carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)
-    was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
-    status = np.array(shots.column("status").to_pylist())
-    override = np.array(shots.column("override").to_pylist(), dtype=object)
-
-    def checks(thresholds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    def checks(self, thresholds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Which shots fail a check, and which reach a check that was never measured."""
-        fails = carried.copy()
-        unknown = np.zeros(len(hashes), dtype=bool)
+        fails = self.carried.copy()
+        unknown = np.zeros(self.count, dtype=bool)
         for c in SHOT_CHECKS:
-            on = enabled[c.key] if enabled[c.key] is not None else True
-            measured = ~np.isnan(metrics[c.metric])
-            fails |= on & measured & c.fails(metrics[c.metric], thresholds[c.key])
+            on = self.enabled[c.key] if self.enabled[c.key] is not None else True
+            measured = ~np.isnan(self.metrics[c.metric])
+            fails |= on & measured & c.fails(self.metrics[c.metric], thresholds[c.key])
             unknown |= on & ~measured
         return fails, unknown & ~fails
 
-    new_fail, new_unknown = checks(new)
-    kept = column("kept").astype(np.int64)
-    lost = column("lost").astype(np.int64)
-    best = column("static_best")  # the largest max flow of a shot rejected static
-    old_static = setting(STATIC, math.nan)
-    new_static = np.full(len(hashes), changes.get(STATIC, math.nan))
-    new_static = np.where(np.isnan(new_static), old_static, new_static)
-    accepted = status == "accepted"
-    with np.errstate(invalid="ignore"):
-        revived = was_static & (best >= new_static)  # some frame of it would move enough
-    # Frames kept under the thresholds given, of the shots that pass the checks
-    frames_after = np.where(accepted, kept - lost, -1)  # -1: its frames are made by a rerun
-    static_after = (accepted & (frames_after == 0)) | (was_static & ~revived)
+    def lost(self, static: float | None) -> np.ndarray:
+        """Each shot's kept frames a static threshold would drop."""
+        if static is None:
+            return np.zeros(self.count, dtype=np.int64)
+        under = self.frame_shot[self.max_flow < static]
+        return np.bincount(under, minlength=self.count).astype(np.int64)
 
-    old_ok = accepted.astype(int)  # as recorded
-    new_ok = np.where(new_unknown, -1, (~new_fail & ~static_after).astype(int))
-    new_ok = np.where(override == "accept", 1, np.where(override == "reject", 0, new_ok))
-    won = (old_ok == 0) & (new_ok == 1)
-    dropped = (old_ok == 1) & (new_ok == 0)
-    stays = (old_ok == 1) & (new_ok == 1)
-    to_make = won & (frames_after < 0)
-    stride = setting("frames.stride", 1)
-    span = column("end_frame") - column("start_frame") - 1  # the last frame is never kept
-    per_check = []
-    for c in SHOT_CHECKS:
-        if c.key not in changes:
-            continue
-        on = enabled[c.key] if enabled[c.key] is not None else True
-        measured = on & ~np.isnan(metrics[c.metric])
-        fails_now = measured & c.fails(metrics[c.metric], old[c.key])
-        fails_then = measured & c.fails(metrics[c.metric], new[c.key])
-        per_check.append({
-            "key": c.key, "code": c.code, "value": changes[c.key],
-            "now": sorted({float(v) for v in old[c.key] if not math.isnan(v)}),
-            "would_pass": int((fails_now & ~fails_then).sum()),
-            "would_fail": int((~fails_now & fails_then).sum()),
-            "not_measured": int((on & np.isnan(metrics[c.metric])).sum()),
-        })
-    result = {
-        "changes": changes,
-        "shots": len(hashes),
-        "checks": per_check,
-        "shots_rejected_to_accepted": int(won.sum()),
-        "shots_accepted_to_rejected": int(dropped.sum()),
-        "shots_unknown": int((new_ok == -1).sum()),
-        "frames_lost": int(kept[dropped].sum() + lost[stays].sum()),
-        "frames_kept_now": int(kept.sum()),
-        "shots_to_make": int(to_make.sum()),
-        "frames_to_make_span": int((span[to_make] // np.maximum(stride[to_make], 1)).sum()),
-        "kept_share": _kept_share(shots),
-        "frames_gained_unknown_shots": int((stays & (new_static < old_static)).sum()),
-    }
-    if STATIC in changes:
-        result["static"] = {"value": changes[STATIC],
-                            "now": sorted({float(v) for v in old_static if not math.isnan(v)})}
-    return result
+    def under(self, changes: dict[str, float]) -> Verdicts:
+        """Each shot's verdict with the thresholds given in place of its recipe's."""
+        new = {k: np.full(self.count, changes[k]) if k in changes else v
+               for k, v in self.thresholds.items()}
+        new_fail, new_unknown = self.checks(new)
+        lost = self.lost(changes.get(STATIC))
+        new_static = np.full(self.count, changes.get(STATIC, math.nan))
+        new_static = np.where(np.isnan(new_static), self.static, new_static)
+        accepted = self.status == "accepted"
+        with np.errstate(invalid="ignore"):
+            revived = self.was_static & (self.static_best >= new_static)  # some frame moves
+        # Frames kept under the thresholds given, of the shots that pass the checks
+        frames_after = np.where(accepted, self.kept - lost, -1)  # -1: a rerun makes them
+        static_after = (accepted & (frames_after == 0)) | (self.was_static & ~revived)
+        ok = np.where(new_unknown, -1, (~new_fail & ~static_after).astype(int))
+        ok = np.where(self.override == "accept", 1, np.where(self.override == "reject", 0, ok))
+        return Verdicts(ok, frames_after, lost, new_static)
+
+    def what_if(self, changes: dict[str, float]) -> dict[str, Any]:
+        """How many shots and kept frames each threshold change would flip, either way."""
+        verdicts = self.under(changes)
+        new_ok, lost = verdicts.accepted, verdicts.lost
+        old_ok = (self.status == "accepted").astype(int)  # as recorded
+        won = (old_ok == 0) & (new_ok == 1)
+        dropped = (old_ok == 1) & (new_ok == 0)
+        stays = (old_ok == 1) & (new_ok == 1)
+        to_make = won & (verdicts.frames < 0)
+        per_check = []
+        for c in SHOT_CHECKS:
+            if c.key not in changes:
+                continue
+            measured = self.measured(c.key)
+            metric, old = self.metrics[c.metric], self.thresholds[c.key]
+            fails_now = measured & c.fails(metric, old)
+            fails_then = measured & c.fails(metric, np.full(self.count, changes[c.key]))
+            on = self.enabled[c.key] if self.enabled[c.key] is not None else True
+            per_check.append({
+                "key": c.key, "code": c.code, "value": changes[c.key],
+                "now": sorted({float(v) for v in old if not math.isnan(v)}),
+                "would_pass": int((fails_now & ~fails_then).sum()),
+                "would_fail": int((~fails_now & fails_then).sum()),
+                "not_measured": int((on & np.isnan(metric)).sum()),
+            })
+        result = {
+            "changes": changes,
+            "shots": self.count,
+            "checks": per_check,
+            "shots_rejected_to_accepted": int(won.sum()),
+            "shots_accepted_to_rejected": int(dropped.sum()),
+            "shots_unknown": int((new_ok == -1).sum()),
+            "frames_lost": int(self.kept[dropped].sum() + lost[stays].sum()),
+            "frames_kept_now": int(self.kept.sum()),
+            "shots_to_make": int(to_make.sum()),
+            "frames_to_make_span": int((self.span[to_make]
+                                        // np.maximum(self.stride[to_make], 1)).sum()),
+            "kept_share": self.kept_share,
+            "frames_gained_unknown_shots": int(
+                (stays & (verdicts.static < self.static)).sum()),
+        }
+        if STATIC in changes:
+            result["static"] = {"value": changes[STATIC], "now": sorted(
+                {float(v) for v in self.static if not math.isnan(v)})}
+        return result
 
 
-def _shots(tables: Tables, static: float | None) -> pa.Table:
-    """The shots of videos processed (`ok`), with their recipe, kept frames, frames a static
-    threshold would drop, and the static reason's value."""
+@dataclass(frozen=True)
+class Verdicts:
+    """Each shot's verdict under some thresholds (`ShotVerdicts.under`)."""
+
+    accepted: np.ndarray  # 1 accepted, 0 rejected, -1 unknown (a check never measured decides)
+    frames: np.ndarray  # its kept frames that stay, -1 where a rerun would make them
+    lost: np.ndarray  # its kept frames the static threshold drops
+    static: np.ndarray  # the static threshold it is held to
+
+
+def _shots(tables: Tables) -> tuple[pa.Table, np.ndarray, np.ndarray]:
+    """The shots of videos processed (`ok`), with their recipe and the static reason's value;
+    and the kept frames' shot (a row of it) and static metric."""
     videos = tables.read("videos", ["video_id", "status", "recipe_hash"])
     videos = videos.filter(pc.equal(videos.column("status"), "ok")).drop_columns(["status"])
     columns = ["video_id", "shot", "start_frame", "end_frame", "status", "override",
@@ -157,23 +208,15 @@ def _shots(tables: Tables, static: float | None) -> pa.Table:
         "carried", pa.array([any(c not in _SHOT_CODES for c in cs) for cs in codes])
     ).append_column("was_static", pa.array(["static" in cs for cs in codes], pa.bool_()))
     shots = shots.join(videos, "video_id", join_type="inner")
-    frames = tables.read("frames", ["video_id", "shot", "max_flow"])
-    kept = frames.group_by(["video_id", "shot"]).aggregate([("max_flow", "count")])
-    kept = kept.rename_columns(["video_id", "shot", "kept"])
-    if static is not None:
-        under = frames.filter(pc.less(frames.column("max_flow"), static))
-    else:
-        under = frames.slice(0, 0)
-    lost = under.group_by(["video_id", "shot"]).aggregate([("max_flow", "count")])
-    lost = lost.rename_columns(["video_id", "shot", "lost"])
     reasons = tables.read("reasons", ["video_id", "shot", "code", "value"])
     best = reasons.filter(pc.equal(reasons.column("code"), "static")).select(
         ["video_id", "shot", "value"]).rename_columns(["video_id", "shot", "static_best"])
-    for table in (kept, lost, best):
-        shots = shots.join(table, ["video_id", "shot"], join_type="left outer")
-    return shots.set_column(shots.schema.get_field_index("kept"), "kept",
-                            pc.fill_null(shots.column("kept"), 0)).set_column(
-        shots.schema.get_field_index("lost"), "lost", pc.fill_null(shots.column("lost"), 0))
+    shots = shots.join(best, ["video_id", "shot"], join_type="left outer")
+    shots = shots.append_column("row", pa.array(np.arange(shots.num_rows, dtype=np.int64)))
+    frames = tables.read("frames", ["video_id", "shot", "max_flow"]).join(
+        shots.select(["video_id", "shot", "row"]), ["video_id", "shot"], join_type="inner")
+    return (shots, frames.column("row").to_numpy(),
+            frames.column("max_flow").to_numpy(zero_copy_only=False).astype(float))
 
 
 def _kept_share(shots: pa.Table) -> float | None:
