@@ -7,6 +7,7 @@ relative to OUT (as a manifest's paths are), and is read and written through an 
     frames/<id>/shot_NNNN/NNNNNNN.exr|.jpg    a kept frame's disparity and left view (`frame_key`)
     review/thumbs/<id>/shot_NNNN.<kind>       the review page's pictures (`thumbs_key`)
     review/index.html                         the review page
+    report/index.html, <figure>.png|.svg     the dataset's report, its figures (`report_key`)
     cache/<id>/analysis.json                  the decode pass's result (`analysis_key`)
     cache/<id>/shot_NNNN.check.json           a shot's checks (`check_key`)
     cache/<id>/shot_NNNN.frames_S_E.json      a chunk of its frames, until the shot is done
@@ -59,10 +60,13 @@ FRAMES = "frames"
 CACHE = "cache"
 THUMBS = "review/thumbs"
 REVIEW_PAGE = "review/index.html"
+REPORT = "report"
+REPORT_PAGE = "report/index.html"
 INDEX = "index.json"
 OVERRIDES = "overrides.json"
 HASHES = "cache/hashes.json"
 VIDEOS = "videos"
+FETCH_RECORDS = "videos/sources.jsonl"  # what `run` fetched into OUT (fetch/records.py)
 RUN_LOCK = ".wsvdcurate.lock"
 OVERRIDES_LOCK = ".overrides.lock"
 STORAGE_CHECK = "cache/.storage-check"
@@ -189,6 +193,11 @@ class OutStore:
         """A review picture of a shot: kind "left.jpg", "disparity.jpg", "valid.png", "json" or
         "strip.jpg"."""
         return f"{THUMBS}/{video_id}/shot_{shot:04d}.{kind}"
+
+    @staticmethod
+    def report_key(name: str) -> str:
+        """A file of the report: a figure ("funnel.svg"), its numbers ("numbers.json")."""
+        return f"{REPORT}/{name}"
 
     @staticmethod
     def cache_key(video_id: str, entry: str | None = None) -> str:

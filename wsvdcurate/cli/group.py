@@ -79,6 +79,7 @@ MAIN_EPILOG = examples(
     "wsvdcurate run videos/ --out dataset/    # curate every video under videos/",
     "wsvdcurate inspect dataset/              # what was kept, what was rejected and why",
     "wsvdcurate review dataset/               # dataset/review/index.html: every shot pictured",
+    "wsvdcurate report dataset/               # dataset/report/index.html: the whole, in figures",
 ) + "\nEach command's --help has its own. Docs: README.md and docs/ beside the package's source."
 
 
@@ -86,7 +87,7 @@ MAIN_EPILOG = examples(
 COMMANDS = {
     "fetch": "acquire", "run": "acquire",
     "inspect": "read", "review": "read", "override": "read", "frames": "read",
-    "tables": "read", "export": "read",
+    "tables": "read", "export": "read", "report": "report",
     "recipe": "tools", "sample": "tools", "schema": "tools",
 }
 

@@ -16,7 +16,7 @@ from ..exit_codes import EXIT_USAGE
 from ..manifest import ReasonCode
 from ..overrides import OverridesError, read_overrides
 from ..storage import is_url
-from ..store import OVERRIDES, RunLockedError
+from ..store import OVERRIDES, REPORT_PAGE, RunLockedError
 from .group import (
     examples,
     main,
@@ -92,6 +92,8 @@ def inspect(out: str, video: str | None, reason: str | None, what_if: tuple[str,
         click.echo(json.dumps(summary, indent=2))
     else:
         click.echo(render_text(summary))
+        click.echo(f"\nin figures (the funnel, each threshold's distribution and curve): "
+                   f"`wsvdcurate report {out}` writes {store.url(REPORT_PAGE)}")
 
 
 @main.command(epilog=examples(

@@ -22,6 +22,7 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
         "video_id": m.video.id, "path": m.video.path, "sha256": m.video.sha256,
         "source_url": source.url if source else None,
         "source": source.line() if source else None,
+        "source_uploader": source.uploader if source else None,
         "site_says_stereo": getattr(source, "site_says_stereo", None) if source else None,
         "status": m.status,
         "error_code": m.error.code if m.error else None,
@@ -40,7 +41,8 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
         "kept_frames": sum(len(s.frames) for s in accepted),
         "reason_codes": codes, "overrides": len(m.overrides),
         "video_override": next((e.verdict for e in m.overrides if e.shot is None), None),
-        "recipe_hash": m.recipe_hash, "tool_version": m.tool_version,
+        "recipe_hash": m.recipe_hash, "timing": sorted(m.timing.items()),
+        "tool_version": m.tool_version,
         "manifest": key, "manifest_modified_ns": modified_ns,
     }
     shots, reasons, frames = [], [], []

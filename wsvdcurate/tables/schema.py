@@ -24,6 +24,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("source_url", _TEXT, "the page it was fetched from (`video.source.url`), or null"),
         ("source", _TEXT, "where it was fetched from in one line (page, title, uploader, "
          "licence, clip), as `inspect --video` prints it; null unless fetched"),
+        ("source_uploader", _TEXT, "the uploader or channel the site names "
+         "(`video.source.uploader`), or null"),
         ("site_says_stereo", _BOOL, "the site marks it 3D/VR (`video.source.site_says_stereo`)"),
         ("status", _TEXT, "`ok`, `rejected` or `failed`"),
         ("error_code", _TEXT, "`error.code` of a failed video, or null"),
@@ -52,6 +54,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("video_override", _TEXT, "the verdict given by hand to the whole video (reject, "
          "swap_eyes, not_stereo), or null"),
         ("recipe_hash", _TEXT, "the recipe's hash (the `recipes` table holds the recipe)"),
+        ("timing", pa.map_(_TEXT, _F64), "the manifest's `timing`: seconds by what they were "
+         "spent on (`wall`: the video's run, start to manifest)"),
         ("tool_version", _TEXT, "the wsvdcurate version that wrote the manifest"),
         ("manifest", _TEXT, "the manifest's key, relative to OUT"),
         ("manifest_modified_ns", _I64, "the manifest's modification time when its rows were "
