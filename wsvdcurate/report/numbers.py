@@ -166,6 +166,8 @@ def _histogram(values: np.ndarray, bins: int = 30) -> dict[str, list[float]] | N
 def accepted_shots(videos: pa.Table, shots: pa.Table) -> pa.Table:
     """The accepted shots, with their clip's length in seconds (at their video's rate)."""
     accepted = shots.filter(pc.equal(shots.column("status"), "accepted"))
+    accepted = accepted.select([f.name for f in accepted.schema  # (nested ones cannot join)
+                                if not pa.types.is_nested(f.type)])
     rates = videos.select(["video_id", "fps"])
     accepted = accepted.join(rates, "video_id", join_type="left outer")
     frames = pc.subtract(accepted.column("end_frame"), accepted.column("start_frame"))
