@@ -2,8 +2,9 @@
 
 An OUT of N videos is made from real manifests (the embedded sample's run, and the bench's
 other runs where they are there) copied under new ids. On it: `wsvdcurate tables` (the rebuild
-from the manifests alone), `inspect`, `inspect --what-if`, and `frames` (its first line and
-all of them), each in a fresh process, wall and CPU seconds and the process's peak memory;
+from the manifests alone), `inspect`, `inspect --what-if`, `frames` (its first line and
+all of them) and `report` (its page and figures: at most 15 s and 1 GB at 100,000 videos), each
+in a fresh process, wall and CPU seconds and the process's peak memory;
 against reading every manifest, as `inspect` did before the tables.
 """
 
@@ -97,9 +98,10 @@ def bench_scale(root: Path, scale: Scale) -> None:
         inspect = run_child([script, "inspect", str(out)])
         what_if = run_child([script, "inspect", str(out), "--what-if", WHAT_IF])
         frames, first_s, lines = frames_child(out)
+        report = run_child([script, "report", str(out)])
         baseline = (run_child([sys.executable, "-c", READ_EVERY_MANIFEST, str(out)])
                     if videos <= scale.read_all_max else None)
-        for child in (rebuild, inspect, what_if, frames):
+        for child in (rebuild, inspect, what_if, frames, report):
             if child.returncode != 0:
                 print(f"warning: exit {child.returncode}: {child.output[-1500:]}")
         tables_mib = sum(p.stat().st_size for p in (out / "tables").glob("*.parquet")) / 2**20
@@ -110,6 +112,7 @@ def bench_scale(root: Path, scale: Scale) -> None:
         rows.append((videos, "`inspect`", inspect, baseline))
         rows.append((videos, f"`inspect --what-if {WHAT_IF}`", what_if, baseline))
         rows.append((videos, f"`frames` (first line {first_s:.2f} s)", frames, baseline))
+        rows.append((videos, "`report` (page, 12 figures as PNG and SVG)", report, None))
         if baseline is not None:
             rows.append((videos, "baseline: read every manifest", baseline, None))
     table("OUT/tables at scale (fresh process each; peak RSS of the process)",

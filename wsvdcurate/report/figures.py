@@ -31,7 +31,7 @@ def save(figure: Figure) -> dict[str, bytes]:
     found = {}
     for kind in ("png", "svg"):
         buffer = io.BytesIO()
-        figure.savefig(buffer, format=kind, dpi=DPI, bbox_inches="tight",
+        figure.savefig(buffer, format=kind, dpi=DPI,
                        metadata={"Date": None} if kind == "svg" else {"Software": None})
         found[kind] = buffer.getvalue()
     return found

@@ -82,6 +82,10 @@ class ShotVerdicts:
         self.was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
         self.status = np.array(shots.column("status").to_pylist())
         self.override = np.array(shots.column("override").to_pylist(), dtype=object)
+        self.accepted_now = self.status == "accepted"
+        self.forced_accept, self.forced_reject = (self.override == "accept",
+                                                  self.override == "reject")
+        self._fails_now: dict[str, np.ndarray] = {}  # each check's, at the recipes' thresholds
         self.kept = np.bincount(self.frame_shot, minlength=self.count).astype(np.int64)
         self.static_best = column("static_best")  # the largest max flow of a shot rejected static
         self.static = self.setting(STATIC, math.nan)
@@ -109,7 +113,13 @@ class ShotVerdicts:
         for c in SHOT_CHECKS:
             on = self.enabled[c.key] if self.enabled[c.key] is not None else True
             measured = ~np.isnan(self.metrics[c.metric])
-            fails |= on & measured & c.fails(self.metrics[c.metric], thresholds[c.key])
+            if thresholds[c.key] is self.thresholds[c.key]:  # the recipes': worked out once
+                if c.key not in self._fails_now:
+                    self._fails_now[c.key] = on & measured & c.fails(self.metrics[c.metric],
+                                                                     thresholds[c.key])
+                fails |= self._fails_now[c.key]
+            else:
+                fails |= on & measured & c.fails(self.metrics[c.metric], thresholds[c.key])
             unknown |= on & ~measured
         return fails, unknown & ~fails
 
@@ -128,21 +138,21 @@ class ShotVerdicts:
         lost = self.lost(changes.get(STATIC))
         new_static = np.full(self.count, changes.get(STATIC, math.nan))
         new_static = np.where(np.isnan(new_static), self.static, new_static)
-        accepted = self.status == "accepted"
+        accepted = self.accepted_now
         with np.errstate(invalid="ignore"):
             revived = self.was_static & (self.static_best >= new_static)  # some frame moves
         # Frames kept under the thresholds given, of the shots that pass the checks
         frames_after = np.where(accepted, self.kept - lost, -1)  # -1: a rerun makes them
         static_after = (accepted & (frames_after == 0)) | (self.was_static & ~revived)
         ok = np.where(new_unknown, -1, (~new_fail & ~static_after).astype(int))
-        ok = np.where(self.override == "accept", 1, np.where(self.override == "reject", 0, ok))
+        ok = np.where(self.forced_accept, 1, np.where(self.forced_reject, 0, ok))
         return Verdicts(ok, frames_after, lost, new_static)
 
     def what_if(self, changes: dict[str, float]) -> dict[str, Any]:
         """How many shots and kept frames each threshold change would flip, either way."""
         verdicts = self.under(changes)
         new_ok, lost = verdicts.accepted, verdicts.lost
-        old_ok = (self.status == "accepted").astype(int)  # as recorded
+        old_ok = self.accepted_now.astype(int)  # as recorded
         won = (old_ok == 0) & (new_ok == 1)
         dropped = (old_ok == 1) & (new_ok == 0)
         stays = (old_ok == 1) & (new_ok == 1)
