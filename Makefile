@@ -58,8 +58,9 @@ bench-scale: install
 docs: install
 	$(BIN)/python -m wsvdcurate.reference docs/recipe-settings.md
 
-# The README's picture: the embedded sample run and reviewed, its first accepted shot drawn as
-# the review page draws it (left view, disparity with its scale, valid mask).
+# The README's pictures: the embedded sample run and reviewed, its first accepted shot drawn as
+# the review page draws it (left view, disparity with its scale, valid mask); and its report's
+# figure of the disparity-range check (distribution, threshold, curve).
 FIGURE_DIR = build/figure
 figure: install
 	rm -rf $(FIGURE_DIR)
@@ -67,6 +68,8 @@ figure: install
 	$(BIN)/wsvdcurate run $(FIGURE_DIR)/videos --out $(FIGURE_DIR)/dataset --log-level warning
 	$(BIN)/wsvdcurate review $(FIGURE_DIR)/dataset
 	$(BIN)/python -m wsvdcurate.review.figure $(FIGURE_DIR)/dataset docs/figures/sample-shot.png
+	$(BIN)/wsvdcurate report $(FIGURE_DIR)/dataset
+	cp $(FIGURE_DIR)/dataset/report/check-disparity_range.png docs/figures/report-disparity-range.png
 
 # docs/accuracy-figures.md: disparity against ground truth (needs the real test data,
 # WSVD_TEST_DATA; docs/testing.md).
