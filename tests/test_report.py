@@ -16,7 +16,7 @@ from browser import browser_page
 from conftest import manifests, run_cli
 
 from wsvdcurate.report.build import report_numbers
-from wsvdcurate.report.numbers import dataset_figures, funnel
+from wsvdcurate.report.numbers import dataset_figures, dataset_numbers, funnel
 from wsvdcurate.stages.checks import SHOT_CHECKS
 from wsvdcurate.tables import Tables
 
@@ -45,6 +45,20 @@ def test_the_funnel_follows_each_shot_through_the_checks(numbers, manifest):
     assert "share_of_previous" not in steps["shots"]  # (shots of videos: no share)
     assert [(r["stage"], r["code"], r["count"]) for r in numbers["reasons"]] == [
         (r["stage"], r["code"], 1) for s in manifest["shots"] for r in s["reasons"]]
+
+
+def test_the_funnel_starts_at_the_sources_run_fetched_into_out(made_dataset, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(made_dataset, out, ignore=shutil.ignore_patterns("frames"))
+    lines = [{"source": "a", "status": "ok"}, {"source": "b", "status": "unavailable"},
+             {"source": "c", "status": "ok"}, {"source": "d", "status": "timeout"}]
+    (out / "videos").mkdir(exist_ok=True)
+    (out / "videos" / "sources.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    steps = dataset_numbers(Tables.open(out))["funnel"]
+    assert [(s["step"], s["count"]) for s in steps[:3]] == [
+        ("sources listed", 4), ("fetched", 2), ("videos", 1)]
+    assert steps[0]["by"] == {"ok": 2, "timeout": 1, "unavailable": 1}
+    assert steps[1]["share_of_previous"] == 0.5 and "share_of_previous" not in steps[2]
 
 
 def test_the_overview_is_inspect_s(numbers, made_dataset):
