@@ -92,6 +92,7 @@ def _bars(ax: Any, histogram: dict[str, list[float]], threshold: float | None,
                for c in centres]
     ax.bar(lefts, counts, width=widths, align="edge", color=colours, edgecolor="white",
            linewidth=0.3)
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     if threshold is not None:
         ax.axvline(threshold, color=LINE, linestyle="--", linewidth=1)
 
@@ -99,7 +100,7 @@ def _bars(ax: Any, histogram: dict[str, list[float]], threshold: float | None,
 def check_figure(check: dict[str, Any]) -> Figure:
     """A check's metric over the shots it measured, the threshold drawn, the count either
     side; and its curve under it (accepted shots and kept frames as the threshold moves)."""
-    figure = Figure(layout="constrained", figsize=(7, 5.2))
+    figure = Figure(layout="constrained", figsize=(7, 5.6))
     top, bottom = figure.subplots(2, 1, sharex=True)
     _bars(top, check["histogram"], check["threshold"], check["rejects"])
     t = check["threshold"]
@@ -148,8 +149,8 @@ def _curve(ax: Any, curve: dict[str, Any]) -> None:
         ax.axvline(curve["threshold"], color=LINE, linestyle="--", linewidth=1)
     handles = ax.get_legend_handles_labels()
     more = frames.get_legend_handles_labels()
-    ax.legend(handles[0] + more[0], handles[1] + more[1], frameon=False, fontsize=7,
-              loc="best")
+    ax.legend(handles[0] + more[0], handles[1] + more[1], frameon=False, fontsize=7, ncol=2,
+              loc="upper center", bbox_to_anchor=(0.5, -0.2))
 
 
 def histogram_figure(histogram: dict[str, list[float]] | None, title: str, xlabel: str,

@@ -104,7 +104,7 @@ def _dataset(d: dict[str, Any]) -> str:
         for name, q in r.items():
             if isinstance(q, dict):
                 rows.append([escape(name.removeprefix("rectification_")), spread(q)])
-    return table(["", "value"], rows)
+    return table(["", "value"], rows, numbers=set())
 
 
 def _funnel(steps: list[dict[str, Any]]) -> str:
