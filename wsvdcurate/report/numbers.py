@@ -271,15 +271,15 @@ def per_format(videos: pa.Table) -> list[dict[str, Any]]:
 def cost(videos: pa.Table) -> dict[str, Any] | None:
     """Seconds by what the manifests say they were spent on (`timing`), per video and per kept
     frame; null where no manifest records any."""
-    spent: dict[str, float] = {}
-    timed = 0
-    for timing in videos.column("timing").to_pylist():
-        if timing:
-            timed += 1
-            for what, seconds in timing:
-                spent[what] = spent.get(what, 0.0) + (seconds or 0.0)
+    timing = videos.column("timing").combine_chunks()
+    if not isinstance(timing, pa.MapArray):  # (no videos: an empty chunked array)
+        return None
+    timed = int((np.diff(timing.offsets.to_numpy()) > 0).sum())
     if not timed:
         return None
+    entries = pa.table({"what": timing.keys, "seconds": timing.items})
+    spent = {r["what"]: r["seconds_sum"] or 0.0 for r in
+             entries.group_by("what").aggregate([("seconds", "sum")]).to_pylist()}
     frames = int(pc.sum(videos.column("kept_frames")).as_py() or 0)
     return {"videos_timed": timed, "kept_frames": frames, "by": [
         {"what": what, "seconds": round(total, 3), "per_video": round(total / timed, 4),

@@ -52,8 +52,8 @@ def distribution(verdicts: ShotVerdicts, check: ShotCheck) -> dict[str, Any]:
     return {
         "metric": check.metric, "key": check.key, "code": check.code,
         "rejects": check.rejects, "threshold": threshold,
-        "thresholds_used": sorted({float(v) for v in verdicts.thresholds[check.key]
-                                   if not math.isnan(v)}),
+        "thresholds_used": [float(v) for v in np.unique(verdicts.thresholds[check.key])
+                            if not math.isnan(v)],
         "measured": int(values.size), "fail": int(fails.sum()),
         "pass": int(values.size - fails.sum()),
         "near_fail": int((close & fails).sum()), "near_pass": int((close & ~fails).sum()),

@@ -67,8 +67,9 @@ class ShotVerdicts:
     def __init__(self, tables: Tables) -> None:
         shots, self.frame_shot, self.max_flow = _shots(tables)
         recipes = tables.recipes()
-        self.hashes = shots.column("recipe_hash").to_pylist()
-        self.count = len(self.hashes)
+        self.count = shots.num_rows
+        self._hashes = pc.unique(shots.column("recipe_hash"))
+        self._recipe_of = pc.index_in(shots.column("recipe_hash"), value_set=self._hashes)
 
         def column(name: str) -> np.ndarray:
             return shots.column(name).to_numpy(zero_copy_only=False).astype(float)
@@ -80,48 +81,62 @@ class ShotVerdicts:
         self.thresholds = {c.key: self.setting(c.key, math.nan) for c in SHOT_CHECKS}
         self.carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)
         self.was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
-        self.status = np.array(shots.column("status").to_pylist())
-        self.override = np.array(shots.column("override").to_pylist(), dtype=object)
-        self.accepted_now = self.status == "accepted"
-        self.forced_accept, self.forced_reject = (self.override == "accept",
-                                                  self.override == "reject")
-        self._fails_now: dict[str, np.ndarray] = {}  # each check's, at the recipes' thresholds
+        def equal(name: str, value: str) -> np.ndarray:
+            return pc.fill_null(pc.equal(shots.column(name), value), False).to_numpy(
+                zero_copy_only=False)
+
+        self.accepted_now = equal("status", "accepted")
+        self.forced_accept, self.forced_reject = equal("override", "accept"), equal(
+            "override", "reject")
         self.kept = np.bincount(self.frame_shot, minlength=self.count).astype(np.int64)
         self.static_best = column("static_best")  # the largest max flow of a shot rejected static
         self.static = self.setting(STATIC, math.nan)
         self.stride = self.setting("frames.stride", 1)
         self.span = column("end_frame") - column("start_frame") - 1  # the last is never kept
         self.kept_share = _kept_share(shots)
+        self._recipe_verdicts()
 
     def setting(self, key: str, default: Any) -> np.ndarray:
         """Each shot's recipe's value of `section.name` (`default` where it has none)."""
         section, name = key.split(".")
-        values = {h: self._recipes.get(h, {}).get(section, {}).get(name, default)
-                  for h in set(self.hashes)}
-        return np.array([values[h] for h in self.hashes], dtype=float)
+        values = [self._recipes.get(h, {}).get(section, {}).get(name, default)
+                  for h in self._hashes.to_pylist()]
+        by_recipe = np.array([*values, default], dtype=float)  # (the last: a null hash)
+        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
 
     def measured(self, key: str) -> np.ndarray:
         """The shots a check (its threshold's key) measured, where it is on."""
-        check = next(c for c in SHOT_CHECKS if c.key == key)
-        on = self.enabled[key] if self.enabled[key] is not None else True
-        return on & ~np.isnan(self.metrics[check.metric])
+        if key not in self._measured:
+            check = next(c for c in SHOT_CHECKS if c.key == key)
+            on = self.enabled[key] if self.enabled[key] is not None else True
+            self._measured[key] = on & ~np.isnan(self.metrics[check.metric])
+        return self._measured[key]
 
-    def checks(self, thresholds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Which shots fail a check, and which reach a check that was never measured."""
-        fails = self.carried.copy()
-        unknown = np.zeros(self.count, dtype=bool)
+    def _recipe_verdicts(self) -> None:
+        """What stays the same whatever the thresholds changed: each check's failures at the
+        recipes' thresholds, the shots some check never measured, and the static check's part
+        at the recipes' thresholds (the report asks for hundreds of changes of one)."""
+        self._measured: dict[str, np.ndarray] = {}
+        self._fails_now = {}
+        self._never_measured = np.zeros(self.count, dtype=bool)
         for c in SHOT_CHECKS:
+            measured = self.measured(c.key)
+            self._fails_now[c.key] = measured & c.fails(self.metrics[c.metric],
+                                                        self.thresholds[c.key])
             on = self.enabled[c.key] if self.enabled[c.key] is not None else True
-            measured = ~np.isnan(self.metrics[c.metric])
-            if thresholds[c.key] is self.thresholds[c.key]:  # the recipes': worked out once
-                if c.key not in self._fails_now:
-                    self._fails_now[c.key] = on & measured & c.fails(self.metrics[c.metric],
-                                                                     thresholds[c.key])
-                fails |= self._fails_now[c.key]
+            self._never_measured |= on & np.isnan(self.metrics[c.metric])
+        self._static_now = self._static_part(None)
+
+    def checks(self, changes: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Which shots fail a check with the thresholds given (each shot's recipe's for the
+        rest), and which reach a check that was never measured."""
+        fails = self.carried.copy()
+        for c in SHOT_CHECKS:
+            if c.key in changes:
+                fails |= self.measured(c.key) & c.fails(self.metrics[c.metric], changes[c.key])
             else:
-                fails |= on & measured & c.fails(self.metrics[c.metric], thresholds[c.key])
-            unknown |= on & ~measured
-        return fails, unknown & ~fails
+                fails |= self._fails_now[c.key]
+        return fails, self._never_measured & ~fails
 
     def lost(self, static: float | None) -> np.ndarray:
         """Each shot's kept frames a static threshold would drop."""
@@ -130,22 +145,29 @@ class ShotVerdicts:
         under = self.frame_shot[self.max_flow < static]
         return np.bincount(under, minlength=self.count).astype(np.int64)
 
-    def under(self, changes: dict[str, float]) -> Verdicts:
-        """Each shot's verdict with the thresholds given in place of its recipe's."""
-        new = {k: np.full(self.count, changes[k]) if k in changes else v
-               for k, v in self.thresholds.items()}
-        new_fail, new_unknown = self.checks(new)
-        lost = self.lost(changes.get(STATIC))
-        new_static = np.full(self.count, changes.get(STATIC, math.nan))
-        new_static = np.where(np.isnan(new_static), self.static, new_static)
+    def _static_part(self, static: float | None) -> tuple[np.ndarray, ...]:
+        """Under a static threshold (None: each shot's recipe's): each shot's frames lost, the
+        threshold it is held to, its frames kept (-1: a rerun makes them) and whether the static
+        check rejects it."""
+        lost = self.lost(static)
+        new_static = self.static if static is None or math.isnan(static) else np.full(
+            self.count, static)
         accepted = self.accepted_now
         with np.errstate(invalid="ignore"):
             revived = self.was_static & (self.static_best >= new_static)  # some frame moves
         # Frames kept under the thresholds given, of the shots that pass the checks
-        frames_after = np.where(accepted, self.kept - lost, -1)  # -1: a rerun makes them
+        frames_after = np.where(accepted, self.kept - lost, -1)
         static_after = (accepted & (frames_after == 0)) | (self.was_static & ~revived)
-        ok = np.where(new_unknown, -1, (~new_fail & ~static_after).astype(int))
-        ok = np.where(self.forced_accept, 1, np.where(self.forced_reject, 0, ok))
+        return lost, new_static, frames_after, static_after
+
+    def under(self, changes: dict[str, float]) -> Verdicts:
+        """Each shot's verdict with the thresholds given in place of its recipe's."""
+        new_fail, new_unknown = self.checks(changes)
+        lost, new_static, frames_after, static_after = (
+            self._static_part(changes[STATIC]) if STATIC in changes else self._static_now)
+        ok = np.where(new_unknown, -1, np.where(new_fail | static_after, 0, 1))
+        ok[self.forced_accept] = 1
+        ok[self.forced_reject] = 0
         return Verdicts(ok, frames_after, lost, new_static)
 
     def what_if(self, changes: dict[str, float]) -> dict[str, Any]:
@@ -164,11 +186,11 @@ class ShotVerdicts:
             measured = self.measured(c.key)
             metric, old = self.metrics[c.metric], self.thresholds[c.key]
             fails_now = measured & c.fails(metric, old)
-            fails_then = measured & c.fails(metric, np.full(self.count, changes[c.key]))
+            fails_then = measured & c.fails(metric, changes[c.key])
             on = self.enabled[c.key] if self.enabled[c.key] is not None else True
             per_check.append({
                 "key": c.key, "code": c.code, "value": changes[c.key],
-                "now": sorted({float(v) for v in old if not math.isnan(v)}),
+                "now": _values(old),
                 "would_pass": int((fails_now & ~fails_then).sum()),
                 "would_fail": int((~fails_now & fails_then).sum()),
                 "not_measured": int((on & np.isnan(metric)).sum()),
@@ -190,9 +212,13 @@ class ShotVerdicts:
                 (stays & (verdicts.static < self.static)).sum()),
         }
         if STATIC in changes:
-            result["static"] = {"value": changes[STATIC], "now": sorted(
-                {float(v) for v in self.static if not math.isnan(v)})}
+            result["static"] = {"value": changes[STATIC], "now": _values(self.static)}
         return result
+
+
+def _values(thresholds: np.ndarray) -> list[float]:
+    """The thresholds the shots were held to, each once (none: unset)."""
+    return [float(v) for v in np.unique(thresholds[~np.isnan(thresholds)])]
 
 
 @dataclass(frozen=True)
@@ -213,20 +239,50 @@ def _shots(tables: Tables) -> tuple[pa.Table, np.ndarray, np.ndarray]:
     columns = ["video_id", "shot", "start_frame", "end_frame", "status", "override",
                "reason_codes", *(c.metric for c in SHOT_CHECKS), "frames_kept", "frames_static"]
     shots = tables.read("shots", columns)
-    codes = shots.column("reason_codes").to_pylist()  # a list column cannot pass a join
+    codes = shots.column("reason_codes").combine_chunks()  # (a list column cannot pass a join)
+    flat, owner = pc.list_flatten(codes), pc.list_parent_indices(codes).to_numpy()
+
+    def having(codes_found: pa.Array) -> pa.Array:
+        """Each shot: whether some reason of it is one of `codes_found` (a bool per code)."""
+        mask = pc.fill_null(codes_found, False).to_numpy(zero_copy_only=False)
+        return pa.array(np.bincount(owner[mask], minlength=shots.num_rows) > 0)
+
+    not_ours = pc.invert(pc.is_in(flat, value_set=pa.array(sorted(_SHOT_CODES))))
     shots = shots.drop_columns(["reason_codes"]).append_column(
-        "carried", pa.array([any(c not in _SHOT_CODES for c in cs) for cs in codes])
-    ).append_column("was_static", pa.array(["static" in cs for cs in codes], pa.bool_()))
+        "carried", having(not_ours)).append_column("was_static", having(pc.equal(flat, "static")))
     shots = shots.join(videos, "video_id", join_type="inner")
     reasons = tables.read("reasons", ["video_id", "shot", "code", "value"])
     best = reasons.filter(pc.equal(reasons.column("code"), "static")).select(
         ["video_id", "shot", "value"]).rename_columns(["video_id", "shot", "static_best"])
     shots = shots.join(best, ["video_id", "shot"], join_type="left outer")
-    shots = shots.append_column("row", pa.array(np.arange(shots.num_rows, dtype=np.int64)))
-    frames = tables.read("frames", ["video_id", "shot", "max_flow"]).join(
-        shots.select(["video_id", "shot", "row"]), ["video_id", "shot"], join_type="inner")
-    return (shots, frames.column("row").to_numpy(),
-            frames.column("max_flow").to_numpy(zero_copy_only=False).astype(float))
+    return (shots, *_frame_rows(tables, shots))
+
+
+def _frame_rows(tables: Tables, shots: pa.Table) -> tuple[np.ndarray, np.ndarray]:
+    """Each kept frame of these shots: its shot's row, and its static metric. A frame's shot is
+    found by a number made of its video's place among the shots' videos and its index (no join
+    of a table of millions of frames: their video ids are looked up a batch at a time)."""
+    ids = pc.unique(shots.column("video_id"))
+    index = shots.column("shot").to_numpy(zero_copy_only=False).astype(np.int64)
+    width = int(index.max()) + 1 if index.size else 1
+    keys = pc.index_in(shots.column("video_id"), value_set=ids).to_numpy().astype(
+        np.int64) * width + index
+    order = np.argsort(keys)
+    known = keys[order]
+    rows, flows = [], []
+    for batch in tables.batches("frames", ["video_id", "shot", "max_flow"]):
+        place = pc.index_in(batch.column("video_id"), value_set=ids)  # null: not these videos
+        shot = batch.column("shot").to_numpy(zero_copy_only=False)
+        ok = place.is_valid().to_numpy(zero_copy_only=False) & (shot < width)
+        key = place.fill_null(0).to_numpy().astype(np.int64)[ok] * width + shot[ok]
+        at = np.minimum(np.searchsorted(known, key), max(len(known) - 1, 0))
+        found = known[at] == key if len(known) else np.zeros(len(key), dtype=bool)
+        rows.append(order[at[found]])
+        flows.append(batch.column("max_flow").to_numpy(zero_copy_only=False)
+                     .astype(float)[ok][found])
+    if not rows:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    return np.concatenate(rows), np.concatenate(flows)
 
 
 def _kept_share(shots: pa.Table) -> float | None:
