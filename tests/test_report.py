@@ -17,6 +17,7 @@ from conftest import manifests, run_cli
 
 from wsvdcurate.report.build import report_numbers
 from wsvdcurate.report.numbers import dataset_figures, dataset_numbers, funnel
+from wsvdcurate.report.page import render
 from wsvdcurate.stages.checks import SHOT_CHECKS
 from wsvdcurate.tables import Tables
 
@@ -143,6 +144,16 @@ def test_origin_and_rectification_are_shown_where_the_shots_table_has_them(made_
     assert d["origin"] == {"native": 1}  # of the accepted shot (shot 0)
     assert d["rectification"]["applied"] == 1
     assert d["rectification"]["rectification_offset_y_px"]["median"] == 1.5  # |offset|
+
+
+def test_names_taken_from_the_sources_stay_text_on_the_page(numbers):
+    """An uploader, a site or a stereo format is the web's text: the page never parses it."""
+    evil = "<img src=x onerror=alert(1)>"
+    changed = json.loads(json.dumps(numbers))
+    changed["per_source"]["uploader"] = [dict(changed["per_source"]["site"][0], group=evil)]
+    changed["funnel"][0]["by"] = {evil: 1}
+    html = render(evil, "now", changed)
+    assert evil not in html and html.count("&lt;img src=x onerror=alert(1)&gt;") == 4
 
 
 @pytest.mark.slow
