@@ -112,7 +112,7 @@ def bench_scale(root: Path, scale: Scale) -> None:
         rows.append((videos, "`inspect`", inspect, baseline))
         rows.append((videos, f"`inspect --what-if {WHAT_IF}`", what_if, baseline))
         rows.append((videos, f"`frames` (first line {first_s:.2f} s)", frames, baseline))
-        rows.append((videos, "`report` (page, 12 figures as PNG and SVG)", report, None))
+        rows.append((videos, "`report` (its page and figures, PNG and SVG)", report, None))
         if baseline is not None:
             rows.append((videos, "baseline: read every manifest", baseline, None))
     table("OUT/tables at scale (fresh process each; peak RSS of the process)",

@@ -16,7 +16,7 @@ from browser import browser_page
 from conftest import manifests, run_cli
 
 from wsvdcurate.report.build import report_numbers
-from wsvdcurate.report.numbers import dataset_figures, dataset_numbers, funnel
+from wsvdcurate.report.numbers import dataset_figures, dataset_numbers, funnel, shot_columns
 from wsvdcurate.report.page import render
 from wsvdcurate.stages.checks import SHOT_CHECKS
 from wsvdcurate.tables import Tables
@@ -81,7 +81,11 @@ def test_the_dataset_table_gives_clips_frames_and_hours(numbers, manifest):
     assert d["formats"] == {"sbs": 1}
     assert d["disparity_range"]["median"] == pytest.approx(
         clips[0]["metrics"]["disparity_range"], abs=1e-3)
-    assert "origin" not in d and "rectification" not in d  # (no such columns in these tables)
+    assert "origin" not in d  # (no such column in these tables)
+    rectified = clips[0]["rectification"]  # aligned views: estimated, not applied
+    assert (d["rectification"]["applied"], d["rectification"]["not_applied"]) == (0, 1)
+    assert d["rectification"]["rectification_offset_y_px"]["median"] == pytest.approx(
+        abs(rectified["offset_y_px"]))
     assert numbers["per_format"][0] == {
         "group": "sbs", "videos": 1, "stereo": 1, "shots": 4, "accepted": 1,
         "frames": d["frames"], "acceptance": 0.25}
@@ -90,10 +94,10 @@ def test_the_dataset_table_gives_clips_frames_and_hours(numbers, manifest):
 
 
 def test_each_check_s_distribution_counts_either_side_of_its_threshold(numbers, manifest):
-    checks = {c["code"]: c for c in numbers["checks"]}
+    checks = {c["metric"]: c for c in numbers["checks"]}
     by_shot = [s["metrics"] for s in manifest["shots"]]
     for check in SHOT_CHECKS:
-        found = checks[check.code]
+        found = checks[check.metric]
         values = [m[check.metric] for m in by_shot if check.metric in m]
         threshold = manifest["recipe"][check.section][check.setting]
         failing = [v for v in values if (v < threshold if check.below else v > threshold)]
@@ -101,7 +105,7 @@ def test_each_check_s_distribution_counts_either_side_of_its_threshold(numbers, 
         assert (found["fail"], found["pass"]) == (len(failing), len(values) - len(failing))
         assert found["not_measured"] == 4 - len(values)  # the dark shot: only its brightness
         assert sum(found["histogram"]["counts"]) == len(values)
-    assert (checks["disparity_range"]["fail"], checks["dark"]["fail"]) == (2, 1)
+    assert (checks["disparity_range"]["fail"], checks["middle_mean_luma"]["fail"]) == (2, 1)
 
 
 def test_the_curves_are_what_if_s_answers(numbers, made_dataset):
@@ -128,22 +132,17 @@ def test_the_curves_are_what_if_s_answers(numbers, made_dataset):
     assert dark["unknown"] == 1  # shot would reach checks that never measured it
 
 
-def test_origin_and_rectification_are_shown_where_the_shots_table_has_them(made_dataset):
+def test_the_origin_is_shown_where_the_shots_table_has_it(made_dataset):
     tables = Tables.open(made_dataset)
     videos = tables.read("videos")
-    shots = tables.read("shots")
+    shots = tables.read("shots", shot_columns())
     labels = ["native", "unknown", "converted", "native"]
-    shots = shots.append_column("origin_label", pa.array(labels)).append_column(
-        "rectification_applied", pa.array([True, False, False, True])).append_column(
-        "rectification_offset_y_px", pa.array([-1.5, None, None, 2.0]))
+    shots = shots.append_column("origin_label", pa.array(labels))
     reasons = tables.read("reasons", ["video_id", "shot", "code", "stage"])
     steps = funnel(videos, shots, reasons, None)
     assert next(s for s in steps if s["step"] == "shots")["by"] == {
         "native": 2, "converted": 1, "unknown": 1}
-    d = dataset_figures(videos, shots)
-    assert d["origin"] == {"native": 1}  # of the accepted shot (shot 0)
-    assert d["rectification"]["applied"] == 1
-    assert d["rectification"]["rectification_offset_y_px"]["median"] == 1.5  # |offset|
+    assert dataset_figures(videos, shots)["origin"] == {"native": 1}  # the accepted shot's
 
 
 def test_names_taken_from_the_sources_stay_text_on_the_page(numbers):
@@ -161,7 +160,7 @@ def test_the_page_shows_every_figure_and_inspect_s_numbers(made_dataset, tmp_pat
     out = tmp_path / "out"
     shutil.copytree(made_dataset, out)
     code, output = run_cli("report", str(out))
-    assert code == 0 and "12 figures" in output, output
+    assert code == 0 and f"{len(FIGURES)} figures" in output, output
     folder = out / "report"
     assert {p.stem for p in folder.glob("*.png")} == FIGURES == {
         p.stem for p in folder.glob("*.svg")}

@@ -19,15 +19,14 @@ from ..store import FETCH_RECORDS
 from ..tables import Tables
 from ..tables.schema import SCHEMAS
 
-# The shot reasons in the order the pipeline gives them (docs/architecture.md, Data flow): the
-# funnel's steps. Codes not listed here (a stage added since) come before `static`.
-FUNNEL_ORDER = ("dark", "text", "misaligned", "vertical_disparity", "disparity_range",
-                "lr_consistency", "flow_error", "converted", "static", "manual")
+# The shot reasons in the order the pipeline gives them: the one-metric checks' (in the order
+# they run), then the others. The funnel's steps; codes not listed (a stage added since) come
+# before `static`.
+FUNNEL_ORDER = tuple(dict.fromkeys([*(c.code for c in SHOT_CHECKS), "flow_error", "converted",
+                                    "static", "manual"]))
 STEREO_FORMATS = ("sbs", "top_bottom", "multiview")
 # Columns of the shots table that the rectify and origin stages add, shown where they exist
-RECTIFICATION = ("rectification_applied", "rectification_offset_y_px", "rectification_roll_deg",
-                 "rectification_scale_y", "rectification_matches",
-                 "rectification_residual_before_px", "rectification_residual_after_px")
+RECTIFICATION = tuple(c for c in SCHEMAS["shots"].names if c.startswith("rectification_"))
 ORIGIN = ("origin_label", "origin_score")
 TOP_GROUPS = 20  # rows of the per-source tables (the rest summed in one row)
 
@@ -217,8 +216,8 @@ def _rectification(clips: pa.Table) -> dict[str, Any]:
     """How many clips had their right view corrected, and the corrections' sizes."""
     applied = [bool(v) for v in clips.column("rectification_applied").to_pylist()]
     found: dict[str, Any] = {"applied": sum(applied), "not_applied": len(applied) - sum(applied)}
-    for name in RECTIFICATION[1:]:
-        if name in clips.column_names:
+    for name in RECTIFICATION:
+        if name != "rectification_applied" and name in clips.column_names:
             found[name] = _quantiles(np.abs(_np(clips, name)) if "offset" in name or "roll" in
                                      name else _np(clips, name))
     return found

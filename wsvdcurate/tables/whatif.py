@@ -76,11 +76,12 @@ class ShotVerdicts:
 
         self.metrics = {c.metric: column(c.metric) for c in SHOT_CHECKS}
         self._recipes = recipes
-        self.enabled = {c.key: self.setting(c.enabled, True) > 0 if c.enabled else None
+        self.enabled = {c.key: self.switched_on(c.enabled) if c.enabled else None
                         for c in SHOT_CHECKS}
         self.thresholds = {c.key: self.setting(c.key, math.nan) for c in SHOT_CHECKS}
         self.carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)
         self.was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
+
         def equal(name: str, value: str) -> np.ndarray:
             return pc.fill_null(pc.equal(shots.column(name), value), False).to_numpy(
                 zero_copy_only=False)
@@ -102,6 +103,15 @@ class ShotVerdicts:
         values = [self._recipes.get(h, {}).get(section, {}).get(name, default)
                   for h in self._hashes.to_pylist()]
         by_recipe = np.array([*values, default], dtype=float)  # (the last: a null hash)
+        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
+
+    def switched_on(self, key: str) -> np.ndarray:
+        """A check's switch per shot; off in a recipe without its section (a version before
+        the stage ran none of it)."""
+        section, name = key.split(".")
+        values = [bool(self._recipes[h].get(section, {}).get(name, section in self._recipes[h]))
+                  if h in self._recipes else True for h in self._hashes.to_pylist()]
+        by_recipe = np.array([*values, True])  # (the last: a null hash)
         return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
 
     def measured(self, key: str) -> np.ndarray:
