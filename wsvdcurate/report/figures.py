@@ -22,8 +22,10 @@ PAST = "#9ecae9"  # a shot past a check
 STAGE_COLOURS = ["#4c78a8", "#f58518", "#e45756", "#72b7b2", "#54a24b", "#eeca3b", "#b279a2",
                  "#ff9da6", "#9d755d"]
 DPI = 110
-STYLE = {"svg.hashsalt": "wsvdcurate", "font.size": 9, "axes.spines.top": False,
-         "axes.spines.right": False}
+CHAR_IN = 0.068  # inches a character of a label takes, about (9 pt DejaVu Sans)
+# SVG text kept as text (searchable, editable, and half the time of drawing each glyph's path)
+STYLE = {"svg.hashsalt": "wsvdcurate", "svg.fonttype": "none", "font.size": 9,
+         "axes.spines.top": False, "axes.spines.right": False}
 
 
 def save(figure: Figure) -> dict[str, bytes]:
@@ -37,13 +39,37 @@ def save(figure: Figure) -> dict[str, bytes]:
     return found
 
 
+def _frame(width: float, height: float, left: float = 0.8, right: float = 0.25,
+           top: float = 0.45, bottom: float = 0.55) -> Figure:
+    """A figure with fixed margins, in inches. (matplotlib's layout engines measure every label
+    again at each save: with them a figure took twice as long to draw.)"""
+    figure = Figure(figsize=(width, height))
+    figure.subplots_adjust(left=left / width, right=1 - right / width, top=1 - top / height,
+                           bottom=bottom / height)
+    return figure
+
+
+def _label_margin(labels: list[str]) -> float:
+    """The left margin, inches, that bar labels need."""
+    return 0.3 + CHAR_IN * max((len(label) for label in labels), default=4)
+
+
+def _hspace(figure: Figure, panels: int, gap: float) -> float:
+    """subplots' hspace (a share of a panel's height) for `gap` inches between panels."""
+    params = figure.subplotpars
+    height = (params.top - params.bottom) * figure.get_figheight()
+    return gap * panels / max(height - gap * (panels - 1), 0.1)
+
+
 def funnel_figure(steps: list[dict[str, Any]]) -> Figure:
     """One bar a step, a panel per unit (sources, videos, shots), count and share on each."""
     units = [u for u in ("sources", "videos", "shots") if any(s["unit"] == u for s in steps)]
     rows = [[s for s in steps if s["unit"] == u] for u in units]
-    figure = Figure(layout="constrained", figsize=(8, 0.9 + 0.32 * sum(len(r) for r in rows)))
-    axes = figure.subplots(len(units), 1, squeeze=False,
-                           gridspec_kw={"height_ratios": [len(r) for r in rows]})[:, 0]
+    height = 0.6 + 0.55 * len(units) + 0.3 * sum(len(r) for r in rows)
+    figure = _frame(8, height, left=_label_margin([s["step"] for s in steps]), top=0.4,
+                    bottom=0.45)
+    axes = figure.subplots(len(units), 1, squeeze=False, gridspec_kw={
+        "height_ratios": [len(r) for r in rows], "hspace": _hspace(figure, len(units), 0.55)})[:, 0]
     for ax, unit, of in zip(axes, units, rows, strict=True):
         names = [s["step"] for s in of][::-1]
         counts = [s["count"] for s in of][::-1]
@@ -62,20 +88,18 @@ def funnel_figure(steps: list[dict[str, Any]]) -> Figure:
 
 
 def reasons_figure(reasons: list[dict[str, Any]]) -> Figure:
-    """Each reason's count, coloured by the stage that gave it."""
-    figure = Figure(layout="constrained", figsize=(8, 0.9 + 0.3 * max(len(reasons), 1)))
+    """Each reason's count, coloured by (and labelled with) the stage that gave it."""
+    names = [f"{r['code']} ({r['stage']}, {r['level']})" for r in reasons]
+    figure = _frame(8, 1.1 + 0.3 * max(len(reasons), 1), left=_label_margin(names), top=0.35,
+                    bottom=0.5)
     ax = figure.subplots()
     stages = list(dict.fromkeys(r["stage"] for r in reasons))
     colour = {s: STAGE_COLOURS[i % len(STAGE_COLOURS)] for i, s in enumerate(stages)}
-    names = [f"{r['code']} ({r['level']})" for r in reasons][::-1]
-    ax.barh(names, [r["count"] for r in reasons][::-1],
+    ax.barh(names[::-1], [r["count"] for r in reasons][::-1],
             color=[colour[r["stage"]] for r in reasons][::-1])
-    for stage in stages:
-        ax.bar(0, 0, color=colour[stage], label=stage)  # (the legend's entries)
     for y, r in enumerate(reasons[::-1]):
         ax.text(r["count"], y, f" {r['count']:,}", va="center")
-    if stages:
-        ax.legend(title="stage", frameon=False, loc="lower right")
+    ax.set_xlim(0, max((r["count"] for r in reasons), default=1) * 1.15)
     ax.set_xlabel("rejections")
     ax.set_title("Reasons, by stage")
     return figure
@@ -100,8 +124,8 @@ def _bars(ax: Any, histogram: dict[str, list[float]], threshold: float | None,
 def check_figure(check: dict[str, Any]) -> Figure:
     """A check's metric over the shots it measured, the threshold drawn, the count either
     side; and its curve under it (accepted shots and kept frames as the threshold moves)."""
-    figure = Figure(layout="constrained", figsize=(7, 5.6))
-    top, bottom = figure.subplots(2, 1, sharex=True)
+    figure = _frame(7, 5.6, left=0.75, right=0.75, top=0.55, bottom=1.0)
+    top, bottom = figure.subplots(2, 1, sharex=True, gridspec_kw={"hspace": 0.08})
     _bars(top, check["histogram"], check["threshold"], check["rejects"])
     t = check["threshold"]
     what = "shots" if check["code"] != "static" else "kept frames"
@@ -155,7 +179,7 @@ def _curve(ax: Any, curve: dict[str, Any]) -> None:
 
 def histogram_figure(histogram: dict[str, list[float]] | None, title: str, xlabel: str,
                      ylabel: str) -> Figure:
-    figure = Figure(layout="constrained", figsize=(7, 2.8))
+    figure = _frame(7, 2.8, left=0.75, top=0.35, bottom=0.55)
     ax = figure.subplots()
     if histogram is not None:
         _bars(ax, histogram, None, "below")
@@ -167,17 +191,18 @@ def histogram_figure(histogram: dict[str, list[float]] | None, title: str, xlabe
 
 def groups_figure(groups: list[dict[str, Any]], title: str) -> Figure:
     """Shots and accepted shots of each group, with the acceptance."""
-    figure = Figure(layout="constrained", figsize=(8, 0.9 + 0.36 * max(len(groups), 1)))
+    figure = _frame(8, 1.1 + 0.36 * max(len(groups), 1),
+                    left=_label_margin([str(g["group"]) for g in groups]), top=0.35, bottom=0.5)
     ax = figure.subplots()
     names = [g["group"] for g in groups][::-1]
-    ax.barh(names, [g["shots"] for g in groups][::-1], color=UNKNOWN, label="shots")
-    ax.barh(names, [g["accepted"] for g in groups][::-1], color=PASS, label="accepted")
+    ax.barh(names, [g["shots"] for g in groups][::-1], color=UNKNOWN)
+    ax.barh(names, [g["accepted"] for g in groups][::-1], color=PASS)
     for y, g in enumerate(groups[::-1]):
         share = f" ({g['acceptance']:.0%})" if g["acceptance"] is not None else ""
         ax.text(g["shots"], y, f" {g['accepted']:,} of {g['shots']:,}{share}", va="center")
-    ax.legend(frameon=False, loc="lower right")
+    ax.set_xlim(0, max((g["shots"] for g in groups), default=1) * 1.35 or 1)
     ax.set_xlabel("shots")
-    ax.set_title(title)
+    ax.set_title(f"{title}: accepted (blue) of all (grey)")
     return figure
 
 
