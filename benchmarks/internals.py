@@ -12,12 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from wsvdcurate.flow import misalignment, sgbm, sgbm_edges, sgbm_fill, sgbm_planes, sgbm_support
+from wsvdcurate.stages.rectify import Correction
 from wsvdcurate.stages.stereo_checks import lr_consistent
 from wsvdcurate.store import OutStore
 from wsvdcurate.units.analysis import ANALYSIS_SCALER, analyse_video
-from wsvdcurate.units.check import start_shot
+from wsvdcurate.units.check import read_frames, start_shot
 from wsvdcurate.units.chunk import _TemporalFlow, process_chunk
-from wsvdcurate.units.geometry import working_sizes
+from wsvdcurate.units.geometry import decode_size, views, working_sizes
 from wsvdcurate.units.tasks import CHUNK_FRAMES, ChunkTask, shot_tasks
 from wsvdcurate.units.worker import set_worker_threads
 from wsvdcurate.video import iter_frames, to_rgb
@@ -29,10 +30,13 @@ __all__ = [
     "STEPS",
     "ChunkTask",
     "analyse_video",
+    "decode_size",
     "process_chunk",
+    "read_frames",
     "set_worker_threads",
     "shot_tasks",
     "start_shot",
+    "views",
     "working_sizes",
 ]
 
@@ -51,6 +55,7 @@ STEPS: tuple[tuple[str, tuple[Callable[..., object], ...]], ...] = (
     ("vertical from the misalignment field", (sgbm.SgbmStereo.vertical,)),
     ("depth-edge reselection", (sgbm_edges.reselect_at_edges,)),
     ("left-right check", (lr_consistent,)),
+    ("right view correction (a corrected shot's)", (Correction.apply,)),
     ("temporal flow (static check)", (_TemporalFlow.__call__, _TemporalFlow.prepare)),
     ("EXR write", (OutStore.put_exr,)),
     ("image write", (OutStore.put_image,)),

@@ -21,6 +21,7 @@ from threadpoolctl import threadpool_limits
 
 from wsvdcurate.flow import create_backend
 from wsvdcurate.recipe import Recipe, load_recipe
+from wsvdcurate.stages.rectify import Correction, rectify_shot
 from wsvdcurate.stages.stereo_checks import lr_consistent
 from wsvdcurate.store import OutStore
 from wsvdcurate.video import decode_frames, probe, sample_indices, split_views
@@ -31,10 +32,13 @@ from .internals import (
     STEPS,
     ChunkTask,
     analyse_video,
+    decode_size,
     process_chunk,
+    read_frames,
     set_worker_threads,
     shot_tasks,
     start_shot,
+    views,
     working_sizes,
 )
 
@@ -103,7 +107,8 @@ def step_costs(clip: Path, recipe: Recipe, frames: int = 48
         else:
             raise RuntimeError(f"{clip}: no shot accepted, nothing to profile")
         chunk = ChunkTask(task, bars, task.start_frame,
-                          min(task.end_frame, task.start_frame + frames), rig)
+                          min(task.end_frame, task.start_frame + frames), rig,
+                          Correction.of(shot.rectification))
         profile = cProfile.Profile()
         start = time.perf_counter()
         profile.enable()
@@ -125,6 +130,34 @@ def step_costs(clip: Path, recipe: Recipe, frames: int = 48
     counted = sum(ms for step, ms in rows if not step.startswith(NESTED))
     rows.append(("other (Python, copies, the rest)", inline / kept * 1000 - counted))
     return rows, inline / kept * 1000, wall / kept * 1000, len(result.frames)
+
+
+def rectify_costs(clip: Path, recipe: Recipe, repeat: int = 5) -> tuple[float, float]:
+    """CPU ms of a shot's rectification (`rectify_shot` on the sampled frames a check takes,
+    grey views at the working size) and of correcting one right view (`Correction.apply`, a
+    roll, scale and offset: what every kept frame of a corrected shot pays)."""
+    info = probe(clip)
+    analysis = analyse_video(clip, info, recipe)
+    task = shot_tasks(clip, "bench", OutStore(Path(tempfile.gettempdir())), info, analysis,
+                      recipe)[0]
+    middle = (task.start_frame + task.end_frame - 1) // 2
+    sampled = read_frames(task, decode_size(task, recipe), middle, recipe.rectify.sample_frames)
+    pairs = [views(task, rgb, task.bars) for rgb in sampled]
+    grey = [tuple(cv2.cvtColor(v, cv2.COLOR_RGB2GRAY) for v in pair) for pair in pairs]
+    correction = Correction(offset_y_px=1.0, roll_deg=0.3, scale_y=1.003)
+    correction.apply(pairs[-1][1])  # its maps, made once a shot
+    with threadpool_limits(1):
+        cv2.setNumThreads(1)
+        start = time.process_time()
+        for _ in range(repeat):
+            rectify_shot(grey, recipe.rectify)
+        estimate = (time.process_time() - start) / repeat * 1000
+        start = time.process_time()
+        for _ in range(10 * repeat):
+            correction.apply(pairs[-1][1])
+        apply = (time.process_time() - start) / (10 * repeat) * 1000
+        cv2.setNumThreads(os.cpu_count() or 1)
+    return estimate, apply
 
 
 def bench_kept_frame(clip: Path, out: Path) -> None:
@@ -175,3 +208,13 @@ def bench_kept_frame(clip: Path, out: Path) -> None:
           + [("total, all in line", inline_ms, "100%"),
              ("the same chunk as a worker runs it (decode ahead, write behind)", chunk_ms,
               f"{ratio(chunk_ms, inline_ms):.0%}")])
+    shots = len(shot_tasks(clip, "bench", OutStore(out), info, analyse_video(clip, info, recipe),
+                           recipe))
+    estimate, apply = rectify_costs(clip, recipe)
+    per_kept = estimate * shots / max(kept, 1)
+    print(f"rectify: {estimate:.0f} CPU ms a shot to estimate its correction "
+          f"({recipe.rectify.sample_frames} sampled frames; {shots} shots over {kept} kept frames: "
+          f"{per_kept:.1f} ms, {ratio(per_kept, inline_ms):.1%} of a kept frame), and "
+          f"{apply:.1f} ms ({ratio(apply, inline_ms):.1%}) to correct the right view of each kept "
+          "frame of a shot whose correction is applied (none of this clip's: its views are "
+          "aligned, so the profile's row reads 0).")
