@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from browser import browser_page
 from conftest import SERIAL, manifests, run_cli
-from fixtures import middlebury_sbs
+from fixtures import middlebury_sbs, pan, side_by_side
 from web_site import Route, VideoSite, hls_master_routes, hls_routes, moving_clip
 
 from wsvdcurate.fetch import read_list
@@ -32,6 +32,7 @@ from wsvdcurate.fetch.records import (
     read_records,
 )
 from wsvdcurate.fetch.sources import Source, parse_time
+from wsvdcurate.sample import Pair, encode, render_views
 from wsvdcurate.video import sha256_file
 
 HTML = b"<html><head><title>About us</title></head><body><p>No video here.</p></body></html>"
@@ -344,6 +345,57 @@ def test_run_on_a_list_fetches_then_names_each_source(site: VideoSite, tmp_path:
         assert link.get_attribute("href") == site.url("/videos/stereo.mp4")
         assert '"stereo"' in page.locator("section.video .source").text_content()
         assert problems == []
+
+
+CLIP_FPS, CLIP_GOP = 12, 36  # a key frame every 3 s: a clip asked from 5 s starts at 3 s
+
+
+def two_shots(path: Path) -> Path:
+    """Half SBS, 11 s at 12 frames/s, cut at 7 s: 7 s of the panned Middlebury pair, then 4 s of
+    a pan over a photograph with the same view in both halves (zero baseline)."""
+    from skimage.data import astronaut
+
+    pair = Pair.middlebury()
+    frames = [side_by_side(v.left, v.right) for v in render_views(pair, frames=7 * CLIP_FPS)]
+    frames += [side_by_side(f, f) for f in pan(astronaut(), 4 * CLIP_FPS)]
+    return encode(path, frames, CLIP_FPS, gop=CLIP_GOP)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ranges", [True, False], ids=["range_server", "plain_server"])
+def test_run_on_a_clip_uses_only_the_frames_of_its_range(site: VideoSite, tmp_path: Path,
+                                                          ranges: bool) -> None:
+    """A list asks for 5-9 s of a video whose key frames are seconds apart: the clip fetched
+    starts at the key frame before 5 s (cut remotely, or downloaded whole and cut here where
+    the server ignores range requests), and the run's shots, checks and kept frames keep to
+    5-9 s."""
+    route = f"/clips/{'ranged' if ranges else 'plain'}.mp4"
+    site.routes[route] = Route(two_shots(tmp_path / "two.mp4").read_bytes(), ranges=ranges)
+    listing = tmp_path / "list.csv"
+    listing.write_text(f"url,start,end\n{site.url(route)},5,9\n")
+    out = tmp_path / "out"
+    code, output = run_cli("run", str(listing), "--out", str(out), "--workers", "1")
+    assert code == 0, output
+    (manifest,) = manifests(out).values()
+    source = manifest["video"]["source"]
+    # From a key frame a second or more before 5 s.
+    assert (source["start"], source["end"]) == (5.0, 9.0) and source["clip_start_s"] <= 4.0
+    fps = manifest["video"]["fps"]
+    assert fps == CLIP_FPS
+    assert manifest["video"]["frame_count"] >= (9.0 - source["clip_start_s"]) * fps
+
+    def source_time(frame: int) -> float:
+        return source["clip_start_s"] + frame / fps
+
+    shots = manifest["shots"]
+    assert [(source_time(s["start_frame"]), source_time(s["end_frame"])) for s in shots] == [
+        (5.0, 7.0), (7.0, 9.0)]  # the cut at 7 s
+    assert [s["status"] for s in shots] == ["accepted", "rejected"]
+    assert [r["code"] for r in shots[1]["reasons"]] == ["disparity_range"]
+    kept = shots[0]["frames"]
+    assert kept
+    assert all(5.0 <= source["clip_start_s"] + f["time"] < 9.0 for f in kept)
+    assert all(f["time"] == round(f["frame"] / fps, 6) for f in kept)  # the file's own
 
 
 def test_run_fetches_searches_and_ids_and_reads_what_exists_here(tmp_path: Path, monkeypatch,

@@ -92,8 +92,8 @@ def side_by_side(left: np.ndarray, right: np.ndarray, half: bool = True) -> np.n
 
 
 def encode(path: Path, frames: Iterable[np.ndarray], fps: int = 24, crf: int = 16,
-           stereo_mode: str | None = None) -> Path:
-    """H.264 (libx264) of RGB frames, every 12th frame a key frame, in the container the
+           stereo_mode: str | None = None, gop: int = 12) -> Path:
+    """H.264 (libx264) of RGB frames, every `gop`th frame a key frame, in the container the
     suffix names. `stereo_mode` (Matroska only: left_right, right_left, top_bottom,
     bottom_top, ...) declares the stereo packing in the file, as a 3D camera's muxer would."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -102,7 +102,7 @@ def encode(path: Path, frames: Iterable[np.ndarray], fps: int = 24, crf: int = 1
         stream.pix_fmt = "yuv420p"
         if stereo_mode is not None:
             stream.metadata["stereo_mode"] = stereo_mode
-        stream.options = {"crf": str(crf), "g": "12", "preset": "veryfast"}
+        stream.options = {"crf": str(crf), "g": str(gop), "preset": "veryfast"}
         for rgb in frames:
             if stream.width == 0 or not stream.codec_context.is_open:
                 stream.height, stream.width = rgb.shape[:2]

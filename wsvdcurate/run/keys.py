@@ -76,6 +76,17 @@ class Keys:
         return Keys(analysis=self.analysis, checks=digest([self.checks, "swap_eyes"]),
                     shots=digest([self.shots, "swap_eyes"]), video=self.video)
 
+    def of_clip(self, clip: range | None) -> Keys:
+        """The keys of a clip's units: which of its frames are used is part of what its
+        decode pass, checks and frames depend on (a video used whole keeps its keys). The
+        manifest's `recipe_hash` (`video`) stays the recipe's."""
+        if clip is None:
+            return self
+        frames = ["frames", clip.start, clip.stop]
+        return Keys(analysis=digest([self.analysis, frames]),
+                    checks=digest([self.checks, frames]), shots=digest([self.shots, frames]),
+                    video=self.video)
+
     def shot(self, overrides: list[Override], index: int) -> str:
         """A finished shot's key: a manual verdict decides whether its frames exist."""
         entry = shot_overrides(overrides).get(index)

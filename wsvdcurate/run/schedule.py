@@ -36,7 +36,15 @@ from ..units.tasks import (
 from ..units.worker import check_flow, flow_uses_gpu
 from ..video import VideoError, probe
 from .cache import Cache
-from .jobs import RunSummary, VideoJob, describe, finished_before, ingest
+from .jobs import (
+    RunSummary,
+    VideoJob,
+    clip_note,
+    describe,
+    empty_clip,
+    finished_before,
+    ingest,
+)
 from .keys import Keys
 from .record import frames_exist, log_format, write_index, write_video
 from .watch import PassWatch
@@ -128,17 +136,23 @@ class Run:
         if job.error is not None:
             self._finish(job)
             return
-        assert job.probe is not None
-        self._report("frames_total", job.probe.frame_count)
-        cached = Cache(self.store, job.id).analysis(self.keys.analysis)
+        assert job.probe is not None and job.keys is not None
+        if job.clip is not None and not job.clip:
+            job.error = empty_clip(job)
+            self._finish(job)
+            return
+        job.keys = job.keys.of_clip(job.clip)
+        self._report("frames_total", len(job.frames))
+        cached = Cache(self.store, job.id).analysis(job.keys.analysis)
         if cached is not None:
             job.analysis = cached
             self._start_shots(job)
         else:
-            log.info("%s: %d frames %dx%d, analysing (format, shots: one decode pass)", job.path,
-                     job.probe.frame_count, job.probe.width, job.probe.height)
+            log.info("%s: %d frames %dx%d, analysing (format, shots: one decode pass)%s",
+                     job.path, job.probe.frame_count, job.probe.width, job.probe.height,
+                     clip_note(job))
             self._submit(job, ("video",), video_unit, job.path, job.probe, self.recipe,
-                         self._passes.started(job))
+                         self._passes.started(job), job.clip)
         self._finish_if_done(job)
 
     def _collect(self, unit: Unit, result: Any) -> None:
@@ -150,7 +164,7 @@ class Run:
             job.error = job.error or result
         elif kind[0] == "video":
             job.analysis = result
-            cache.store_analysis(self.keys.analysis, result)
+            cache.store_analysis(job.keys.analysis, result)
             log_format(job, self.recipe)
             self._start_shots(job)
         elif kind[0] == "check":
@@ -227,7 +241,7 @@ class Run:
         job.finished = True
         manifest = write_video(self.store, job, self.recipe, self.keys.video)
         self.summary.manifests[job.id] = manifest
-        rest = job.probe.frame_count - job.frames_reported if job.probe is not None else 0
+        rest = len(job.frames) - job.frames_reported if job.probe is not None else 0
         self._report("video_done", 1, frames=max(0, rest))
         if manifest.error is not None:  # shown whatever the log level, but for "error"
             log.warning("%s: failed (%s: %s)", job.path, manifest.error.code,

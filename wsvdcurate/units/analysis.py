@@ -71,12 +71,13 @@ log = logging.getLogger("wsvdcurate")
 PROGRESS_EVERY = 100  # frames of the decode pass between two progress reports
 
 
-def video_unit(path: Path, info: Probe, recipe: Recipe, progress: Progress | None = None
-               ) -> VideoAnalysis | VideoError:
-    """The unit an executor runs for one video: the decode pass, reporting how far it is."""
+def video_unit(path: Path, info: Probe, recipe: Recipe, progress: Progress | None = None,
+               frames: range | None = None) -> VideoAnalysis | VideoError:
+    """The unit an executor runs for one video: the decode pass over `frames` (a clip's;
+    None: all of them), reporting how far it is."""
     preload_text_detector(recipe)  # the shots' checks need it next
     try:
-        return analyse_video(path, info, recipe, progress)
+        return analyse_video(path, info, recipe, progress, frames)
     except VideoError as exc:
         return exc
     except FlowModelError as exc:  # in the eye-order vote, which matches sampled frames
@@ -113,19 +114,22 @@ class Progress:
 
 
 def analyse_video(path: Path, probe: Probe, recipe: Recipe,
-                  progress: Callable[[int], None] | None = None) -> VideoAnalysis:
-    """Format, shots and letterbox from a single decode pass.
+                  progress: Callable[[int], None] | None = None,
+                  frames: range | None = None) -> VideoAnalysis:
+    """Format, shots and letterbox from a single decode pass over `frames` (a clip's range of
+    the file: its samples, shots and bars come from those frames alone; None: all of them).
 
     A long video (`seek_min_frames`) has its format samples fetched by seeking first: one that
     is not stereo is then rejected without being decoded whole, and a stereo one is split into
     shots for its own layout only. Either way the samples are the same frames, so the result is.
     """
     fmt_cfg = recipe.stereo_format
+    span = range(probe.frame_count) if frames is None else frames
     container = container_stereo(path)
     declared = declared_label(container, fmt_cfg)
-    sample_at = sample_indices(probe.frame_count, fmt_cfg.sample_frames)
+    sample_at = [span.start + i for i in sample_indices(len(span), fmt_cfg.sample_frames)]
     sample_size = scaled_size(probe.width, probe.height, fmt_cfg.analysis_width)
-    if probe.frame_count >= fmt_cfg.seek_min_frames:
+    if len(span) >= fmt_cfg.seek_min_frames:
         samples, decoded = _seek_samples(path, probe, sample_at, sample_size)
         scored = on_cores(functools.partial(sample_scores, cfg=fmt_cfg), samples)
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored,
@@ -133,7 +137,7 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
         if fmt.label not in STEREO_LABELS:
             return VideoAnalysis(format=fmt, frames_decoded=decoded)
         splitters, _, count = _decode_pass(path, probe, recipe, [fmt.label], [], sample_size,
-                                           progress)
+                                           frames, progress)
         count += decoded
     else:
         narrowing = _LayoutNarrowing(_candidate_layouts(container, declared), fmt_cfg,
@@ -147,7 +151,7 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
                 scoring.append(future)
 
             splitters, samples, count = _decode_pass(path, probe, recipe, narrowing, sample_at,
-                                                     sample_size, progress, score)
+                                                     sample_size, frames, progress, score)
             scored = _scores(scoring, samples, fmt_cfg)
         fmt = detect_format(samples, probe.width, probe.height, fmt_cfg, container, scored,
                             _anaglyph_on_cores(fmt_cfg))
@@ -157,7 +161,7 @@ def analyse_video(path: Path, probe: Probe, recipe: Recipe,
             log.info("%s: the first format samples did not say %s; its shots take a second "
                      "decode pass", path.name, fmt.label)
             splitters, _, again = _decode_pass(path, probe, recipe, [fmt.label], [],
-                                               sample_size, progress)
+                                               sample_size, frames, progress)
             count += again
     analysis = VideoAnalysis(format=fmt, frames_decoded=count)
     if fmt.label in STEREO_LABELS:
@@ -302,14 +306,15 @@ class _LayoutNarrowing:
 
 def _decode_pass(
     path: Path, probe: Probe, recipe: Recipe, labels: Sequence[str] | _LayoutNarrowing,
-    sample_at: Sequence[int], sample_size: tuple[int, int],
+    sample_at: Sequence[int], sample_size: tuple[int, int], frames: range | None,
     progress: Callable[[int], None] | None = None,
     on_sample: Callable[[np.ndarray], None] | None = None,
 ) -> tuple[dict[str, ShotSplitter], list[np.ndarray], int]:
-    """Shot splitters fed every frame (one per candidate layout), the samples, frames decoded
-    (reported to `progress` every PROGRESS_EVERY frames). Each sample goes to `on_sample` as
-    it is decoded: the format's scoring of it (ORB matching of its halves each way: about a
-    quarter of a second of CPU a sample) runs beside the rest of the pass instead of after it.
+    """Shot splitters fed every frame of `frames` (a clip's; None: all of them), one per
+    candidate layout, the samples, frames decoded (reported to `progress` every PROGRESS_EVERY
+    frames). Each sample goes to `on_sample` as it is decoded: the format's scoring of it (ORB
+    matching of its halves each way: about a quarter of a second of CPU a sample) runs beside
+    the rest of the pass instead of after it.
 
     While the layout is unknown the left view is split both ways as we go and the caller keeps
     the splitter of the layout that wins: one pass, memory independent of the length. With a
@@ -327,7 +332,10 @@ def _decode_pass(
     count = 0
     # Every shot of the video waits for this pass, so it decodes with FFmpeg's own thread count
     # (one per core) rather than this worker's share: decoder threads sleep when not needed.
-    for index, frame in iter_frames(path, fps=probe.fps, threads=0):
+    first, stop = (0, None) if frames is None else (frames.start, frames.stop)
+    for index, frame in iter_frames(path, first, fps=probe.fps, threads=0):
+        if stop is not None and index >= stop:
+            break
         if narrowing is not None and len(narrowing.labels) < len(splitters):
             live = narrowing.labels
             splitters = {label: s for label, s in splitters.items() if label in live}
