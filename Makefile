@@ -8,10 +8,19 @@ WORKERS ?=
 
 .PHONY: install test test-fast lint dataset bench bench-scale schema docs figure accuracy clean
 
+# Asked for by name, before what pyproject.toml asks (pip resolves what the command line names
+# first): torch's CPU build, which `torch==2.13.0` lets pip swap for PyPI's CUDA build and its
+# 2.5 GB of nvidia wheels (it did, backtracking); and s3fs with boto3 in the range its
+# aiobotocore takes, which moto's boto3 otherwise meets only after pip has walked back through
+# every aiobotocore and s3fs (about 290 downloads and 65 CPU s of resolving; 130 and 17 s so).
+# torch's wheel is local here (/opt/wheels); elsewhere set
+# PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu, or PINS= for pip's own choice.
+PINS ?= torch==2.13.0+cpu 's3fs[boto3]'
+
 $(BIN)/wsvdcurate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[train,test,ray]'
+	$(BIN)/pip install -q -e '.[train,test,ray]' $(PINS)
 	touch $@
 
 install: $(BIN)/wsvdcurate

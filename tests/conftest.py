@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import fcntl
+import itertools
 import json
 import os
 import shutil
@@ -147,13 +148,42 @@ def sample_run_in(root: Path, video_name: str) -> tuple[Path, Path]:
     return root / "videos", root / "out"
 
 
+@pytest.fixture(scope="session")
+def cuts_clip(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[int]]:
+    """`fixtures.cuts_video`, made once per session for the modules that read it: (its path,
+    its true cut frames), alone in its folder. Copy it to change it."""
+    from fixtures import CUTS_LAYOUT, cuts_video
+
+    folder = built_once(tmp_path_factory, "cuts_clip", lambda root: cuts_video(root / "cuts.mp4"))
+    cuts = list(itertools.accumulate(n for _, n in CUTS_LAYOUT))[:-1]
+    return folder / "cuts.mp4", cuts
+
+
+@pytest.fixture(scope="session")
+def cuts_run(cuts_clip: tuple[Path, list[int]], tmp_path_factory: pytest.TempPathFactory
+             ) -> tuple[Path, str]:
+    """`cuts_clip` run with the default recipe in one worker, once per session: (out, what the
+    run printed). Copy out to change it."""
+    def build(root: Path) -> None:
+        code, output = run_cli("run", str(cuts_clip[0].parent), "--out", str(root / "out"),
+                               "--workers", "1")
+        assert code == 0, output
+        (root / "run.log").write_text(output)
+
+    root = built_once(tmp_path_factory, "cuts_run", build)
+    return root / "out", (root / "run.log").read_text()
+
+
 @pytest.fixture
-def run_copy(sample_run: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
-    """A copy of the module's `sample_run` output, for a test to change: (videos, out)."""
+def run_copy(sample_run: tuple[Path, Path], tmp_path: Path  # noqa: F811 (the fixture below)
+             ) -> tuple[Path, Path]:
+    """A copy of the module's `sample_run` output (the session's, unless the module makes one
+    of its own), for a test to change: (videos, out)."""
     videos, out = sample_run
     shutil.copytree(out, tmp_path / "out")
     return videos, tmp_path / "out"
 
 
-# wsvdcurate.train's datasets, made once per session (tests/train_data.py says how).
-from train_data import made_dataset, train_out  # noqa: E402, F401
+# The embedded sample's run and wsvdcurate.train's datasets, made once per session
+# (tests/train_data.py says how).
+from train_data import SAMPLE, made_dataset, sample_run, train_out  # noqa: E402, F401

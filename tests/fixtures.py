@@ -96,20 +96,21 @@ def brick_wall(path: Path, frames: int = 24) -> Path:
 CUTS_LAYOUT = (("moto", 30), ("black", 20), ("title", 20), ("moto_offset", 30), ("same", 24))
 
 
-def cuts_video(path: Path) -> tuple[Path, list[int]]:
+def cuts_video(path: Path, size: tuple[int, int] = VIEW) -> tuple[Path, list[int]]:
     """Half-SBS clip with hard cuts between real-content shots: the Middlebury pan, a black
     stretch, a title card in both views, the pair with a convergence offset (negative
-    disparities) starting elsewhere, and the same view in both halves (zero baseline).
-    Returns the path and the true cut frames."""
+    disparities) starting elsewhere, and the same view in both halves (zero baseline); views of
+    `size` before the squeeze. Returns the path and the true cut frames."""
     pair = Pair.middlebury()
-    card = title_card(VIEW, ["THE END", "OF PART ONE"], background=rgb(skdata.coffee()))
+    card = title_card(size, ["THE END", "OF PART ONE"], background=rgb(skdata.coffee()),
+                      scale=2.0 * size[0] / VIEW[0])
     makers = {
-        "moto": lambda n: [side_by_side(v.left, v.right) for v in render_views(pair, VIEW, n)],
-        "black": lambda n: [np.zeros((VIEW[1], VIEW[0], 3), np.uint8)] * n,
+        "moto": lambda n: [side_by_side(v.left, v.right) for v in render_views(pair, size, n)],
+        "black": lambda n: [np.zeros((size[1], size[0], 3), np.uint8)] * n,
         "title": lambda n: [side_by_side(card, card)] * n,
         "moto_offset": lambda n: [side_by_side(v.left, v.right) for v in
-                                  render_views(pair, VIEW, n, offset_px=30.0)],
-        "same": lambda n: [side_by_side(f, f) for f in pan(skdata.astronaut(), n)],
+                                  render_views(pair, size, n, offset_px=30.0)],
+        "same": lambda n: [side_by_side(f, f) for f in pan(skdata.astronaut(), n, size)],
     }
     frames, cuts = [], []
     for name, count in CUTS_LAYOUT:

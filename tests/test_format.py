@@ -150,10 +150,8 @@ def test_long_mono_video_is_rejected_without_decoding_it_whole(tmp_path):
     assert seek.frames_decoded <= 8 * 12 < info.frame_count / 2
 
 
-def test_long_stereo_video_analysis_is_the_same_when_seeking_first(tmp_path):
-    from fixtures import cuts_video
-
-    clip, cuts = cuts_video(tmp_path / "cuts.mp4")
+def test_long_stereo_video_analysis_is_the_same_when_seeking_first(cuts_clip):
+    clip, cuts = cuts_clip
     _, whole, seek = _analyses(clip)
     assert seek.format == whole.format and seek.format.label == "sbs"
     assert seek.shots == whole.shots and [s for s, _ in seek.shots][1:] == cuts
@@ -328,17 +326,15 @@ def test_the_pass_stops_splitting_the_layouts_its_samples_rule_out():
     assert declared.labels == ("top_bottom",)
 
 
-def test_a_layout_dropped_too_early_gets_its_shots_from_a_second_pass(tmp_path, monkeypatch):
+def test_a_layout_dropped_too_early_gets_its_shots_from_a_second_pass(cuts_clip, monkeypatch):
     """The samples decide the format and the shots whatever the narrowing did: here the pass
     splits only the layout that loses, and the analysis is still the one that splits both to
     the end, at the cost of decoding the video twice."""
-    from fixtures import cuts_video
-
     from wsvdcurate.recipe import Recipe
     from wsvdcurate.units import analysis as pipeline
     from wsvdcurate.video import probe
 
-    clip, cuts = cuts_video(tmp_path / "cuts.mp4")
+    clip, cuts = cuts_clip
     info, recipe = probe(clip), Recipe()
     monkeypatch.setattr(pipeline._LayoutNarrowing, "CLEAR_WINS", 10**6)  # never narrows
     monkeypatch.setattr(pipeline._LayoutNarrowing, "MONO_SAMPLES", 10**6)

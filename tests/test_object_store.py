@@ -14,7 +14,7 @@ from pathlib import Path
 
 import fsspec
 import pytest
-from conftest import run_cli, sample_run_in
+from conftest import SAMPLE, run_cli
 from object_store import CREDENTIALS, clear_s3fs_instances, s3_server
 
 from wsvdcurate.outputs import read_exr
@@ -30,9 +30,9 @@ def s3():
 
 
 @pytest.fixture(scope="module")
-def local_run(tmp_path_factory) -> tuple[Path, Path]:
-    """The embedded sample run locally (videos/sample.mp4 -> out): the reference."""
-    return sample_run_in(tmp_path_factory.mktemp("local"), "sample.mp4")
+def local_run(sample_run) -> tuple[Path, Path]:
+    """The embedded sample run locally (the session's `sample_run`): the reference."""
+    return sample_run
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def s3_run(s3, local_run) -> tuple[str, str]:
     endpoint and credentials given by --storage-options only (none in the environment)."""
     videos, _ = local_run
     fs = fsspec.filesystem("s3")
-    fs.put_file(str(videos / "sample.mp4"), f"{BUCKET}/videos/nested/sample.mp4")
+    fs.put_file(str(videos / SAMPLE), f"{BUCKET}/videos/nested/sample.mp4")
     fs.pipe_file(f"{BUCKET}/videos/notes.txt", b"not a video")
     options = json.dumps({"endpoint_url": s3.endpoint, "key": CREDENTIALS["AWS_ACCESS_KEY_ID"],
                           "secret": CREDENTIALS["AWS_SECRET_ACCESS_KEY"]})
@@ -58,7 +58,7 @@ def s3_run(s3, local_run) -> tuple[str, str]:
     assert code == 0, output
     assert CREDENTIALS["AWS_SECRET_ACCESS_KEY"] not in output
     read = s3.bytes_sent[f"/{BUCKET}/videos/nested/sample.mp4"]
-    return f"s3://{BUCKET}/ds", output, read / (videos / "sample.mp4").stat().st_size
+    return f"s3://{BUCKET}/ds", output, read / (videos / SAMPLE).stat().st_size
 
 
 def _objects(fs: fsspec.AbstractFileSystem, root: str) -> dict[str, bytes]:

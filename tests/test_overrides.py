@@ -8,22 +8,19 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import manifests, run_cli, sample_run_in
+from conftest import SAMPLE, manifests, run_cli
 
 from wsvdcurate.train.clips import manual_rejects
 
 pytestmark = pytest.mark.slow
+STEM = Path(SAMPLE).stem  # a video named without its suffix
 
-
-@pytest.fixture(scope="module")
-def sample_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    return sample_run_in(tmp_path_factory.mktemp("overrides"), "sample.mp4")
 
 
 def _rerun(videos: Path, out: Path) -> dict:
     code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1")
     assert code == 0, output
-    return manifests(out)["sample.mp4"]
+    return manifests(out)[SAMPLE]
 
 
 def _shots(m: dict) -> list[tuple]:
@@ -37,14 +34,14 @@ def _checks(out: Path) -> dict[str, int]:
 
 def test_reject_and_accept_by_hand_redo_only_those_shots(run_copy):
     videos, out = run_copy
-    before = manifests(out)["sample.mp4"]
+    before = manifests(out)[SAMPLE]
     assert _shots(before) == [(0, "accepted", None, [], 34), (1, "rejected", None, ["dark"], 0),
                               (2, "rejected", None, ["text"], 0),
                               (3, "rejected", None, ["disparity_range"], 0)]
     checks = _checks(out)
     for args in (["--shot", "0", "--reject", "--note", "warped <b>edges</b>"],
                  ["--shot", "3", "--accept"]):
-        code, output = run_cli("override", str(out), "sample.mp4", *args)
+        code, output = run_cli("override", str(out), SAMPLE, *args)
         assert code == 0, output
     entries = json.loads((out / "overrides.json").read_text())["overrides"]
     video_id = before["video"]["id"]
@@ -73,8 +70,8 @@ def test_reject_and_accept_by_hand_redo_only_those_shots(run_copy):
 
 def test_not_stereo_rejects_the_video_and_clearing_it_restores_the_run(run_copy):
     videos, out = run_copy
-    reference = manifests(out)["sample.mp4"]
-    code, output = run_cli("override", str(out), "sample", "--not-stereo", "--note", "2D")
+    reference = manifests(out)[SAMPLE]
+    code, output = run_cli("override", str(out), STEM, "--not-stereo", "--note", "2D")
     assert code == 0, output
     rejected = _rerun(videos, out)
     assert rejected["status"] == "rejected" and rejected["shots"] == []
@@ -84,7 +81,7 @@ def test_not_stereo_rejects_the_video_and_clearing_it_restores_the_run(run_copy)
     code, output = run_cli("inspect", str(out))
     assert "rejected 1" in output and "manual 1" in output
 
-    code, output = run_cli("override", str(out), "sample", "--clear")
+    code, output = run_cli("override", str(out), STEM, "--clear")
     assert code == 0, output
     restored = _rerun(videos, out)
     assert restored["shots"] == reference["shots"] and restored["status"] == "ok"
@@ -93,8 +90,8 @@ def test_not_stereo_rejects_the_video_and_clearing_it_restores_the_run(run_copy)
 
 def test_swap_eyes_flips_the_eye_order_and_redoes_the_shots(run_copy):
     videos, out = run_copy
-    reference = manifests(out)["sample.mp4"]
-    code, output = run_cli("override", str(out), "sample", "--swap-eyes")
+    reference = manifests(out)[SAMPLE]
+    code, output = run_cli("override", str(out), STEM, "--swap-eyes")
     assert code == 0, output
     swapped = _rerun(videos, out)
     assert swapped["format"]["layout"]["right_first"] is True
@@ -108,10 +105,10 @@ def test_swap_eyes_flips_the_eye_order_and_redoes_the_shots(run_copy):
 def test_overrides_that_make_no_sense_are_refused(run_copy):
     videos, out = run_copy
     for args, message in ((["nope", "--reject"], "no video match"),
-                          (["sample", "--shot", "9", "--reject"], "has no shot 9"),
-                          (["sample", "--shot", "1", "--swap-eyes"], "about a whole video"),
-                          (["sample", "--accept"], "about one shot"),
-                          (["sample"], "give one of")):
+                          ([STEM, "--shot", "9", "--reject"], "has no shot 9"),
+                          ([STEM, "--shot", "1", "--swap-eyes"], "about a whole video"),
+                          ([STEM, "--accept"], "about one shot"),
+                          ([STEM], "give one of")):
         code, output = run_cli("override", str(out), *args)
         assert code == 2 and message in output, (args, output)
     assert not (out / "overrides.json").exists()

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import threading
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import RAY, manifests, run_cli
-from fixtures import cuts_video, middlebury_sbs, mono_video
+from fixtures import middlebury_sbs, mono_video
 
 from wsvdcurate.executors.loopback_cluster import ADDRESS, LoopbackCluster, sessions
 from wsvdcurate.outputs import read_exr
@@ -48,11 +49,11 @@ def assert_same_results(got: Path, want: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def videos(cuts_clip: tuple[Path, list[int]], tmp_path_factory: pytest.TempPathFactory) -> Path:
     import skimage.data as skdata
 
     folder = tmp_path_factory.mktemp("videos")
-    cuts_video(folder / "cuts.mp4")
+    shutil.copy(cuts_clip[0], folder / "cuts.mp4")
     middlebury_sbs(folder / "pan.mp4", frames=16, offset_px=-20.0)
     mono_video(folder / "mono.mp4", skdata.astronaut(), frames=12, size=(640, 360))
     (folder.parent / "recipe.toml").write_text(RECIPE)

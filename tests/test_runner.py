@@ -26,9 +26,11 @@ def _stable(manifest: dict) -> dict:
 
 
 FINISHED_SHOTS = "*/shot_[0-9][0-9][0-9][0-9].json"
-# The runs that are killed and resumed, and the run they must equal: 0.6x the CPU of the default
-# recipe's (resuming does not depend on what the units compute).
-QUICK = "[text]\nenabled = false\n[frames]\nstride = 2\n"
+# The runs that are killed and resumed, and the run they must equal, on `small_videos` (resuming
+# does not depend on what the units compute): 7.7 CPU s a run, against 11.3 s at full size and
+# more with the text model. Their views are half as wide, so a frame's motion is too: the static
+# check's threshold is lowered with it, and they keep the frames the full-size clips keep (37).
+QUICK = "[text]\nenabled = false\n[frames]\nstride = 2\nstatic_max_flow_px = 3.0\n"
 
 
 def _snapshot(out: Path) -> dict[Path, tuple[int, int]]:
@@ -97,36 +99,45 @@ def _cli(*args: str) -> list[str]:
 @pytest.fixture(scope="module")
 def videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("videos")
-    cuts_video(folder / "cuts.mp4")
     middlebury_sbs(folder / "pan.mp4", frames=20, offset_px=-20.0)
     return folder
 
 
 @pytest.fixture(scope="module")
-def quick(videos: Path) -> tuple[str, str]:
+def small_videos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The cuts clip and a pan with views of 320x180: the clips that are killed and resumed."""
+    folder = tmp_path_factory.mktemp("small_videos")
+    cuts_video(folder / "cuts.mp4", size=(320, 180))
+    middlebury_sbs(folder / "pan.mp4", frames=20, offset_px=-20.0, size=(320, 180))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
     """`--recipe` with QUICK, for the runs that are killed and resumed and their reference."""
-    recipe = videos.parent / "quick.toml"
+    recipe = tmp_path_factory.mktemp("recipe") / "quick.toml"
     recipe.write_text(QUICK)
     return "--recipe", str(recipe)
 
 
 @pytest.fixture(scope="module")
-def reference(videos: Path, quick: tuple[str, str], tmp_path_factory: pytest.TempPathFactory
-              ) -> Path:
-    """An uninterrupted run in this process."""
+def reference(small_videos: Path, quick: tuple[str, str],
+              tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted run of `small_videos` in this process."""
     out = tmp_path_factory.mktemp("reference")
-    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1", *quick)
+    code, output = run_cli("run", str(small_videos), "--out", str(out), "--workers", "1",
+                           *quick)
     assert code == 0, output
     return out
 
 
 @pytest.mark.slow
 @SERIAL
-def test_killed_run_resumes_to_identical_manifests(videos, quick, reference, tmp_path):
+def test_killed_run_resumes_to_identical_manifests(small_videos, quick, reference, tmp_path):
     killed = tmp_path / "killed"
     # Killed and resumed in chunks of 4 frames; the reference is unchunked: the same result.
     chunked = ("--workers", "2", "--chunk-frames", "4", *quick)
-    process = subprocess.Popen(_cli("run", str(videos), "--out", str(killed), *chunked),
+    process = subprocess.Popen(_cli("run", str(small_videos), "--out", str(killed), *chunked),
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not list((killed / "cache").glob(FINISHED_SHOTS)):
@@ -138,7 +149,7 @@ def test_killed_run_resumes_to_identical_manifests(videos, quick, reference, tmp
     assert finished
     # The workers die with the run: none goes on writing into OUT beside the resumed run.
     assert workers and _gone(workers, within_s=10), workers
-    code, output = run_cli("run", str(videos), "--out", str(killed), *chunked)
+    code, output = run_cli("run", str(small_videos), "--out", str(killed), *chunked)
     assert code == 0, output
     # Nothing finished is redone: each cached shot result and its frames are the same files.
     after = _snapshot(killed)
@@ -152,10 +163,10 @@ def test_killed_run_resumes_to_identical_manifests(videos, quick, reference, tmp
 
 @pytest.mark.slow
 @SERIAL
-def test_a_worker_killed_mid_run_costs_nothing(videos, quick, reference, tmp_path):
+def test_a_worker_killed_mid_run_costs_nothing(small_videos, quick, reference, tmp_path):
     """The pool is replaced and the units the dead worker took down are run again."""
     out = tmp_path / "out"
-    process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2",
+    process = subprocess.Popen(_cli("run", str(small_videos), "--out", str(out), "--workers", "2",
                                     "--chunk-frames", "4", *quick),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     _kill_a_worker(process, after=lambda: bool(list((out / "cache").glob(FINISHED_SHOTS))))
@@ -168,10 +179,11 @@ def test_a_worker_killed_mid_run_costs_nothing(videos, quick, reference, tmp_pat
 
 @pytest.mark.slow
 @SERIAL
-def test_a_unit_that_kills_its_worker_fails_its_video_only(videos, tmp_path):
+def test_a_unit_that_kills_its_worker_fails_its_video_only(small_videos, quick, tmp_path):
     """Killed again when run alone, a unit is the culprit: its video fails, the rest go on."""
     out = tmp_path / "out"
-    process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2"),
+    process = subprocess.Popen(_cli("run", str(small_videos), "--out", str(out), "--workers", "2",
+                                    *quick),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     rerunning = threading.Event()
@@ -203,15 +215,15 @@ def test_a_unit_that_kills_its_worker_fails_its_video_only(videos, tmp_path):
 
 
 @pytest.mark.slow
-def test_finished_video_is_skipped_unless_forced(videos, tmp_path):
+def test_finished_video_is_skipped_unless_forced(videos, quick, tmp_path):
     out = tmp_path / "out"
-    assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1")[0] == 0
+    run = ("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1", *quick)
+    assert run_cli(*run)[0] == 0
     path = next((out / "manifests").glob("*.json"))
     before = path.stat().st_mtime_ns
-    assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1")[0] == 0
+    assert run_cli(*run)[0] == 0
     assert path.stat().st_mtime_ns == before
-    assert run_cli("run", str(videos / "pan.mp4"), "--out", str(out), "--workers", "1",
-                   "--force")[0] == 0
+    assert run_cli(*run, "--force")[0] == 0
     assert path.stat().st_mtime_ns != before
 
 
@@ -225,9 +237,8 @@ def test_second_run_on_same_out_is_refused(videos, tmp_path):
 
 
 @pytest.mark.slow
-def test_inspect_counts_reasons(videos, tmp_path):
-    out = tmp_path / "out"
-    assert run_cli("run", str(videos / "cuts.mp4"), "--out", str(out), "--workers", "1")[0] == 0
+def test_inspect_counts_reasons(cuts_run):
+    out, _ = cuts_run
     code, text = run_cli("inspect", str(out))
     assert code == 0
     assert "dark 1" in text and "text 1" in text and "disparity_range 1" in text
@@ -287,10 +298,8 @@ def test_inspect_reason_lists_the_nearest_misses_first(tmp_path):
 
 
 @pytest.mark.slow
-def test_progress_lines_count_videos_shots_and_source_frames(videos, tmp_path):
-    out = tmp_path / "out"
-    code, output = run_cli("run", str(videos / "cuts.mp4"), "--out", str(out), "--workers", "1")
-    assert code == 0, output
+def test_progress_lines_count_videos_shots_and_source_frames(cuts_run):
+    out, output = cuts_run
     (m,) = manifests(out).values()
     total = m["video"]["frame_count"]
     kept = sum(len(s["frames"]) for s in m["shots"])
@@ -380,13 +389,13 @@ def test_a_dataset_grows_run_by_run_and_drops_replaced_content(tmp_path):
 @SERIAL
 @pytest.mark.parametrize(("signum", "group"), [(signal.SIGINT, True), (signal.SIGTERM, False)],
                          ids=["ctrl-c on a terminal", "sigterm"])
-def test_interrupted_run_stops_at_once_and_resumes(videos, quick, reference, tmp_path, signum,
-                                                   group):
+def test_interrupted_run_stops_at_once_and_resumes(small_videos, quick, reference, tmp_path,
+                                                   signum, group):
     """Ctrl-C (SIGINT to the whole process group, workers included) or SIGTERM: the run stops
     without waiting for the units in flight, says how to resume, exits 128 + the signal, and
     fails no video for it; the rerun finishes as an uninterrupted run would."""
     out = tmp_path / "out"
-    process = subprocess.Popen(_cli("run", str(videos), "--out", str(out), "--workers", "2",
+    process = subprocess.Popen(_cli("run", str(small_videos), "--out", str(out), "--workers", "2",
                                     "--chunk-frames", "4", *quick),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                start_new_session=True)
@@ -401,7 +410,7 @@ def test_interrupted_run_stops_at_once_and_resumes(videos, quick, reference, tmp
     assert "interrupted" in output and "run the same command again to resume" in output
     assert _gone(workers, within_s=5)
     assert all(m["status"] != "failed" for m in manifests(out).values())
-    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2", *quick)
+    code, output = run_cli("run", str(small_videos), "--out", str(out), "--workers", "2", *quick)
     assert code == 0, output
     want, got = manifests(reference), manifests(out)
     assert {k: _stable(v) for k, v in got.items()} == {k: _stable(v) for k, v in want.items()}
@@ -420,12 +429,14 @@ def test_a_long_decode_pass_reports_how_far_it_is(tmp_path, monkeypatch):
 
     monkeypatch.setattr(schedule, "POLL_S", 0.02)
     monkeypatch.setattr(watch, "PROGRESS_LOG_S", 0.0)
-    mono_video(tmp_path / "v" / "long.mp4", skdata.coffee(), frames=600, size=(640, 360))
+    mono_video(tmp_path / "v" / "long.mp4", skdata.coffee(), frames=300, size=(320, 180))
+    recipe = tmp_path / "quick.toml"
+    recipe.write_text(QUICK)  # the pass alone: its worker loads no text model first
     code, output = run_cli("run", str(tmp_path / "v"), "--out", str(tmp_path / "o"),
-                           "--workers", "2")
+                           "--workers", "2", "--recipe", str(recipe))
     assert code == 0, output
-    seen = [int(n) for n in re.findall(r"long\.mp4: decode pass at frame (\d+) of 600", output)]
-    assert seen and all(n % 100 == 0 and 0 < n <= 600 for n in seen), output
+    seen = [int(n) for n in re.findall(r"long\.mp4: decode pass at frame (\d+) of 300", output)]
+    assert seen and all(n % 100 == 0 and 0 < n <= 300 for n in seen), output
     assert not list((tmp_path / "o" / "cache").rglob("analysis.progress"))
 
 

@@ -2,27 +2,25 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
 from conftest import manifests, run_cli
-from fixtures import CUTS_LAYOUT, cuts_video
+from fixtures import CUTS_LAYOUT
 
 
 @pytest.fixture(scope="module")
-def cuts_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[int], Path]:
-    videos = tmp_path_factory.mktemp("cuts")
-    _, cuts = cuts_video(videos / "cuts.mp4")
-    out = tmp_path_factory.mktemp("out")
-    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "2",
-                           "--log-level", "warning")
-    assert code == 0, output
-    return manifests(out)["cuts.mp4"], cuts, out
+def cut_shots(cuts_clip: tuple[Path, list[int]], cuts_run: tuple[Path, str]
+              ) -> tuple[dict, list[int], Path]:
+    """The session's default run of the cuts clip: (its manifest, the true cuts, its OUT)."""
+    out, _ = cuts_run
+    return manifests(out)["cuts.mp4"], cuts_clip[1], out
 
 
 @pytest.mark.slow
-def test_shot_boundaries_are_exact(cuts_run):
-    manifest, cuts, _ = cuts_run
+def test_shot_boundaries_are_exact(cut_shots):
+    manifest, cuts, _ = cut_shots
     starts = [s["start_frame"] for s in manifest["shots"]]
     assert len(starts) == len(CUTS_LAYOUT)
     for found, true in zip(starts[1:], cuts, strict=True):
@@ -33,8 +31,8 @@ def test_shot_boundaries_are_exact(cuts_run):
 
 
 @pytest.mark.slow
-def test_each_shot_gets_the_verdict_of_its_content(cuts_run):
-    manifest, _, _ = cuts_run
+def test_each_shot_gets_the_verdict_of_its_content(cut_shots):
+    manifest, _, _ = cut_shots
     verdicts = [(s["status"], [r["code"] for r in s["reasons"]]) for s in manifest["shots"]]
     assert verdicts == [
         ("accepted", []),                   # Middlebury pan
@@ -46,8 +44,8 @@ def test_each_shot_gets_the_verdict_of_its_content(cuts_run):
 
 
 @pytest.mark.slow
-def test_reasons_carry_value_and_threshold(cuts_run):
-    manifest, _, _ = cuts_run
+def test_reasons_carry_value_and_threshold(cut_shots):
+    manifest, _, _ = cut_shots
     dark = manifest["shots"][1]["reasons"][0]
     assert dark["value"] < dark["threshold"] == manifest["recipe"]["brightness"]["min_mean_luma"]
     text = manifest["shots"][2]["reasons"][0]
@@ -56,8 +54,8 @@ def test_reasons_carry_value_and_threshold(cuts_run):
 
 
 @pytest.mark.slow
-def test_per_frame_detector_scores_are_kept(cuts_run):
-    manifest, _, _ = cuts_run
+def test_per_frame_detector_scores_are_kept(cut_shots):
+    manifest, _, _ = cut_shots
     frames = sum(n for _, n in CUTS_LAYOUT)
     scores = manifest["shot_scores"]
     assert scores and all(len(v) == frames for v in scores.values())
@@ -65,8 +63,10 @@ def test_per_frame_detector_scores_are_kept(cuts_run):
 
 
 @pytest.mark.slow
-def test_threshold_change_rerun_equals_fresh_run(cuts_run, tmp_path):
-    manifest, _, out = cuts_run
+def test_threshold_change_rerun_equals_fresh_run(cut_shots, tmp_path):
+    manifest, _, made = cut_shots
+    out = tmp_path / "out"
+    shutil.copytree(made, out)
     recipe = tmp_path / "strict.toml"
     recipe.write_text("[stereo_checks]\nmin_range_px = 60.0\n")
     videos = Path(manifest["video"]["path"]).parent

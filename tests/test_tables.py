@@ -12,7 +12,7 @@ import duckdb
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import manifests, run_cli, sample_run_in
+from conftest import manifests, run_cli
 
 from wsvdcurate.outputs import read_exr
 from wsvdcurate.store import OutStore
@@ -20,10 +20,6 @@ from wsvdcurate.tables import COLUMNS, NAMES, Tables, compact, write_parts
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-@pytest.fixture(scope="module")
-def sample_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    return sample_run_in(tmp_path_factory.mktemp("tables"), "sample.mp4")
 
 
 def _tables(out: Path) -> dict[str, object]:

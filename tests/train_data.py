@@ -1,11 +1,13 @@
-"""The datasets wsvdcurate.train's tests read, made once per session (however many xdist workers)
-as a user would make them.
+"""The datasets wsvdcurate.train's tests and those reading a run of the sample read, made once
+per session (however many xdist workers) as a user would make them.
 
 `made_dataset`: exactly what `make dataset` makes (the embedded sample, `run` with
-stages/wsvd.toml): one video, one accepted shot. `train_out`: a copy of it grown by two more runs
-into the same OUT, so that splits and the sampler have several videos and both flow paths occur:
-a panned Middlebury pair with a convergence offset (default recipe: no flow written, computed at
-load) and another with `frames.write_flow = true` (flow read from its EXRs).
+stages/wsvd.toml): one video, one accepted shot; `sample_run` is the same as (videos, out), for
+the modules that read a run of the sample (tables, overrides, object storage). `train_out`: a
+copy of it grown by two more runs into the same OUT, so that splits and the sampler have several
+videos and both flow paths occur: a panned Middlebury pair with a convergence offset (default
+recipe: no flow written, computed at load) and another with `frames.write_flow = true` (flow read
+from its EXRs).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from fixtures import middlebury_sbs
 from wsvdcurate.cli import main
 
 STAGES = Path(__file__).resolve().parents[1] / "stages"
+SAMPLE = "wsvd_sample_sbs.mp4"  # the embedded sample, named as `make dataset` names it
 
 
 def _cli(*args: str) -> None:
@@ -35,10 +38,18 @@ def _run(inputs: Path, out: Path, *options: str) -> None:
 @pytest.fixture(scope="session")
 def made_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     def build(root: Path) -> None:
-        _cli("sample", str(root / "sample" / "wsvd_sample_sbs.mp4"))
+        _cli("sample", str(root / "sample" / SAMPLE))
         _run(root / "sample", root / "dataset", "--recipe", str(STAGES / "wsvd.toml"))
 
     return built_once(tmp_path_factory, "make_dataset", build) / "dataset"
+
+
+@pytest.fixture(scope="session")
+def sample_run(made_dataset: Path) -> tuple[Path, Path]:
+    """`made_dataset` as (videos, out), for the modules that read a run of the sample or rerun
+    it (stages/wsvd.toml is the default recipe spelt out, so a rerun without it finds it done).
+    Copy it to change it (`run_copy` in tests/conftest.py)."""
+    return made_dataset.parent / "sample", made_dataset
 
 
 @pytest.fixture(scope="session")
