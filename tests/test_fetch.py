@@ -398,6 +398,24 @@ def test_run_on_a_clip_uses_only_the_frames_of_its_range(site: VideoSite, tmp_pa
     assert all(f["time"] == round(f["frame"] / fps, 6) for f in kept)  # the file's own
 
 
+def test_a_clip_uses_the_frames_whose_source_time_is_in_its_range() -> None:
+    """Frame n's source time is clip_start_s + n / fps; a clip keeps [start, end) of it, to the
+    frame, whatever the float rounding of a key frame's time (149 / 30 s here)."""
+    from wsvdcurate.manifest import SourceInfo
+    from wsvdcurate.run.jobs import clip_frames
+
+    def frames(start, end, clip_start_s, count=300):
+        source = SourceInfo(url="u", start=start, end=end, clip_start_s=clip_start_s)
+        return clip_frames(source, 30.0, count)
+
+    assert frames(5.0, 9.0, 149 / 30) == range(1, 121)  # 5 s is frame 1; 9 s, frame 121, is out
+    assert frames(5.0, None, 3.0) == range(60, 300)
+    assert frames(None, 2.0, None) == range(0, 60)
+    assert frames(5.0, 20.0, 5.0, count=150) is None  # the file is the clip: every frame
+    assert frames(None, None, None) is None and clip_frames(None, 30.0, 300) is None
+    assert frames(20.0, 25.0, 3.0, count=150) == range(150, 150)  # none: `no_frames`
+
+
 def test_run_fetches_searches_and_ids_and_reads_what_exists_here(tmp_path: Path, monkeypatch,
                                                                  site: VideoSite) -> None:
     """`run` hands a yt-dlp search, a YouTube id and a URL to the fetch step (checked without

@@ -37,6 +37,6 @@ class PassWatch:
                 continue
             frames = Progress(self.store, job.id).read()
             if frames is not None and frames != logged:
-                total = job.probe.frame_count if job.probe else 0
+                total = len(job.frames) if job.probe else 0
                 log.info("%s: decode pass at frame %d of %d", job.path, frames, total)
                 self._passes[key] = (job, frames, now)
