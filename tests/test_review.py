@@ -231,10 +231,23 @@ def test_the_figure_is_the_page_s_pictures_of_an_accepted_shot(run_copy, tmp_pat
 
 
 def _page(out: Path) -> dict:
+    """The page's data as its script puts it together: the summary in the page, each video's
+    shots from the files of cards' data beside it."""
     html = (out / "review" / "index.html").read_text()
     found = re.search(r'<script id="wsvd-data" type="application/json">(.*?)</script>', html,
                       re.S)
-    return json.loads(found.group(1))
+    page = json.loads(found.group(1))
+    rows = []
+    for number in range(page["files"]):
+        text = (out / "review" / "shots" / f"page-{number:04d}.js").read_text()
+        part = json.loads(text.removeprefix("wsvdShots(").removesuffix(");\n"))
+        assert part["stamp"] == page["stamp"]
+        rows += part["shots"]
+    videos = []
+    for video_id, _, _, _, _, shots in page["videos"]:
+        videos.append({"id": video_id, "shots": rows[:shots]})
+        rows = rows[max(1, shots):]
+    return page | {"videos": videos}
 
 
 def test_a_page_of_the_shots_selected_makes_only_their_pictures(run_copy):

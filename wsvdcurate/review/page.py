@@ -4,7 +4,9 @@ styles are inline, its pictures are files under OUT).
 
 The page's data is one JSON block in the HTML, escaped so that nothing taken from a file (a video
 named `<script>…`) can end it; the script only ever puts text into the page as text. It pages
-through the shots (PAGE_SIZE a page, pictures loaded lazily), so 20,000 shots stay fast.
+through the shots (PAGE_SIZE a page, pictures loaded lazily), and holds only what its filters and
+histograms need: the cards' data is in files beside it that it loads as it shows them
+(`paging.py`), so 100,000 shots open as fast as 100.
 """
 
 from __future__ import annotations
@@ -23,11 +25,17 @@ from ..stages.checks import SHOT_CHECKS
 from ..store import REVIEW_PAGE, THUMBS, OutStore
 from ..tables import Tables
 from ..tables.schema import SHOT_METRICS
+from .paging import SHOTS_DIR, PagedData, file_key, paged
 from .select import Shots
 from .thumbs import ShotThumbs, colormap_stops
 
 log = logging.getLogger("wsvdcurate")
 STATIC = Path(__file__).with_name("static")
+# The tables' columns the page shows (100,000 shots' other columns would take seconds to read)
+VIDEO_COLUMNS = ["video_id", "path", "status", "source", "source_url", "format", "right_first",
+                 "error_code", "error_message", "recipe_hash", "video_override"]
+SHOT_COLUMNS = ["video_id", "shot", "start_frame", "end_frame", "status", "override",
+                *SHOT_METRICS, "other_metrics"]
 _PLACEHOLDER = re.compile(r"__(NONCE|TOKEN|STYLE|SCRIPT|DATA|OVERRIDES)__")
 
 def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
@@ -74,8 +82,8 @@ def page_data(out: OutStore, tables: Tables, selected: Shots | None = None,
     pictures; `selected`, only those shots and their videos (`select.Selection`, described in
     the title by `selection`)."""
     recipes = {h: thresholds(r) for h, r in tables.recipes().items()}
-    videos = tables.read("videos").to_pylist()
-    shot_rows = tables.read("shots").to_pylist()
+    videos = tables.read("videos", VIDEO_COLUMNS).to_pylist()
+    shot_rows = tables.read("shots", SHOT_COLUMNS).to_pylist()
     if selected is not None:
         shot_rows = [s for s in shot_rows if (s["video_id"], s["shot"]) in selected]
         with_shots = {video_id for video_id, _ in selected}
@@ -155,21 +163,38 @@ def overrides_json(out: OutStore) -> str:
     return script_json([e.model_dump(mode="json") for e in read_overrides(out)])
 
 
+def shots_file_text(part: dict[str, Any]) -> str:
+    """A file of cards' data: a script that hands them to the page (`wsvdShots`)."""
+    return f"wsvdShots({script_json(part)});\n"
+
+
+def paged_page_data(out: OutStore, tables: Tables, selected: Shots | None = None,
+                    selection: str = "") -> PagedData:
+    return paged(page_data(out, tables, selected, selection))
+
+
 def write_page(out: OutStore, tables: Tables, selected: Shots | None = None,
                selection: str = "") -> Path | str:
-    """OUT/review/index.html, the static page (opens from disk, no buttons): its local path, or
-    its URL for an OUT on a store (`copy_page` brings it to a folder); `selected`: only those
-    shots (`page_data`)."""
-    html = render_page(script_json(page_data(out, tables, selected, selection)),
-                       overrides_json(out), None)
-    out.write_text(REVIEW_PAGE, html)
+    """OUT/review/index.html, the static page (opens from disk, no buttons), and its files of
+    cards' data (OUT/review/shots/): the page's local path, or its URL for an OUT on a store
+    (`copy_page` brings it to a folder); `selected`: only those shots (`page_data`). The files
+    go first and the page last, so a page never names files not written yet."""
+    data = paged_page_data(out, tables, selected, selection)
+    written = set()
+    for part in data.files:
+        written.add(file_key(part["file"]))
+        out.write_text(file_key(part["file"]), shots_file_text(part))
+    out.write_text(REVIEW_PAGE, render_page(script_json(data.summary), overrides_json(out), None))
+    for stale in set(out.list(SHOTS_DIR, "page-*.js")) - written:
+        out.remove(stale)
     return out.location(REVIEW_PAGE)
 
 
 def copy_page(out: OutStore, folder: Path) -> Path:
-    """The page and its pictures, from an OUT on a store into a local folder where a browser
-    opens them (folder/index.html, folder/thumbs/...)."""
-    keys = [REVIEW_PAGE] + [key for video in out.list(THUMBS) for key in out.list(video)]
+    """The page, its files of cards' data and its pictures, from an OUT on a store into a local
+    folder where a browser opens them (folder/index.html, folder/shots/..., folder/thumbs/...)."""
+    keys = [REVIEW_PAGE, *out.list(SHOTS_DIR, "page-*.js")]
+    keys += [key for video in out.list(THUMBS) for key in out.list(video)]
     for key in keys:
         target = folder / PurePosixPath(key).relative_to(PurePosixPath(REVIEW_PAGE).parent)
         target.parent.mkdir(parents=True, exist_ok=True)

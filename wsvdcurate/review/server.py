@@ -1,6 +1,7 @@
 """`wsvdcurate review OUT --serve`: the review page on 127.0.0.1, with a verdict per click.
 
-It serves the page, the pictures under OUT (JPEG and PNG, nothing else: not the manifests, not
+It serves the page, its files of cards' data (made in memory, as `review` writes them), the
+pictures under OUT (JPEG and PNG, nothing else: not the manifests, not
 the EXRs) and the overrides. A verdict changes only on a POST that carries the token printed in
 the page it served (another page open in the same browser cannot read it, so cannot forge a
 click), from a page whose Host is this server (no DNS rebinding).
@@ -20,7 +21,8 @@ from urllib.parse import unquote, urlsplit
 from ..overrides import OverridesError, read_overrides, set_override
 from ..store import REVIEW_PAGE, OutStore
 from ..tables import Tables
-from .page import overrides_json, page_data, render_page, script_json
+from .page import overrides_json, paged_page_data, render_page, script_json, shots_file_text
+from .paging import file_key
 from .select import EVERY_SHOT, Selection
 
 log = logging.getLogger("wsvdcurate")
@@ -35,7 +37,8 @@ SECURITY_HEADERS = {"X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-
 
 
 class ReviewServer(ThreadingHTTPServer):
-    """The page's data is made once; the overrides are read at every request."""
+    """The page's data and its files of cards' data are made once; the overrides are read at
+    every request."""
 
     daemon_threads = True
 
@@ -44,8 +47,10 @@ class ReviewServer(ThreadingHTTPServer):
         super().__init__((HOST, port), ReviewHandler)
         self.out = OutStore.of(out)
         self.token = secrets.token_urlsafe(32)
-        self.data_json = script_json(page_data(self.out, tables, selection.shots(tables),
-                                               selection.describe()))
+        data = paged_page_data(self.out, tables, selection.shots(tables), selection.describe())
+        self.data_json = script_json(data.summary)
+        self.files = {"/" + file_key(part["file"]): shots_file_text(part).encode()
+                      for part in data.files}
         self.shots: dict[str, set[int]] = {}
         for row in tables.read("shots", ["video_id", "shot"]).to_pylist():
             self.shots.setdefault(row["video_id"], set()).add(row["shot"])
@@ -100,6 +105,8 @@ class ReviewHandler(BaseHTTPRequestHandler):
             html = render_page(self.server.data_json, overrides_json(self.server.out),
                                self.server.token)
             self._send(HTTPStatus.OK, html.encode(), "text/html; charset=utf-8")
+        elif path in self.server.files:
+            self._send(HTTPStatus.OK, self.server.files[path], "text/javascript; charset=utf-8")
         elif path == API_URL:
             self._json(HTTPStatus.OK, {"overrides": self._overrides()})
         elif path == "/favicon.ico":  # asked for by every browser; there is none

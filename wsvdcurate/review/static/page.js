@@ -1,8 +1,12 @@
 "use strict";
 // The review page. Everything taken from the data is put into the page as text (textContent,
-// attribute values), never parsed as HTML. Shots are paged, and pictures load lazily.
+// attribute values), never parsed as HTML. Shots are paged, and pictures load lazily. The page
+// holds what filters, counts and histograms need over every shot; the cards' data is in files
+// beside it (shots/page-NNNN.js, rows_per_file rows each), loaded as script elements (file://
+// pages may not fetch) when a card of theirs is shown.
 (() => {
   const data = JSON.parse(document.getElementById("wsvd-data").textContent);
+  const nonce = document.currentScript.nonce;
   let overrides = JSON.parse(document.getElementById("wsvd-overrides").textContent);
   const token = document.querySelector('meta[name="wsvd-token"]').content;
   const served = token !== "" && location.protocol.startsWith("http");
@@ -35,12 +39,21 @@
   const name = (path) => path.split("/").pop();
 
   // ------------------------------------------------------------------ rows and filters
+  // A video of the summary: [id, path, status, format, reason codes, shots]; a row: a shot (its
+  // index, and its kind: [status, reason codes]), or a video without shots (index null).
+  const videos = data.videos.map(([id, path, status, format, reasons, shots], n) => ({ n, id, path, status, format, codes: reasons, shots }));
   const rows = [];
-  for (const video of data.videos) {
-    if (video.shots.length === 0) rows.push({ video, shot: null });
-    for (const shot of video.shots) rows.push({ video, shot });
+  let first = 0;
+  for (const video of videos) {
+    video.first = first;
+    for (let n = 0; n < Math.max(1, video.shots); n += 1) {
+      const at = rows.length;
+      const [status, reasons] = data.kinds[data.kind[at]];
+      rows.push({ at, video, shot: data.shots[at] === null ? null : { i: data.shots[at], s: status, codes: reasons } });
+    }
+    first = rows.length;
   }
-  const codes = (row) => [...row.video.reasons.map((r) => r[0]), ...(row.shot ? row.shot.r.map((r) => r[0]) : [])];
+  const codes = (row) => [...row.video.codes, ...(row.shot ? row.shot.codes : [])];
   const shotStatus = (row) => (row.shot ? row.shot.s : "");
   const groupOf = {
     video: () => "",
@@ -54,10 +67,41 @@
     const select = document.getElementById(id);
     for (const value of [...new Set(values)].sort()) select.append(el("option", { value, text: value }));
   }
-  fillSelect("f-status", data.videos.map((v) => v.status));
-  fillSelect("f-shot", rows.filter((r) => r.shot).map(shotStatus));
-  fillSelect("f-reason", rows.flatMap(codes));
-  fillSelect("f-format", data.videos.map((v) => v.format || "unknown"));
+  fillSelect("f-status", videos.map((v) => v.status));
+  fillSelect("f-shot", data.kinds.map(([status]) => status).filter(Boolean));
+  fillSelect("f-reason", [...videos.flatMap((v) => v.codes), ...data.kinds.flatMap(([, reasons]) => reasons)]);
+  fillSelect("f-format", videos.map((v) => v.format || "unknown"));
+
+  // ------------------------------------------------------------------ the files of cards' data
+  const files = new Map();  // number -> { videos: {n: the video's card data}, shots: [...] }
+  const loading = new Map();  // number -> a promise of the file
+  const fileOf = (row) => Math.floor(row.at / data.rows_per_file);
+  window.wsvdShots = (part) => { if (part.stamp === data.stamp) files.set(part.file, part); };
+  function load(number) {
+    if (!loading.has(number)) {
+      loading.set(number, new Promise((resolve, reject) => {
+        const script = el("script", { src: `shots/page-${pad(number)}.js` });
+        script.nonce = nonce;
+        script.addEventListener("load", () => {
+          script.remove();
+          if (files.has(number)) resolve();
+          else reject(new Error(`${script.src} is from another build of this page: reload it`));
+        });
+        script.addEventListener("error", () => {
+          script.remove();
+          reject(new Error(`cannot read ${script.src}: run \`wsvdcurate review\` again to write it`));
+        });
+        document.body.append(script);
+      }).catch((error) => { loading.delete(number); throw error; }));
+    }
+    return loading.get(number);
+  }
+  // A row's video and shot as its cards show them (its file loaded).
+  function cardData(row) {
+    const part = files.get(fileOf(row));
+    const video = Object.assign({}, row.video, part.videos[row.video.n]);
+    return { video, shot: part.shots[row.at - fileOf(row) * data.rows_per_file] };
+  }
 
   function filtered() {
     const value = (id) => document.getElementById(id).value;
@@ -88,7 +132,7 @@
       if (!response.ok) throw new Error(body.error || response.statusText);
       overrides = body.overrides;
       message.className = "";
-      message.textContent = `saved: ${name(data.videos.find((v) => v.id === video).path)}`
+      message.textContent = `saved: ${name(videos.find((v) => v.id === video).path)}`
         + `${shot === null ? "" : ` shot ${shot}`} ${verdict || "cleared"}; rerun into this folder to apply it`;
       render();
     } catch (error) {
@@ -129,7 +173,7 @@
       video.right_first ? el("span", { class: "badge", text: "right view stored first" }) : null,
       handBadge(video, null, video.o));
     const card = el("section", { class: "video", "data-video": video.id }, head,
-      el("div", { text: `id ${video.id} · ${video.shots.length} shots` }));
+      el("div", { text: `id ${video.id} · ${video.shots} shots` }));
     if (video.source) {
       const link = /^https?:\/\//.test(video.source_url || "")
         ? el("a", { href: video.source_url, rel: "noopener noreferrer", text: video.source_url }) : null;
@@ -211,25 +255,40 @@
     nav.append(prev, el("span", { text: `page ${page + 1} of ${pages} · ${total} rows` }), next);
   }
 
+  let renders = 0;
   function render() {
     const { kept, group } = filtered();
     const pages = Math.max(1, Math.ceil(kept.length / PAGE_SIZE));
     page = Math.min(page, pages - 1);
+    pager("pager-top", pages, kept.length);
+    pager("pager-bottom", pages, kept.length);
+    const shown = kept.slice(page * PAGE_SIZE, (page + 1) * PAGE_SIZE);
     const list = document.getElementById("list");
+    const ticket = ++renders;
+    const missing = [...new Set(shown.map(fileOf))].filter((number) => !files.has(number));
+    if (missing.length) {  // drawn again once loaded, unless another render came first
+      list.setAttribute("aria-busy", "true");
+      Promise.all(missing.map(load)).then(() => { if (ticket === renders) render(); }, (error) => {
+        const message = document.getElementById("message");
+        message.className = "error";
+        message.textContent = error.message;
+      });
+      return;
+    }
+    list.removeAttribute("aria-busy");
     const items = [];
     let lastGroup = null;
     let lastVideo = null;
-    for (const row of kept.slice(page * PAGE_SIZE, (page + 1) * PAGE_SIZE)) {
+    for (const row of shown) {
+      const { video, shot } = cardData(row);
       const heading = group(row);
       if (heading !== lastGroup && heading) items.push(el("h2", { class: "group", text: heading }));
-      if (heading !== lastGroup || row.video !== lastVideo) items.push(videoCard(row.video));
-      if (row.shot) items.push(shotCard(row.video, row.shot));
+      if (heading !== lastGroup || row.video !== lastVideo) items.push(videoCard(video));
+      if (shot) items.push(shotCard(video, shot));
       lastGroup = heading;
       lastVideo = row.video;
     }
     list.replaceChildren(...items);
-    pager("pager-top", pages, kept.length);
-    pager("pager-bottom", pages, kept.length);
   }
 
   // ------------------------------------------------------------------ histograms
@@ -240,35 +299,15 @@
     return node;
   }
 
-  function moved(spec, shots, threshold) {
-    // Won: rejected now for this metric alone, and would pass. Lost: accepted (not by hand)
-    // and would fail.
-    let won = 0, lost = 0, pass = 0;
-    for (const { shot, threshold: own } of shots) {
-      const value = shot.m[spec.key];
-      const fails = failing(spec, value, threshold);
-      if (!fails) pass += 1;
-      const only = shot.s === "rejected" && shot.r.length > 0 && shot.r.every((r) => r[0] === spec.code);
-      if (only && failing(spec, value, own) && !fails) won += 1;
-      if (shot.s === "accepted" && !shot.o && !failing(spec, value, own) && fails) lost += 1;
-    }
-    return { won, lost, pass };
-  }
-
+  // Counted over every shot when the page was made (paging.py): its bins, and at each step of
+  // the slider the shots that pass, those a move there would win (rejected for this metric
+  // alone, passing there) and lose (accepted, not by hand, failing there).
   function histogram(spec) {
-    const shots = [];
-    for (const video of data.videos) for (const shot of video.shots) {
-      if (typeof shot.m[spec.key] === "number" && Number.isFinite(shot.m[spec.key])) {
-        shots.push({ shot, threshold: video.thresholds[spec.key] ?? spec.threshold });
-      }
-    }
-    if (!shots.length || spec.threshold === null) return null;
-    const values = shots.map((s) => s.shot.m[spec.key]);
-    let lo = Math.min(spec.threshold, ...values), hi = Math.max(spec.threshold, ...values);
-    if (hi - lo < 1e-9) { lo -= 0.5; hi += 0.5; }
-    const BINS = 30, W = 320, H = 90;
-    const counts = new Array(BINS).fill(0);
-    for (const v of values) counts[Math.min(BINS - 1, Math.floor(((v - lo) / (hi - lo)) * BINS))] += 1;
+    const counted = spec.histogram;
+    if (!counted) return null;
+    const { lo, hi } = counted;
+    const BINS = counted.bins.length, W = 320, H = 90;
+    const counts = counted.bins;
     const top = Math.max(...counts);
     const chart = svg("svg", { width: W, height: H + 14, viewBox: `0 0 ${W} ${H + 14}`, role: "img" });
     const bars = counts.map((c, i) => {
@@ -284,17 +323,18 @@
     const highLabel = svg("text", { x: W, y: H + 12, "font-size": 10, "text-anchor": "end" });
     highLabel.textContent = fmt(hi);
     chart.append(lowLabel, highLabel);
-    const slider = el("input", { type: "range", min: lo, max: hi, step: "any", "aria-label": `${spec.key} threshold` });
+    const slider = el("input", { type: "range", min: counted.min, max: counted.max, step: counted.step, "aria-label": `${spec.key} threshold` });
     slider.value = spec.threshold;
     const text = el("p", { "data-metric": spec.key });
     const update = () => {
-      const t = Number(slider.value);
+      const step = Math.max(0, Math.min(counted.pass.length - 1, Math.round((Number(slider.value) - counted.min) / counted.step)));
+      const t = step === counted.at ? spec.threshold : counted.min + step * counted.step;
       line.setAttribute("x1", ((t - lo) / (hi - lo)) * W);
       line.setAttribute("x2", ((t - lo) / (hi - lo)) * W);
       bars.forEach((bar, i) => bar.setAttribute("fill", failing(spec, lo + ((i + 0.5) * (hi - lo)) / BINS, t) ? "#e99" : "#7b7"));
-      const { won, lost, pass } = moved(spec, shots, t);
+      const [pass, won, lost] = [counted.pass[step], counted.won[step], counted.lost[step]];
       text.textContent = `threshold ${fmt(t)} (run with ${fmt(spec.threshold)}; rejects ${spec.rejects} it): `
-        + `${pass} of ${shots.length} shots pass; moving it here wins ${won} shot(s) rejected for ${spec.code} alone, loses ${lost} accepted`;
+        + `${pass} of ${counted.shots} shots pass; moving it here wins ${won} shot(s) rejected for ${spec.code} alone, loses ${lost} accepted`;
     };
     slider.addEventListener("input", update);
     update();
@@ -305,7 +345,7 @@
   function summary() {
     const shots = rows.filter((r) => r.shot);
     const accepted = shots.filter((r) => r.shot.s === "accepted").length;
-    return `${data.videos.length} videos, ${shots.length} shots (${accepted} accepted), `
+    return `${videos.length} videos, ${shots.length} shots (${accepted} accepted), `
       + `${overrides.length} verdicts by hand · made ${data.generated}`
       + (served ? "" : " · static copy: run `wsvdcurate review OUT --serve` to give verdicts");
   }

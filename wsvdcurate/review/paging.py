@@ -1,0 +1,129 @@
+"""The review page's data in two parts, so that it opens quickly however many shots it holds.
+
+The page itself (OUT/review/index.html) holds what its filters, counts and histograms need over
+every shot selected: each video's id, path, status, format and reason codes, each shot's index,
+status and reason codes (one small number a shot: its "kind", an entry of a table of the
+distinct status and codes), and each threshold check's histogram and counts precomputed at
+every step of its slider. The cards' data (metrics, reasons' messages, pictures, sources) is in
+files of ROWS_PER_FILE rows, OUT/review/shots/page-NNNN.js, which the page loads as script
+elements when a card of theirs is to be shown: from disk (file://, where a page may not fetch)
+as from `review --serve`.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+ROWS_PER_FILE = 500  # rows (a shot, or a video without shots) in each file of cards' data
+SHOTS_DIR = "review/shots"
+HISTOGRAM_BINS = 30
+SLIDER_STEPS = 400  # a threshold's slider moves over its range in this many steps
+VIDEO_FIELDS = ("source", "source_url", "error", "reasons", "thresholds", "o", "right_first")
+
+
+def file_key(number: int) -> str:
+    return f"{SHOTS_DIR}/page-{number:04d}.js"
+
+
+@dataclass(frozen=True)
+class PagedData:
+    summary: dict[str, Any]  # the page's own data
+    files: list[dict[str, Any]]  # the cards' data, ROWS_PER_FILE rows a file
+
+
+def paged(data: dict[str, Any]) -> PagedData:
+    """`page.page_data`'s videos and shots split into the page's summary and the files of
+    cards' data; the two carry the same stamp, so the page can tell files of another build."""
+    stamp = secrets.token_hex(8)
+    kinds: dict[tuple[str, tuple[str, ...]], int] = {}
+    videos, shots, row_kinds, files = [], [], [], []
+    current: dict[str, Any] = {"stamp": stamp, "file": 0, "videos": {}, "shots": []}
+
+    def add_row(number: int, video: dict[str, Any], shot: dict[str, Any] | None) -> None:
+        nonlocal current
+        if len(current["shots"]) == ROWS_PER_FILE:
+            files.append(current)
+            current = {"stamp": stamp, "file": len(files), "videos": {}, "shots": []}
+        current["videos"].setdefault(str(number), {k: video[k] for k in VIDEO_FIELDS})
+        current["shots"].append(shot)
+        shots.append(None if shot is None else shot["i"])
+        key = ("", ()) if shot is None else (shot["s"], tuple(r[0] for r in shot["r"]))
+        row_kinds.append(kinds.setdefault(key, len(kinds)))
+
+    for number, video in enumerate(data["videos"]):
+        videos.append([video["id"], video["path"], video["status"], video["format"],
+                       [r[0] for r in video["reasons"]], len(video["shots"])])
+        for shot in video["shots"] or [None]:
+            add_row(number, video, shot)
+    if current["shots"] or not files:
+        files.append(current)
+    summary = {k: v for k, v in data.items() if k != "videos"}
+    summary |= {
+        "stamp": stamp, "rows_per_file": ROWS_PER_FILE, "files": len(files),
+        "metrics": [spec | {"histogram": histogram(spec, data["videos"])}
+                    for spec in data["metrics"]],
+        "kinds": [[status, list(codes)] for status, codes in kinds],
+        "videos": videos, "shots": shots, "kind": row_kinds,
+    }
+    return PagedData(summary, files)
+
+
+def _failing(rejects: str, values: np.ndarray, threshold: float | np.ndarray) -> np.ndarray:
+    return values < threshold if rejects == "below" else values > threshold
+
+
+def histogram(spec: dict[str, Any], videos: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """A threshold check's metric over every shot that measured it: its bins, and at each of
+    its slider's steps (the threshold the run used among them) the shots that pass, those a
+    move there would win (rejected for this check alone, passing there) and lose (accepted, not
+    by hand, failing there). None where no shot measured it or no recipe sets its threshold."""
+    key, rejects, threshold = spec["key"], spec["rejects"], spec["threshold"]
+    values, own, only, accepted = [], [], [], []
+    for video in videos:
+        limit = video["thresholds"].get(key, threshold)
+        for shot in video["shots"]:
+            value = shot["m"].get(key)
+            if not isinstance(value, int | float) or not math.isfinite(value):
+                continue
+            values.append(value)
+            own.append(math.nan if limit is None else limit)
+            only.append(shot["s"] == "rejected" and bool(shot["r"])
+                        and all(r[0] == spec["code"] for r in shot["r"]))
+            accepted.append(shot["s"] == "accepted" and not shot["o"])
+    if not values or threshold is None:
+        return None
+    measured, limits = np.array(values, dtype=float), np.array(own, dtype=float)
+    fails_own = _failing(rejects, measured, limits)
+    lo, hi = min(threshold, measured.min()), max(threshold, measured.max())
+    if hi - lo < 1e-9:
+        lo, hi = lo - 0.5, hi + 0.5
+    bins = np.minimum(HISTOGRAM_BINS - 1,
+                      np.floor((measured - lo) / (hi - lo) * HISTOGRAM_BINS).astype(int))
+    step = (hi - lo) / SLIDER_STEPS
+    below, above = math.ceil((threshold - lo) / step - 1e-9), math.ceil((hi - threshold) / step
+                                                                         - 1e-9)
+    edges = threshold + step * np.arange(-below, above + 1)
+    edges[below] = threshold  # exactly: the counts the page opens with are the run's
+    won = np.array(only) & fails_own
+    lost = np.array(accepted) & ~fails_own
+    return {
+        "lo": float(lo), "hi": float(hi), "min": float(edges[0]), "max": float(edges[-1]),
+        "step": step, "at": below, "shots": len(values),
+        "bins": np.bincount(bins, minlength=HISTOGRAM_BINS).tolist(),
+        "pass": _passing(rejects, measured, edges).tolist(),
+        "won": _passing(rejects, measured[won], edges).tolist(),
+        "lost": (int(lost.sum()) - _passing(rejects, measured[lost], edges)).tolist(),
+    }
+
+
+def _passing(rejects: str, values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """How many of `values` pass at each of `edges` as threshold."""
+    ordered = np.sort(values)
+    if rejects == "below":  # fails below: passes where value >= threshold
+        return len(ordered) - np.searchsorted(ordered, edges, side="left")
+    return np.searchsorted(ordered, edges, side="right")
