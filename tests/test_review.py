@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from browser import browser_page, nonblank
 from conftest import manifests, run_cli, sample_run_in
+from review_tables import write_tables
 
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
 from wsvdcurate.stages.checks import SHOT_CHECKS
@@ -278,3 +279,80 @@ def test_a_page_of_the_shots_selected_makes_only_their_pictures(run_copy):
 
     code, output = run_cli("review", str(out), "--video", "no-such-video")
     assert code == 2 and "no video match 'no-such-video'" in output, output
+
+
+def _counted(page, metric: str) -> str:
+    return page.locator(f".histogram p[data-metric={metric}]").text_content()
+
+
+def _rows(page) -> int:
+    return int(re.search(r"· (\d+) rows", page.locator("#pager-top").text_content()).group(1))
+
+
+def test_a_page_of_1200_shots_loads_the_cards_it_shows_and_counts_over_all(tmp_path):
+    """300 videos of 4 shots (tables alone, drawn by `review_tables`): the page shows its first
+    50 cards from the first of its three files of cards' data, loads another only when a card
+    of it is shown, from disk and from --serve, and its filters and histograms count over all
+    1200 shots; a review of one video leaves one file."""
+    out = tmp_path / "out"
+    drawn = write_tables(out, 300, 4)
+    code, output = run_cli("review", str(out))
+    assert code == 0 and "1200 shots" in output, output
+    files = sorted(p.name for p in (out / "review" / "shots").iterdir())
+    assert files == ["page-0000.js", "page-0001.js", "page-0002.js"]
+    lr = drawn["lr_fraction"]
+    measured = lr[~np.isnan(lr)]
+    last_video = drawn["video_id"][-1]
+    with browser_page() as (page, problems):
+        loaded: list[str] = []
+        page.on("request", lambda r: loaded.append(r.url.rsplit("/", 1)[-1])
+                if "/shots/" in r.url else None)
+        page.goto((out / "review" / "index.html").as_uri())
+        page.wait_for_selector("article.card")
+        assert page.locator("article.card").count() == 50
+        assert "page 1 of 24 · 1200 rows" in page.locator("#pager-top").text_content()
+        assert loaded == ["page-0000.js"]
+        assert f"{(measured >= 0.7).sum()} of {len(measured)} shots pass" in _counted(
+            page, "lr_fraction")
+        for value in (0.65, 0.75):  # wins the shots rejected for it alone; loses accepted ones
+            t = page.locator("input[aria-label='lr_fraction threshold']").evaluate(
+                "(s, v) => { s.value = v; s.dispatchEvent(new Event('input')); "
+                "return Number(s.value); }", value)
+            alone = (drawn["code"] == "lr_consistency") & (lr >= t)
+            lost = (drawn["status"] == "accepted") & (lr < t)
+            assert (f"{(measured >= t).sum()} of {len(measured)} shots pass; moving it here "
+                    f"wins {alone.sum()} shot(s) rejected for lr_consistency alone, loses "
+                    f"{lost.sum()} accepted") in _counted(page, "lr_fraction")
+        page.select_option("#f-shot", "accepted")
+        assert _rows(page) == (drawn["status"] == "accepted").sum()
+        page.select_option("#f-reason", "lr_consistency")
+        assert _rows(page) == 0
+        page.select_option("#f-shot", "")
+        assert _rows(page) == (drawn["code"] == "lr_consistency").sum()
+        page.wait_for_selector("article.card")
+        reasons = page.locator("article.card .reasons li").all_text_contents()
+        assert reasons and all(r.startswith("lr_consistency (stereo_checks)") for r in reasons)
+        page.select_option("#f-reason", "")
+        page.fill("#f-text", last_video)
+        page.wait_for_selector(f"article.card[data-video='{last_video}']")
+        assert page.locator("article.card").count() == 4 and _rows(page) == 4
+        assert "page-0002.js" in loaded and "clip_00299.mp4" in page.locator(
+            "section.video h2").text_content()
+        assert problems == []
+
+    server = ReviewServer(out, Tables.open(out), 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with browser_page() as (page, problems):
+            page.goto(server.url)
+            page.fill("#f-text", last_video)
+            page.wait_for_selector(f"article.card[data-video='{last_video}'] .controls button")
+            assert page.locator("article.card").count() == 4
+            assert problems == []
+    finally:
+        server.shutdown()
+        server.server_close()
+
+    code, output = run_cli("review", str(out), "--video", last_video)
+    assert code == 0 and "4 shots" in output, output
+    assert [p.name for p in (out / "review" / "shots").iterdir()] == ["page-0000.js"]
