@@ -25,6 +25,7 @@ from ..stages.checks import SHOT_CHECKS
 from ..store import REVIEW_PAGE, THUMBS, OutStore
 from ..tables import Tables
 from ..tables.schema import SHOT_METRICS
+from .listed import ListedStore
 from .paging import SHOTS_DIR, PagedData, file_key, paged
 from .select import Shots
 from .thumbs import ShotThumbs, colormap_stops
@@ -94,6 +95,8 @@ def page_data(out: OutStore, tables: Tables, selected: Shots | None = None,
     kept = {(r["video_id"], r["shot"]): r["shot_count"] for r in frames.group_by(
         ["video_id", "shot"]).aggregate([("shot", "count")]).to_pylist()}
 
+    listed = ListedStore(out)  # one listing a video's pictures
+
     def reason(r: dict[str, Any]) -> list[Any]:
         return [r["code"], r["stage"], r["value"], r["threshold"], r["message"]]
 
@@ -102,7 +105,7 @@ def page_data(out: OutStore, tables: Tables, selected: Shots | None = None,
         return {"i": shot["shot"], "a": shot["start_frame"], "b": shot["end_frame"],
                 "s": shot["status"], "r": [reason(r) for r in of], "m": _metrics(shot),
                 "o": shot["override"], "k": kept.get((video_id, shot["shot"]), 0),
-                **_pictures(out, video_id, shot["shot"])}
+                **_pictures(listed, video_id, shot["shot"])}
 
     data = []
     for v in videos:

@@ -62,11 +62,11 @@ def paged(data: dict[str, Any]) -> PagedData:
             add_row(number, video, shot)
     if current["shots"] or not files:
         files.append(current)
+    measured = MeasuredShots.of(data["videos"], [spec["key"] for spec in data["metrics"]])
     summary = {k: v for k, v in data.items() if k != "videos"}
     summary |= {
         "stamp": stamp, "rows_per_file": ROWS_PER_FILE, "files": len(files),
-        "metrics": [spec | {"histogram": histogram(spec, data["videos"])}
-                    for spec in data["metrics"]],
+        "metrics": [spec | {"histogram": histogram(spec, measured)} for spec in data["metrics"]],
         "kinds": [[status, list(codes)] for status, codes in kinds],
         "videos": videos, "shots": shots, "kind": row_kinds,
     }
@@ -77,47 +77,70 @@ def _failing(rejects: str, values: np.ndarray, threshold: float | np.ndarray) ->
     return values < threshold if rejects == "below" else values > threshold
 
 
-def histogram(spec: dict[str, Any], videos: list[dict[str, Any]]) -> dict[str, Any] | None:
+@dataclass(frozen=True)
+class MeasuredShots:
+    """Every shot's status and metrics as the histograms count them, in columns."""
+
+    rejected_alone_by: np.ndarray  # the code of a shot's every reason if it has one, else ""
+    accepted: np.ndarray  # accepted, and not by hand
+    values: dict[str, np.ndarray]  # metric: NaN where not measured
+    limits: dict[str, np.ndarray]  # metric: the threshold its video's recipe set, or NaN
+
+    @classmethod
+    def of(cls, videos: list[dict[str, Any]], metrics: list[str]) -> MeasuredShots:
+        alone, accepted = [], []
+        values: dict[str, list[float]] = {m: [] for m in metrics}
+        limits: dict[str, list[float]] = {m: [] for m in metrics}
+        for video in videos:
+            own = [video["thresholds"].get(m, math.nan) for m in metrics]
+            for shot in video["shots"]:
+                codes = {r[0] for r in shot["r"]}
+                alone.append(codes.pop() if shot["s"] == "rejected" and len(codes) == 1 else "")
+                accepted.append(shot["s"] == "accepted" and not shot["o"])
+                for metric, limit in zip(metrics, own, strict=True):
+                    value = shot["m"].get(metric)
+                    values[metric].append(value if isinstance(value, int | float) else math.nan)
+                    limits[metric].append(limit)
+        return cls(np.array(alone, dtype=object), np.array(accepted, dtype=bool),
+                   {m: np.array(v, dtype=float) for m, v in values.items()},
+                   {m: np.array(v, dtype=float) for m, v in limits.items()})
+
+
+def histogram(spec: dict[str, Any], shots: MeasuredShots) -> dict[str, Any] | None:
     """A threshold check's metric over every shot that measured it: its bins, and at each of
     its slider's steps (the threshold the run used among them) the shots that pass, those a
     move there would win (rejected for this check alone, passing there) and lose (accepted, not
     by hand, failing there). None where no shot measured it or no recipe sets its threshold."""
     key, rejects, threshold = spec["key"], spec["rejects"], spec["threshold"]
-    values, own, only, accepted = [], [], [], []
-    for video in videos:
-        limit = video["thresholds"].get(key, threshold)
-        for shot in video["shots"]:
-            value = shot["m"].get(key)
-            if not isinstance(value, int | float) or not math.isfinite(value):
-                continue
-            values.append(value)
-            own.append(math.nan if limit is None else limit)
-            only.append(shot["s"] == "rejected" and bool(shot["r"])
-                        and all(r[0] == spec["code"] for r in shot["r"]))
-            accepted.append(shot["s"] == "accepted" and not shot["o"])
-    if not values or threshold is None:
+    measured = np.isfinite(shots.values[key])
+    values = shots.values[key][measured]
+    limits = np.where(np.isnan(shots.limits[key][measured]), np.nan if threshold is None
+                      else threshold, shots.limits[key][measured])
+    only = shots.rejected_alone_by[measured] == spec["code"]
+    accepted = shots.accepted[measured]
+    if not len(values) or threshold is None:
         return None
-    measured, limits = np.array(values, dtype=float), np.array(own, dtype=float)
-    fails_own = _failing(rejects, measured, limits)
-    lo, hi = min(threshold, measured.min()), max(threshold, measured.max())
+    with np.errstate(invalid="ignore"):
+        fails_own = _failing(rejects, values, limits)
+    lo, hi = min(threshold, values.min()), max(threshold, values.max())
     if hi - lo < 1e-9:
         lo, hi = lo - 0.5, hi + 0.5
     bins = np.minimum(HISTOGRAM_BINS - 1,
-                      np.floor((measured - lo) / (hi - lo) * HISTOGRAM_BINS).astype(int))
+                      np.floor((values - lo) / (hi - lo) * HISTOGRAM_BINS).astype(int))
     step = (hi - lo) / SLIDER_STEPS
-    below, above = math.ceil((threshold - lo) / step - 1e-9), math.ceil((hi - threshold) / step
-                                                                         - 1e-9)
+    below = math.ceil((threshold - lo) / step - 1e-9)  # steps from the threshold down to lo
+    above = math.ceil((hi - threshold) / step - 1e-9)
     edges = threshold + step * np.arange(-below, above + 1)
     edges[below] = threshold  # exactly: the counts the page opens with are the run's
-    won = np.array(only) & fails_own
-    lost = np.array(accepted) & ~fails_own
+    won = only & fails_own
+    lost = accepted & ~fails_own
     return {
         "lo": float(lo), "hi": float(hi), "min": float(edges[0]), "max": float(edges[-1]),
         "step": step, "at": below, "shots": len(values),
         "bins": np.bincount(bins, minlength=HISTOGRAM_BINS).tolist(),
-        "pass": _passing(rejects, measured, edges).tolist(),
-        "won": _passing(rejects, measured[won], edges).tolist(),
-        "lost": (int(lost.sum()) - _passing(rejects, measured[lost], edges)).tolist(),
+        "pass": _passing(rejects, values, edges).tolist(),
+        "won": _passing(rejects, values[won], edges).tolist(),
+        "lost": (int(lost.sum()) - _passing(rejects, values[lost], edges)).tolist(),
     }
 
 
