@@ -146,10 +146,16 @@ def test_the_page_of_100000_shots_opens_with_one_file_of_cards(tmp_path, capsys)
             const slider = document.querySelector("input[aria-label='lr_fraction threshold']");
             const histogram = time(() => {
                 slider.value = 0.8; slider.dispatchEvent(new Event("input")); });
-            return { next, histogram };
+            const shot = document.getElementById("f-shot");
+            const filter = time(() => {
+                shot.value = "accepted"; document.getElementById("f-reason").value = "";
+                document.getElementById("filters").dispatchEvent(new Event("input")); });
+            return { next, histogram, filter };
         }""")
-        page.wait_for_selector("article.card .reasons li")
-        assert "page 2 of" in page.locator("#pager-top").text_content()
+        assert "page 1 of" in page.locator("#pager-top").text_content()
+        accepted = int((drawn["status"] == "accepted").sum())
+        assert f"· {accepted} rows" in page.locator("#pager-top").text_content()
+        page.wait_for_selector("article.card .badge[data-status=accepted]")
         assert problems == []
     files_mb = sum(p.stat().st_size for p in files) / 1e6
     with capsys.disabled():
@@ -158,5 +164,6 @@ def test_the_page_of_100000_shots_opens_with_one_file_of_cards(tmp_path, capsys)
               f"{size / 1e6:.1f} MB + {len(files)} files of cards' data ({files_mb:.0f} MB); "
               f"opened to its first cards in {opened:.2f} s (1 file), a filter's first cards "
               f"in {filtered:.2f} s ({files_for_filter} files), next page "
-              f"{timings['next']:.0f} ms, threshold move {timings['histogram']:.1f} ms")
+              f"{timings['next']:.0f} ms, threshold move {timings['histogram']:.1f} ms, "
+              f"a filter's rows counted in {timings['filter']:.0f} ms")
     assert opened < 10 and filtered < 10

@@ -1,7 +1,7 @@
 """An OUT whose `is_file` answers from one listing of the key's folder, for the review page's
 look-ups of every shot's pictures: a video's folder of pictures is listed once, where each shot
 took four or five checks (on object storage, a request each). At 100,000 shots of 25,000 videos
-the page's making took 8.7 CPU s against 14.1 with a check a picture"""
+the page's making took 8.7 CPU s, against 14.1 with a check for each picture"""
 
 from __future__ import annotations
 
