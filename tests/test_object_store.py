@@ -138,6 +138,8 @@ def test_every_reader_takes_an_out_url(s3_run, local_run, tmp_path):
     assert code == 0, output
     assert (tmp_path / "page" / "index.html").is_file()
     assert list((tmp_path / "page" / "thumbs").rglob("*.jpg"))
+    assert [p.name for p in (tmp_path / "page" / "shots").iterdir()] == ["page-0000.js"]
+    assert '"p":"ld' in (tmp_path / "page" / "shots" / "page-0000.js").read_text()  # pictures
     code, output = run_cli("override", out, "sample.mp4", "--shot", "0", "--reject")
     assert code == 0 and f"{out}/overrides.json" in output, output
 
