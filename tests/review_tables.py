@@ -49,10 +49,10 @@ def _judged(rng: np.random.Generator, count: int, recipe: dict) -> tuple[dict, n
     return metrics, rejected_by
 
 
-def write_tables(out: Path, videos: int, shots: int, seed: int = 0) -> dict:
-    """OUT/tables of `videos` x `shots` shots; what was drawn, for tests to count against:
-    the shots' video ids, statuses, reason codes (None: accepted) and metrics (NaN: not
-    measured), in the tables' order."""
+def write_tables(out: Path, videos: int, shots: int, seed: int = 0, failed: int = 0) -> dict:
+    """OUT/tables of `videos` x `shots` shots, and `failed` videos more that failed (no
+    shots); what was drawn, for tests to count against: the shots' video ids, statuses, reason
+    codes (None: accepted) and metrics (NaN: not measured), in the tables' order."""
     recipe = Recipe().model_dump(mode="json")
     rng = np.random.default_rng(seed)
     ids = [f"{n:016x}" for n in range(videos)]
@@ -65,12 +65,7 @@ def write_tables(out: Path, videos: int, shots: int, seed: int = 0) -> dict:
     accepted = np.bincount(np.repeat(np.arange(videos), shots), status == "accepted", videos)
     store = OutStore(out)
     tables = {
-        "videos": _table("videos", {
-            "video_id": ids, "path": [f"videos/clip_{n:05d}.mp4" for n in range(videos)],
-            "status": ["ok"] * videos, "format": [FORMATS[n % 2] for n in range(videos)],
-            "right_first": [False] * videos, "recipe_hash": [RECIPE_HASH] * videos,
-            "shots": [shots] * videos, "accepted_shots": accepted.tolist(),
-            "reason_codes": [[]] * videos}),
+        "videos": _videos(ids, shots, accepted, failed),
         "shots": _table("shots", {
             "video_id": shot_ids.tolist(), "shot": index.tolist(),
             "start_frame": (index * 100).tolist(), "end_frame": (index * 100 + 99).tolist(),
@@ -88,6 +83,22 @@ def write_tables(out: Path, videos: int, shots: int, seed: int = 0) -> dict:
     (out / "manifests").mkdir()  # an OUT, as `wsvdcurate run` leaves one
     (out / "index.json").write_text("[]\n")
     return {"video_id": shot_ids, "status": status, "code": codes, **metrics}
+
+
+def _videos(ids: list[str], shots: int, accepted: np.ndarray, failed: int) -> pa.Table:
+    count = len(ids) + failed
+    ok = len(ids)
+    return _table("videos", {
+        "video_id": ids + [f"{n:016x}" for n in range(ok, count)],
+        "path": [f"videos/clip_{n:05d}.mp4" for n in range(count)],
+        "status": ["ok"] * ok + ["failed"] * failed,
+        "error_code": [None] * ok + ["decode_error"] * failed,
+        "error_message": [None] * ok + ["no frame decodes: re-encode it"] * failed,
+        "format": [FORMATS[n % 2] for n in range(ok)] + [None] * failed,
+        "right_first": [False] * count, "recipe_hash": [RECIPE_HASH] * count,
+        "shots": [shots] * ok + [0] * failed,
+        "accepted_shots": accepted.tolist() + [0] * failed,
+        "reason_codes": [[]] * count})
 
 
 def _reasons(ids: np.ndarray, index: np.ndarray, rejected_by: np.ndarray, metrics: dict,

@@ -290,12 +290,12 @@ def _rows(page) -> int:
 
 
 def test_a_page_of_1200_shots_loads_the_cards_it_shows_and_counts_over_all(tmp_path):
-    """300 videos of 4 shots (tables alone, drawn by `review_tables`): the page shows its first
-    50 cards from the first of its three files of cards' data, loads another only when a card
-    of it is shown, from disk and from --serve, and its filters and histograms count over all
-    1200 shots; a review of one video leaves one file."""
+    """300 videos of 4 shots and one failed video (tables alone, drawn by `review_tables`): the
+    page shows its first 50 cards from the first of its three files of cards' data, loads
+    another only when a card of it is shown, from disk and from --serve, and its filters and
+    histograms count over all 1200 shots; a review of one video leaves one file."""
     out = tmp_path / "out"
-    drawn = write_tables(out, 300, 4)
+    drawn = write_tables(out, 300, 4, failed=1)
     code, output = run_cli("review", str(out))
     assert code == 0 and "1200 shots" in output, output
     files = sorted(p.name for p in (out / "review" / "shots").iterdir())
@@ -310,7 +310,7 @@ def test_a_page_of_1200_shots_loads_the_cards_it_shows_and_counts_over_all(tmp_p
         page.goto((out / "review" / "index.html").as_uri())
         page.wait_for_selector("article.card")
         assert page.locator("article.card").count() == 50
-        assert "page 1 of 24 · 1200 rows" in page.locator("#pager-top").text_content()
+        assert "page 1 of 25 · 1201 rows" in page.locator("#pager-top").text_content()
         assert loaded == ["page-0000.js"]
         assert f"{(measured >= 0.7).sum()} of {len(measured)} shots pass" in _counted(
             page, "lr_fraction")
@@ -333,6 +333,12 @@ def test_a_page_of_1200_shots_loads_the_cards_it_shows_and_counts_over_all(tmp_p
         reasons = page.locator("article.card .reasons li").all_text_contents()
         assert reasons and all(r.startswith("lr_consistency (stereo_checks)") for r in reasons)
         page.select_option("#f-reason", "")
+        page.select_option("#f-status", "failed")  # the last row: the video without shots
+        page.wait_for_selector("section.video[data-video='000000000000012c']")
+        assert _rows(page) == 1 and page.locator("article.card").count() == 0
+        failed = page.locator("section.video").text_content()
+        assert "error: decode_error: no frame decodes" in failed and "0 shots" in failed
+        page.select_option("#f-status", "")
         page.fill("#f-text", last_video)
         page.wait_for_selector(f"article.card[data-video='{last_video}']")
         assert page.locator("article.card").count() == 4 and _rows(page) == 4
