@@ -132,7 +132,11 @@ def test_the_server_serves_only_the_page_and_pictures(server):
     assert status == 200 and server.token.encode() in page
     assert _request(server, "GET", "/")[0] == 302
     assert _request(server, "GET", "/" + frame.image)[0] == 200
-    for path in ("/../" + frame.image, "/review/../" + frame.image, "/review/../../etc/passwd",
+    status, cards = _request(server, "GET", "/review/shots/page-0000.js")
+    stamp = re.search(rb'"stamp":"(\w+)"', page).group(0)  # the page's: its files' too
+    assert status == 200 and cards.startswith(b"wsvdShots(") and stamp in cards
+    for path in ("/review/shots/page-0001.js", "/review/shots/../index.html",
+                 "/../" + frame.image, "/review/../" + frame.image, "/review/../../etc/passwd",
                  "/%2e%2e/%2e%2e/etc/passwd", "/review/thumbs/..%2f..%2f" + frame.image,
                  f"/manifests/{m.video.id}.json", "/" + frame.disparity, "/overrides.json",
                  "/cache/hashes.json", "/etc/passwd"):
