@@ -6,7 +6,7 @@ The page's data is one JSON block in the HTML, escaped so that nothing taken fro
 named `<script>…`) can end it; the script only ever puts text into the page as text. It pages
 through the shots (PAGE_SIZE a page, pictures loaded lazily), and holds only what its filters and
 histograms need: the cards' data is in files beside it that it loads as it shows them
-(`paging.py`), so 100,000 shots open as fast as 100.
+(`paging.py`), so a page of 100,000 shots opens with one file of 500 read.
 """
 
 from __future__ import annotations

@@ -43,15 +43,12 @@
   // index, and its kind: [status, reason codes]), or a video without shots (index null).
   const videos = data.videos.map(([id, path, status, format, reasons, shots], n) => ({ n, id, path, status, format, codes: reasons, shots }));
   const rows = [];
-  let first = 0;
   for (const video of videos) {
-    video.first = first;
     for (let n = 0; n < Math.max(1, video.shots); n += 1) {
       const at = rows.length;
       const [status, reasons] = data.kinds[data.kind[at]];
       rows.push({ at, video, shot: data.shots[at] === null ? null : { i: data.shots[at], s: status, codes: reasons } });
     }
-    first = rows.length;
   }
   const codes = (row) => [...row.video.codes, ...(row.shot ? row.shot.codes : [])];
   const shotStatus = (row) => (row.shot ? row.shot.s : "");
