@@ -60,6 +60,7 @@ FRAMES = "frames"
 CACHE = "cache"
 THUMBS = "review/thumbs"
 REVIEW_PAGE = "review/index.html"
+REVIEW_SHOTS = "review/shots"  # the page's cards' data, in files it loads (review/paging.py)
 REPORT = "report"
 REPORT_PAGE = "report/index.html"
 INDEX = "index.json"

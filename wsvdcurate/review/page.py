@@ -22,11 +22,11 @@ from typing import Any
 
 from ..overrides import read_overrides
 from ..stages.checks import SHOT_CHECKS
-from ..store import REVIEW_PAGE, THUMBS, OutStore
+from ..store import REVIEW_PAGE, REVIEW_SHOTS, THUMBS, OutStore
 from ..tables import Tables
 from ..tables.schema import SHOT_METRICS
 from .listed import ListedStore
-from .paging import SHOTS_DIR, PagedData, file_key, paged
+from .paging import PagedData, file_key, paged
 from .select import Shots
 from .thumbs import ShotThumbs, colormap_stops
 
@@ -188,7 +188,7 @@ def write_page(out: OutStore, tables: Tables, selected: Shots | None = None,
         written.add(file_key(part["file"]))
         out.write_text(file_key(part["file"]), shots_file_text(part))
     out.write_text(REVIEW_PAGE, render_page(script_json(data.summary), overrides_json(out), None))
-    for stale in set(out.list(SHOTS_DIR, "page-*.js")) - written:
+    for stale in set(out.list(REVIEW_SHOTS, "page-*.js")) - written:
         out.remove(stale)
     return out.location(REVIEW_PAGE)
 
@@ -196,7 +196,7 @@ def write_page(out: OutStore, tables: Tables, selected: Shots | None = None,
 def copy_page(out: OutStore, folder: Path) -> Path:
     """The page, its files of cards' data and its pictures, from an OUT on a store into a local
     folder where a browser opens them (folder/index.html, folder/shots/..., folder/thumbs/...)."""
-    keys = [REVIEW_PAGE, *out.list(SHOTS_DIR, "page-*.js")]
+    keys = [REVIEW_PAGE, *out.list(REVIEW_SHOTS, "page-*.js")]
     keys += [key for video in out.list(THUMBS) for key in out.list(video)]
     for key in keys:
         target = folder / PurePosixPath(key).relative_to(PurePosixPath(REVIEW_PAGE).parent)

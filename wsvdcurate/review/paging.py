@@ -19,15 +19,16 @@ from typing import Any
 
 import numpy as np
 
+from ..store import REVIEW_SHOTS
+
 ROWS_PER_FILE = 500  # rows (a shot, or a video without shots) in each file of cards' data
-SHOTS_DIR = "review/shots"
 HISTOGRAM_BINS = 30
 SLIDER_STEPS = 400  # a threshold's slider moves over its range in this many steps
 VIDEO_FIELDS = ("source", "source_url", "error", "reasons", "thresholds", "o", "right_first")
 
 
 def file_key(number: int) -> str:
-    return f"{SHOTS_DIR}/page-{number:04d}.js"
+    return f"{REVIEW_SHOTS}/page-{number:04d}.js"
 
 
 @dataclass(frozen=True)
