@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from browser import browser_page, nonblank
 from conftest import manifests, run_cli, sample_run_in
+from review_tables import write_tables
 
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
 from wsvdcurate.stages.checks import SHOT_CHECKS
@@ -131,7 +132,11 @@ def test_the_server_serves_only_the_page_and_pictures(server):
     assert status == 200 and server.token.encode() in page
     assert _request(server, "GET", "/")[0] == 302
     assert _request(server, "GET", "/" + frame.image)[0] == 200
-    for path in ("/../" + frame.image, "/review/../" + frame.image, "/review/../../etc/passwd",
+    status, cards = _request(server, "GET", "/review/shots/page-0000.js")
+    stamp = re.search(rb'"stamp":"(\w+)"', page).group(0)  # the page's: its files' too
+    assert status == 200 and cards.startswith(b"wsvdShots(") and stamp in cards
+    for path in ("/review/shots/page-0001.js", "/review/shots/../index.html",
+                 "/../" + frame.image, "/review/../" + frame.image, "/review/../../etc/passwd",
                  "/%2e%2e/%2e%2e/etc/passwd", "/review/thumbs/..%2f..%2f" + frame.image,
                  f"/manifests/{m.video.id}.json", "/" + frame.disparity, "/overrides.json",
                  "/cache/hashes.json", "/etc/passwd"):
@@ -231,10 +236,23 @@ def test_the_figure_is_the_page_s_pictures_of_an_accepted_shot(run_copy, tmp_pat
 
 
 def _page(out: Path) -> dict:
+    """The page's data as its script puts it together: the summary in the page, each video's
+    shots from the files of cards' data beside it."""
     html = (out / "review" / "index.html").read_text()
     found = re.search(r'<script id="wsvd-data" type="application/json">(.*?)</script>', html,
                       re.S)
-    return json.loads(found.group(1))
+    page = json.loads(found.group(1))
+    rows = []
+    for number in range(page["files"]):
+        text = (out / "review" / "shots" / f"page-{number:04d}.js").read_text()
+        part = json.loads(text.removeprefix("wsvdShots(").removesuffix(");\n"))
+        assert part["stamp"] == page["stamp"]
+        rows += part["shots"]
+    videos = []
+    for video_id, _, _, _, _, shots in page["videos"]:
+        videos.append({"id": video_id, "shots": rows[:shots]})
+        rows = rows[max(1, shots):]
+    return page | {"videos": videos}
 
 
 def test_a_page_of_the_shots_selected_makes_only_their_pictures(run_copy):
@@ -265,3 +283,86 @@ def test_a_page_of_the_shots_selected_makes_only_their_pictures(run_copy):
 
     code, output = run_cli("review", str(out), "--video", "no-such-video")
     assert code == 2 and "no video match 'no-such-video'" in output, output
+
+
+def _counted(page, metric: str) -> str:
+    return page.locator(f".histogram p[data-metric={metric}]").text_content()
+
+
+def _rows(page) -> int:
+    return int(re.search(r"· (\d+) rows", page.locator("#pager-top").text_content()).group(1))
+
+
+def test_a_page_of_1200_shots_loads_the_cards_it_shows_and_counts_over_all(tmp_path):
+    """300 videos of 4 shots and one failed video (tables alone, drawn by `review_tables`): the
+    page shows its first 50 cards from the first of its three files of cards' data, loads
+    another only when a card of it is shown, from disk and from --serve, and its filters and
+    histograms count over all 1200 shots; a review of one video leaves one file."""
+    out = tmp_path / "out"
+    drawn = write_tables(out, 300, 4, failed=1)
+    code, output = run_cli("review", str(out))
+    assert code == 0 and "1200 shots" in output, output
+    files = sorted(p.name for p in (out / "review" / "shots").iterdir())
+    assert files == ["page-0000.js", "page-0001.js", "page-0002.js"]
+    lr = drawn["lr_fraction"]
+    measured = lr[~np.isnan(lr)]
+    last_video = drawn["video_id"][-1]
+    with browser_page() as (page, problems):
+        loaded: list[str] = []
+        page.on("request", lambda r: loaded.append(r.url.rsplit("/", 1)[-1])
+                if "/shots/" in r.url else None)
+        page.goto((out / "review" / "index.html").as_uri())
+        page.wait_for_selector("article.card")
+        assert page.locator("article.card").count() == 50
+        assert "page 1 of 25 · 1201 rows" in page.locator("#pager-top").text_content()
+        assert loaded == ["page-0000.js"]
+        assert f"{(measured >= 0.7).sum()} of {len(measured)} shots pass" in _counted(
+            page, "lr_fraction")
+        for value in (0.65, 0.75):  # wins the shots rejected for it alone; loses accepted ones
+            t = page.locator("input[aria-label='lr_fraction threshold']").evaluate(
+                "(s, v) => { s.value = v; s.dispatchEvent(new Event('input')); "
+                "return Number(s.value); }", value)
+            alone = (drawn["code"] == "lr_consistency") & (lr >= t)
+            lost = (drawn["status"] == "accepted") & (lr < t)
+            assert (f"{(measured >= t).sum()} of {len(measured)} shots pass; moving it here "
+                    f"wins {alone.sum()} shot(s) rejected for lr_consistency alone, loses "
+                    f"{lost.sum()} accepted") in _counted(page, "lr_fraction")
+        page.select_option("#f-shot", "accepted")
+        assert _rows(page) == (drawn["status"] == "accepted").sum()
+        page.select_option("#f-reason", "lr_consistency")
+        assert _rows(page) == 0
+        page.select_option("#f-shot", "")
+        assert _rows(page) == (drawn["code"] == "lr_consistency").sum()
+        page.wait_for_selector("article.card")
+        reasons = page.locator("article.card .reasons li").all_text_contents()
+        assert reasons and all(r.startswith("lr_consistency (stereo_checks)") for r in reasons)
+        page.select_option("#f-reason", "")
+        page.select_option("#f-status", "failed")  # the last row: the video without shots
+        page.wait_for_selector("section.video[data-video='000000000000012c']")
+        assert _rows(page) == 1 and page.locator("article.card").count() == 0
+        failed = page.locator("section.video").text_content()
+        assert "error: decode_error: no frame decodes" in failed and "0 shots" in failed
+        page.select_option("#f-status", "")
+        page.fill("#f-text", last_video)
+        page.wait_for_selector(f"article.card[data-video='{last_video}']")
+        assert page.locator("article.card").count() == 4 and _rows(page) == 4
+        assert "page-0002.js" in loaded and "clip_00299.mp4" in page.locator(
+            "section.video h2").text_content()
+        assert problems == []
+
+    server = ReviewServer(out, Tables.open(out), 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with browser_page() as (page, problems):
+            page.goto(server.url)
+            page.fill("#f-text", last_video)
+            page.wait_for_selector(f"article.card[data-video='{last_video}'] .controls button")
+            assert page.locator("article.card").count() == 4
+            assert problems == []
+    finally:
+        server.shutdown()
+        server.server_close()
+
+    code, output = run_cli("review", str(out), "--video", last_video)
+    assert code == 0 and "4 shots" in output, output
+    assert [p.name for p in (out / "review" / "shots").iterdir()] == ["page-0000.js"]
