@@ -199,6 +199,25 @@ class RectifyConfig(_Stage):
     )
 
 
+class OriginConfig(_Stage):
+    """Whether a shot's second view was shot by a second camera or made from the first
+    (docs/origin.md)."""
+
+    enabled: bool = True
+    threshold: float = Field(
+        0.5, ge=0, le=1, description="the origin score (0-1, the probability of a conversion by "
+        "the shipped weights) from which a shot is judged converted",
+    )
+    action: Literal["reject", "flag"] = Field(
+        "reject", description="reject: a converted shot is rejected `converted`; flag: it is "
+        "kept, marked `origin: converted` in the manifest and the tables",
+    )
+    min_texture_share: float = Field(
+        0.05, ge=0, le=1, description="share of the middle frame's left view with texture "
+        "under which the judgement is `unknown` (a flat scene shows too little)",
+    )
+
+
 class FramesConfig(_Stage):
     temporal_flow: FlowConfig = Field(
         default_factory=lambda: FlowConfig(preset="fast"),
@@ -253,6 +272,7 @@ class Recipe(_Stage):
     )
     rectify: RectifyConfig = Field(default_factory=RectifyConfig)
     stereo_checks: StereoChecksConfig = Field(default_factory=StereoChecksConfig)
+    origin: OriginConfig = Field(default_factory=OriginConfig)
     frames: FramesConfig = Field(default_factory=FramesConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
 
