@@ -238,7 +238,8 @@ def dense_disparity(pair: Labelled) -> np.ndarray:
         disp = compute_disparity(small.left, small.right, default_backend(), 1.0)
         measured = np.where(disp.valid, disp.disparity, np.nan).astype(np.float32)
         h, w = pair.left.shape[:2]
-        truth = cv2.resize(measured, (w, h), interpolation=cv2.INTER_NEAREST) * (w / small.left.shape[1])
+        upscaled = cv2.resize(measured, (w, h), interpolation=cv2.INTER_NEAREST)
+        truth = upscaled * np.float32(w / small.left.shape[1])
     return _fill_rows(truth)
 
 
@@ -347,7 +348,7 @@ def convert(left: np.ndarray, disparity: np.ndarray, way: str, share: float = 0.
 
 def jpeg(image: np.ndarray, quality: int) -> np.ndarray:
     """An image through JPEG (the converted file is encoded again, as a video would be)."""
-    ok, data = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
+    _, data = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
                             [cv2.IMWRITE_JPEG_QUALITY, quality])
     return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 

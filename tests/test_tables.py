@@ -146,15 +146,18 @@ def test_what_if_says_what_the_rerun_does(sample_run, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(made, out)
     (before,) = manifests(out).values()
-    # A static threshold that drops about half of the accepted shot's frames
+    # A static threshold that drops about half of the accepted shot's frames; the zero-baseline
+    # shot (the left view in both halves) is a copy, judged converted unless the origin's
+    # threshold is its highest
     static = float(np.median([f["max_flow"] for s in before["shots"] for f in s["frames"]]))
     code, raw = run_cli("inspect", str(out), "--json",
                         "--what-if", "stereo_checks.min_range_px=0",
+                        "--what-if", "origin.threshold=1",
                         "--what-if", f"frames.static_max_flow_px={static}")
     assert code == 0, raw
     predicted = json.loads(raw)
     recipe = tmp_path / "what-if.toml"
-    recipe.write_text("[stereo_checks]\nmin_range_px = 0.0\n"
+    recipe.write_text("[stereo_checks]\nmin_range_px = 0.0\n[origin]\nthreshold = 1.0\n"
                       f"[frames]\nstatic_max_flow_px = {static}\n")
     code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
                            "--recipe", str(recipe))

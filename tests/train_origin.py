@@ -15,11 +15,14 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 from conversions import Labelled, conversions, native_pairs, real_converted, working
 
+from wsvdcurate.recipe import Recipe
 from wsvdcurate.stages.origin.cues import CUES, measure_cues
 from wsvdcurate.stages.origin.model import WEIGHTS, Model, transformed
+from wsvdcurate.stages.rectify import Correction, rectify_shot
 from wsvdcurate.stages.stereo_checks import compute_disparity
 
 TRANSFORM = {"copy_residual": "log", "band_share": "log", "range_share": "log",
@@ -28,13 +31,21 @@ PENALTY = 1.0  # L2 on the coefficients, against the handful of scenes there are
 
 
 def measured(pairs: list[Labelled]) -> list[dict[str, float | None]]:
+    """Each pair's cues as a run measures them: its right view rectified (the default
+    `[rectify]`) before the disparity, the rectification's residual before correction."""
     from conversions import default_backend
 
+    cfg = Recipe()
     backend = default_backend()
     out = []
     for pair in pairs:
-        disp = compute_disparity(pair.left, pair.right, backend, 1.0)
-        out.append(measure_cues(pair.left, pair.right, disp))
+        grey = (cv2.cvtColor(pair.left, cv2.COLOR_RGB2GRAY),
+                cv2.cvtColor(pair.right, cv2.COLOR_RGB2GRAY))
+        rectification, _ = rectify_shot([grey], cfg.rectify)
+        correction = Correction.of(rectification)
+        right = correction.apply(pair.right) if correction is not None else pair.right
+        disp = compute_disparity(pair.left, right, backend, cfg.stereo_checks.lr_tolerance_px)
+        out.append(measure_cues(pair.left, right, disp, rectification))
     return out
 
 
@@ -109,8 +120,6 @@ def model_json(model: Model) -> str:
 
 
 def main(write: bool) -> None:
-    from wsvdcurate.recipe import Recipe
-
     threshold = Recipe().origin.threshold
     pairs, cues = dataset()
     scores = held_out_scores(pairs, cues)
@@ -123,7 +132,7 @@ def main(write: bool) -> None:
     real = real_converted()
     for pair, c in zip(real, measured(real), strict=True):
         print(f"  {pair.name:34s} {pair.way:20s} score {model.score(c):.3f}")
-    for pair, c, s in zip(pairs, cues, scores, strict=True):
+    for pair, s in zip(pairs, scores, strict=True):
         if not pair.converted:
             print(f"  {pair.name:34s} native held-out score {s:.3f}")
     if write:

@@ -22,6 +22,7 @@ ReasonCode = Literal[
     "disparity_range",
     "lr_consistency",
     "misaligned",
+    "converted",
     "static",
     "flow_error",
     "manual",
@@ -240,6 +241,20 @@ class Rectification(_Model):
                 f"{self.residual_after_px:.2f} px)")
 
 
+class Origin(_Model):
+    """Whether a shot's second view was shot by a second camera or made from the first by a
+    2D-to-3D converter (`[origin]`, docs/origin.md)."""
+
+    label: Literal["native", "converted", "unknown"] = Field(
+        description="unknown: too little texture to judge"
+    )
+    score: float = Field(description="the probability of a conversion by the shipped weights, 0-1")
+    cues: dict[str, float] = Field(
+        default_factory=dict, description="each cue's value, as measured (docs/origin.md)"
+    )
+    evidence: str = Field("", description="the cues that decided, in words")
+
+
 class Crop(_Model):
     """Letterbox/pillarbox crop of one view, in source pixels of that view."""
 
@@ -318,6 +333,10 @@ class Shot(_Model):
     rectification: Rectification | None = Field(
         None, description="the right view's correction (null: [rectify] off, or not reached)"
     )
+    origin: Origin | None = Field(
+        None, description="the shot's origin, native or converted (null: [origin] off, or the "
+        "shot rejected before it was judged)"
+    )
     view: View | None = Field(
         None, description="the perspective view of an equirectangular video this shot is of"
     )
@@ -344,6 +363,10 @@ class Manifest(_Model):
         None, description="source pixels per pixel of the EXRs' disparity; null unless stereo"
     )
     shots: list[Shot] = Field(default_factory=list)
+    converted_share: float | None = Field(
+        None, description="the share of the shots judged for origin that were judged converted "
+        "(null: none judged)"
+    )
     shot_scores: dict[str, list[float | None]] | None = Field(
         None, description="per-frame shot-detector scores, to re-tune thresholds offline"
     )

@@ -55,17 +55,25 @@ def _fill(manifest: Manifest, job: VideoJob, recipe: Recipe) -> Manifest:
         manifest.status = "rejected"
         manifest.reasons = [format_reason("unsupported_format", fmt, recipe)]
         return manifest
-    manifest.stages_run += SHOT_STAGES
+    manifest.stages_run += (SHOT_STAGES if not recipe.origin.enabled
+                            else [*SHOT_STAGES[:-1], "origin", SHOT_STAGES[-1]])
     manifest.shot_scores = analysis.shot_scores
     manifest.crop = crop_of(analysis.bars, fmt)
     if job.probe is not None and fmt.projection == "perspective":  # views: each has focal_px
         manifest.disparity_scale = disparity_scale(job.probe, fmt,
                                                    recipe.stereo_checks.working_width)
     manifest.shots = [job.shots[i] for i in sorted(job.shots)]
+    manifest.converted_share = converted_share(manifest.shots)
     # From the workers: the parent never loads a model just to describe it.
     ran = job.flow or {"backend": recipe.flow.backend.partition(":")[0]}
     manifest.flow = {**ran, **flow_identity(recipe)}
     return manifest
+
+
+def converted_share(shots: list) -> float | None:
+    """The share of the shots judged native or converted that were judged converted."""
+    judged = [s.origin.label for s in shots if s.origin is not None and s.origin.label != "unknown"]
+    return round(judged.count("converted") / len(judged), 4) if judged else None
 
 
 def unsupported_packing(fmt: Format) -> str | None:

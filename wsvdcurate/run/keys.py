@@ -59,8 +59,9 @@ class Keys:
         # The check pictures the valid mask an EXR holds (`[frames] valid`); the default's adds
         # nothing, so the checks cached before it counted are reused.
         valid = recipe.frames.valid
+        # [origin] too (its weights are the package's, so __version__ above stands for them)
         checks = digest([analysis, data["brightness"], data["text"], data["rectify"],
-                         data["stereo_checks"], data["flow"], flow,
+                         data["stereo_checks"], data["origin"], data["flow"], flow,
                          *([valid] if valid != FramesConfig().valid else [])])
         # The static check's flow, where it is a model file: its hash too (a recipe without
         # one keeps the key it had before it counted).

@@ -22,6 +22,8 @@ class ShotCheck:
     code: str  # the reason a failure gives
     below: bool  # fails when the metric is below the threshold (else above it)
     enabled: str | None = None  # the recipe's section.name that turns the check off
+    # (section.name, value): the check rejects only where that setting has that value
+    rejecting: tuple[str, str] | None = None
 
     @property
     def key(self) -> str:
@@ -54,4 +56,8 @@ SHOT_CHECKS = (
     ShotCheck("disparity_range", "stereo_checks", "min_range_px", "disparity_range",
               below=True),
     ShotCheck("lr_fraction", "stereo_checks", "min_lr_fraction", "lr_consistency", below=True),
+    # the shots table's `origin_score` (null where the judgement is unknown); with
+    # `action = "flag"` it rejects nothing
+    ShotCheck("origin_score", "origin", "threshold", "converted", below=False,
+              enabled="origin.enabled", rejecting=("origin.action", "reject")),
 )

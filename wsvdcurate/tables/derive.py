@@ -40,6 +40,7 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
         "shots": len(m.shots), "accepted_shots": len(accepted),
         "kept_frames": sum(len(s.frames) for s in accepted),
         "reason_codes": codes, "overrides": len(m.overrides),
+        "converted_share": m.converted_share,
         "video_override": next((e.verdict for e in m.overrides if e.shot is None), None),
         "recipe_hash": m.recipe_hash, "timing": sorted(m.timing.items()),
         "tool_version": m.tool_version,
@@ -59,6 +60,9 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
             **{name: metrics.pop(name, None) for name in SHOT_METRICS},
             "other_metrics": sorted(metrics.items()),
             **_rectification(s.rectification),
+            "origin_label": s.origin.label if s.origin else None,
+            "origin_score": (s.origin.score if s.origin and s.origin.label != "unknown"
+                             else None),
         })
         reasons += [_reason(m.video.id, s.index, r) for r in s.reasons]
         if s.status != "accepted":

@@ -57,6 +57,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("reason_codes", pa.list_(_TEXT), "the video's reasons, or else its shots' (distinct, "
          "sorted): what `inspect` prints beside it"),
         ("overrides", _I32, "verdicts by hand the manifest honours"),
+        ("converted_share", _F64, "the share of its shots judged for origin that were judged "
+         "converted (`converted_share`), or null"),
         ("video_override", _TEXT, "the verdict given by hand to the whole video (reject, "
          "swap_eyes, not_stereo), or null"),
         ("recipe_hash", _TEXT, "the recipe's hash (the `recipes` table holds the recipe)"),
@@ -84,6 +86,10 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
          "(`rectification.applied`), or null where not estimated"),
         *((f"rectification_{name}", kind, f"`rectification.{name}`, or null")
           for name, kind in RECTIFICATION_FIELDS),
+        ("origin_label", _TEXT, "`origin.label`: native, converted, unknown; null where not "
+         "judged"),
+        ("origin_score", _F64, "`origin.score`, the probability of a conversion; null where "
+         "not judged or unknown"),
     ],
     "reasons": [
         ("video_id", _TEXT, "the video"),

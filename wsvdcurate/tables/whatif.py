@@ -20,7 +20,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..stages.checks import SHOT_CHECKS
+from ..stages.checks import SHOT_CHECKS, ShotCheck
 from .read import Tables
 
 STATIC = "frames.static_max_flow_px"  # per frame: a frame under it is dropped
@@ -78,6 +78,11 @@ class ShotVerdicts:
         self._recipes = recipes
         self.enabled = {c.key: self.switched_on(c.enabled) if c.enabled else None
                         for c in SHOT_CHECKS}
+        for c in SHOT_CHECKS:
+            rejects = self.rejecting(c)
+            if rejects is not None:
+                on = self.enabled[c.key]
+                self.enabled[c.key] = rejects if on is None else on & rejects
         self.thresholds = {c.key: self.setting(c.key, math.nan) for c in SHOT_CHECKS}
         self.carried = shots.column("carried").to_numpy(zero_copy_only=False).astype(bool)
         self.was_static = shots.column("was_static").to_numpy(zero_copy_only=False).astype(bool)
@@ -111,6 +116,18 @@ class ShotVerdicts:
         section, name = key.split(".")
         values = [bool(self._recipes[h].get(section, {}).get(name, section in self._recipes[h]))
                   if h in self._recipes else True for h in self._hashes.to_pylist()]
+        by_recipe = np.array([*values, True])  # (the last: a null hash)
+        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
+
+    def rejecting(self, check: ShotCheck) -> np.ndarray | None:
+        """Where a check that can also only flag (`ShotCheck.rejecting`: `[origin] action`)
+        rejects, per shot; None for the others."""
+        if check.rejecting is None:
+            return None
+        key, value = check.rejecting
+        section, name = key.split(".")
+        values = [self._recipes.get(h, {}).get(section, {}).get(name, value) == value
+                  for h in self._hashes.to_pylist()]
         by_recipe = np.array([*values, True])  # (the last: a null hash)
         return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
 

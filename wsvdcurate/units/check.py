@@ -23,6 +23,7 @@ from ..recipe import Recipe
 from ..review.thumbs import ShotThumbs, write_check_thumbnails
 from ..stages.brightness import check_brightness
 from ..stages.letterbox import Bars, bars_differ, detect_bars
+from ..stages.origin import converted_reason, judge_origin
 from ..stages.rectify import Correction, misaligned_reason, rectify_shot
 from ..stages.stereo_checks import (
     Disparity,
@@ -115,6 +116,13 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     # The review page's pictures of this frame, while its disparity is in hand (a few ms).
     write_check_thumbnails(thumbs, left, disp, disp.supervision(recipe.frames.valid))
     shot.metrics.update(metrics)
+    if recipe.origin.enabled:
+        # Once a shot, on the views and disparity in hand (about 50-150 ms at 640 px); judged
+        # on a shot the stereo checks reject too, as `--what-if` of their thresholds needs it
+        shot.origin = judge_origin(left, right, disp, recipe.origin, shot.rectification)
+        reason = converted_reason(shot.origin, recipe.origin)
+        if reason is not None and not reasons:
+            reasons = [reason]
     return (rejected(shot, reasons) if reasons else shot), bars, rig
 
 

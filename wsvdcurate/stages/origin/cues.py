@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...manifest import Rectification
 from ..stereo_checks import Disparity
 from .band import band_share, band_texture, disoccluded
 from .compensated import copy_residual, detail_residuals, shared_grain
@@ -14,9 +15,12 @@ CUES = ("copy_residual", "shared_grain", "band_texture", "band_share", "range_sh
         "edges_follow_colour", "vertical_residual_px")
 
 
-def measure_cues(left: np.ndarray, right: np.ndarray, disp: Disparity) -> dict[str, float | None]:
+def measure_cues(left: np.ndarray, right: np.ndarray, disp: Disparity,
+                 rectification: Rectification | None = None) -> dict[str, float | None]:
     """Each cue's value (None: nothing to measure it on), and the share of the view with
-    texture (`texture_share`), which says how much evidence there is."""
+    texture (`texture_share`), which says how much evidence there is. The vertical residual is
+    the rectification's before correction where the shot has one (the disparity's own, after
+    it, is about 0 for any rig), else the disparity's."""
     residuals = detail_residuals(left, right, disp)
     band = disoccluded(disp)
     values = {
@@ -26,7 +30,10 @@ def measure_cues(left: np.ndarray, right: np.ndarray, disp: Disparity) -> dict[s
         "band_share": band_share(disp, band),
         "range_share": range_share(disp),
         "edges_follow_colour": edges_follow_colour(left, disp),
-        "vertical_residual_px": vertical_residual(disp),
+        "vertical_residual_px": (rectification.residual_before_px
+                                 if rectification is not None
+                                 and rectification.residual_before_px is not None
+                                 else vertical_residual(disp)),
         "texture_share": texture_share(left),
     }
     return {k: (None if v is None else round(v, 4)) for k, v in values.items()}
