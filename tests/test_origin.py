@@ -99,9 +99,12 @@ def test_a_converted_clip_is_rejected_and_its_native_kept(tmp_path):
     assert shot["origin"]["evidence"] in reason["message"]
     assert found["fox_converted.mp4"]["converted_share"] == 1.0
 
-    recipe.write_text("[text]\nenabled = false\n[origin]\naction = \"flag\"\n")
+    # (its 30 frames move less than the static check asks: that check off here)
+    recipe.write_text("[text]\nenabled = false\n[origin]\naction = \"flag\"\n"
+                      "[frames]\nstatic_max_flow_px = 0.0\n")
     code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
                            "--recipe", str(recipe))
     assert code == 0, output
     (flagged,) = manifests(out)["fox_converted.mp4"]["shots"]
-    assert flagged["status"] == "accepted" and flagged["origin"]["label"] == "converted"
+    assert flagged["origin"]["label"] == "converted", flagged["reasons"]
+    assert flagged["status"] == "accepted", flagged["reasons"]
