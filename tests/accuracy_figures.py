@@ -237,7 +237,40 @@ def figures() -> str:
         "|---|---|---|---|---|---|---|",
         *rectified,
         "",
+        *origin_rows(),
     ])
+
+
+def origin_rows() -> list[str]:
+    """The origin judgement's confusion table on the labelled set (`train_origin.py`: each
+    scene held out of the training of its own verdict), and on the real converters' outputs
+    under the shipped weights."""
+    from conversions import real_converted
+    from train_origin import confusion, dataset, held_out_scores, measured
+
+    from wsvdcurate.stages.origin.model import load_model
+
+    threshold = Recipe().origin.threshold
+    pairs, cues = dataset()
+    table = confusion(pairs, held_out_scores(pairs, cues), threshold)
+    real = real_converted()
+    model = load_model()
+    for pair, c in zip(real, measured(real), strict=True):
+        row = table.setdefault(f"real: {pair.way}", [0, 0])
+        row[0] += model.score(c) > threshold
+        row[1] += 1
+    return [
+        f"The origin judgement (`[origin] threshold = {threshold}`): of each kind of pair, how "
+        "many are judged converted. The native pairs and their conversions are judged by weights "
+        "trained without their scene; the real converters' outputs (rows `real:`) by the "
+        "shipped weights, which never saw them.",
+        "",
+        "| pairs | origin | judged native | judged converted |",
+        "|---|---|---|---|",
+        *(f"| {way} | {'native' if way == 'native' else 'converted'} | {total - hit} | {hit} |"
+          for way, (hit, total) in table.items()),
+        "",
+    ]
 
 
 def main() -> None:

@@ -108,3 +108,23 @@ def test_a_converted_clip_is_rejected_and_its_native_kept(tmp_path):
     (flagged,) = manifests(out)["fox_converted.mp4"]["shots"]
     assert flagged["origin"]["label"] == "converted", flagged["reasons"]
     assert flagged["status"] == "accepted", flagged["reasons"]
+
+
+def test_a_page_naming_a_conversion_weighs_in_but_never_decides_alone():
+    """`site_says_converted` from the words uploaders and converters use (iw3's file names end
+    in _LRF_Full_SBS); a native rig's page says none of them. The site's word adds
+    `[origin] site_weight` to the log-odds: a borderline shot tips, a clear native stays."""
+    from wsvdcurate.fetch.evidence import conversion_evidence
+
+    said = conversion_evidence({"title": "Avatar 2D to 3D", "tags": ["Owl3D", "vr"],
+                                "filename": "clip_LRF_Full_SBS.mp4",
+                                "description": "converted with iw3"})
+    assert said == ["title: 2D to 3D", "description: iw3", "filename: LRF_Full_SBS",
+                    "tag: Owl3D"]
+    assert conversion_evidence({"title": "VR180 3D hike on a dual-fisheye camera",
+                                "tags": ["3D", "sbs"], "description": "shot in stereo"}) == []
+    model, weight = load_model(), Recipe().origin.site_weight
+    middlebury = working(next(p for p in native_pairs(clips=False) if p.name == "middlebury"))
+    (cues,) = measured([middlebury])
+    assert model.score(cues, weight) <= Recipe().origin.threshold
+    assert model.score(cues, weight) > model.score(cues)

@@ -105,7 +105,7 @@ def confusion(pairs: list[Labelled], scores: list[float], threshold: float) -> d
     table: dict[str, list] = {}
     for pair, score in zip(pairs, scores, strict=True):
         row = table.setdefault(pair.way, [0, 0])
-        row[0] += score >= threshold
+        row[0] += score > threshold
         row[1] += 1
     return table
 

@@ -83,6 +83,9 @@ class SourceInfo(_Model):
     site_says_stereo: bool | None = Field(
         None, description="the site marks the video 3D/VR (its title, tags or formats); true "
         "with format `mono` means the format fetched carries one eye: fetch another")
+    site_says_converted: bool | None = Field(
+        None, description="the site's title, description, tags or file name name a 2D-to-3D "
+        "conversion or a converter; it weighs in on each shot's origin (`[origin] site_weight`)")
 
     def line(self) -> str:
         """Where the video came from, in one line: page, title, uploader, licence, clip."""

@@ -216,6 +216,11 @@ class OriginConfig(_Stage):
         0.05, ge=0, le=1, description="share of the middle frame's left view with texture "
         "under which the judgement is `unknown` (a flat scene shows too little)",
     )
+    site_weight: float = Field(
+        1.0, ge=0, description="log-odds added to a shot's score where the page it was fetched "
+        "from names a conversion (`video.source.site_says_converted`): 1.0 takes 0.27 to 0.5, "
+        "never decisive alone",
+    )
 
 
 class FramesConfig(_Stage):

@@ -29,7 +29,7 @@ import av
 from ..recipe import StereoFormatConfig
 from ..video import sha256_file
 from .clips import ClipCancelled, Cut, cut_clip
-from .evidence import format_selector, says_stereo, site_evidence
+from .evidence import conversion_evidence, format_selector, says_stereo, site_evidence
 from .failures import classify
 from .lists import LIST_TYPES, Listed, listed_videos
 from .ranges import ReadCancelled, serves_ranges
@@ -182,8 +182,10 @@ class _YtdlpLog:
 
 def _described(record: SourceRecord, info: dict[str, Any]) -> SourceRecord:
     evidence = site_evidence(info)
+    converted = conversion_evidence(info)
     return record.model_copy(update={
         "site_evidence": evidence, "site_says_stereo": says_stereo(evidence) or None,
+        "conversion_evidence": converted, "site_says_converted": bool(converted) or None,
         "id": info.get("id"), "extractor": info.get("extractor_key") or info.get("extractor"),
         "webpage_url": info.get("webpage_url"), "title": info.get("title"),
         "uploader": info.get("uploader"), "upload_date": info.get("upload_date"),

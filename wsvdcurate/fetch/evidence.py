@@ -31,6 +31,24 @@ TEXT_FIELDS = ("title", "description")
 MONO_LAYOUTS = {"mono", "monoscopic", "none", "2d", "false", "0"}
 
 
+# Words that name a 2D-to-3D conversion or a converter (iw3's file names end in _LRF_Full_SBS).
+CONVERTED_WORDS = re.compile(
+    r"(?<![a-z0-9])(2d[- ]?(?:to|2)[- ]?3d|converted(?: to| into)? 3d|3d conver(?:sion|ted)|"
+    r"convert(?:ed)? from 2d|iw3|owl3d|stereocrafter|depthflow|lrf[_ ]full[_ ]sbs|"
+    r"2d-3d)(?![a-z0-9])", re.I)
+CONVERSION_FIELDS = ("title", "description", "filename", "_filename")
+
+
+def conversion_evidence(info: dict[str, Any]) -> list[str]:
+    """Every word of a video's title, description, tags or file name that names a 2D-to-3D
+    conversion or a converter, as `where: what`."""
+    found = [f"{field}: {m.group(1)}" for field in CONVERSION_FIELDS
+             for m in CONVERTED_WORDS.finditer(str(info.get(field) or ""))]
+    found += [f"tag: {tag}" for tag in info.get("tags") or []
+              if CONVERTED_WORDS.search(str(tag))]
+    return _unique(found)
+
+
 def site_evidence(info: dict[str, Any]) -> list[str]:
     """Every hint of stereo or a projection in a video's info dict, as `where: what`."""
     found: list[str] = []

@@ -134,6 +134,12 @@ class SourceRecord(BaseModel):
     site_says_stereo: bool | None = Field(
         None, description="true: the site marks the video 3D/VR; with a mono verdict, the "
         "format fetched carries one eye: choose another")
+    site_says_converted: bool | None = Field(
+        None, description="true: the title, description, tags or file name name a 2D-to-3D "
+        "conversion or a converter (`conversion_evidence`); it weighs in on each shot's origin, "
+        "never decisive alone")
+    conversion_evidence: list[str] = Field(
+        default_factory=list, description="the words that said so (`title: 2D to 3D`)")
     fetched_at: str = Field(description="when it ended, ISO 8601 UTC")
     attempts: int = Field(1, description="fetches of this source so far, reruns included")
 
@@ -145,7 +151,8 @@ class SourceRecord(BaseModel):
         return SourceInfo(url=self.webpage_url or self.url, id=self.id, extractor=self.extractor,
                           title=self.title, uploader=self.uploader, license=self.license,
                           upload_date=self.upload_date, start=self.start, end=self.end,
-                          clip_start_s=self.clip_start_s, site_says_stereo=self.site_says_stereo)
+                          clip_start_s=self.clip_start_s, site_says_stereo=self.site_says_stereo,
+                          site_says_converted=self.site_says_converted)
 
     def line(self) -> str:
         empty = {"site_evidence"} if not self.site_evidence else None

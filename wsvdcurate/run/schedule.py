@@ -8,6 +8,7 @@ threshold redoes only the units whose keys changed (`keys.Keys`).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -186,6 +187,8 @@ class Run:
         if fmt.label not in STEREO_LABELS or rejects_video(job.overrides):
             return
         tasks = shot_tasks(job.path, job.id, self.store, job.probe, analysis, self.recipe, fmt)
+        if job.info.source is not None and job.info.source.site_says_converted:
+            tasks = [dataclasses.replace(t, site_says_converted=True) for t in tasks]
         self._report("shots_total", len(tasks))
         for task in tasks:
             finished = cache.shot(task.index, keys.shot(job.overrides, task.index))

@@ -24,6 +24,7 @@ def manifest_rows(m: Manifest, key: str, modified_ns: int | None) -> Rows:
         "source": source.line() if source else None,
         "source_uploader": source.uploader if source else None,
         "site_says_stereo": getattr(source, "site_says_stereo", None) if source else None,
+        "site_says_converted": getattr(source, "site_says_converted", None) if source else None,
         "status": m.status,
         "error_code": m.error.code if m.error else None,
         "error_message": m.error.message if m.error else None,

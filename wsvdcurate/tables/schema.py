@@ -33,6 +33,8 @@ COLUMNS: dict[str, list[tuple[str, pa.DataType, str]]] = {
         ("source_uploader", _TEXT, "the uploader or channel the site names "
          "(`video.source.uploader`), or null"),
         ("site_says_stereo", _BOOL, "the site marks it 3D/VR (`video.source.site_says_stereo`)"),
+        ("site_says_converted", _BOOL, "the site names a 2D-to-3D conversion "
+         "(`video.source.site_says_converted`)"),
         ("status", _TEXT, "`ok`, `rejected` or `failed`"),
         ("error_code", _TEXT, "`error.code` of a failed video, or null"),
         ("error_message", _TEXT, "`error.message`, or null"),

@@ -119,7 +119,8 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
     if recipe.origin.enabled:
         # Once a shot, on the views and disparity in hand (about 50-150 ms at 640 px); judged
         # on a shot the stereo checks reject too, as `--what-if` of their thresholds needs it
-        shot.origin = judge_origin(left, right, disp, recipe.origin, shot.rectification)
+        shot.origin = judge_origin(left, right, disp, recipe.origin, shot.rectification,
+                                   task.site_says_converted)
         reason = converted_reason(shot.origin, recipe.origin)
         if reason is not None and not reasons:
             reasons = [reason]

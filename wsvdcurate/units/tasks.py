@@ -51,6 +51,7 @@ class ShotTask:
     end_frame: int
     view: View | None = None  # the perspective view of equirectangular eyes
     source_shot: int | None = None  # the video's shot it is a view of
+    site_says_converted: bool = False  # the page it was fetched from names a conversion
 
 
 def shot_tasks(path: Path, video_id: str, store: OutStore, probe: Probe, analysis: VideoAnalysis,

@@ -40,18 +40,23 @@ EVIDENCE = {
 
 
 def judge_origin(left: np.ndarray, right: np.ndarray, disp: Disparity, cfg: OriginConfig,
-                 rectification: Rectification | None = None) -> Origin:
+                 rectification: Rectification | None = None,
+                 site_says_converted: bool = False) -> Origin:
     """The shot's origin from its middle frame's views (the right one as rectified) and their
-    disparity; `rectification`, the shot's, whose residual before correction is a cue."""
+    disparity; `rectification`, the shot's, whose residual before correction is a cue; where
+    the page it came from names a conversion, `[origin] site_weight` is added to the log-odds."""
     cues = measure_cues(left, right, disp, rectification)
     model = load_model()
-    score = round(model.score(cues), 4)
+    prior = cfg.site_weight if site_says_converted else 0.0
+    score = round(model.score(cues, prior), 4)
     if (cues["texture_share"] or 0.0) < cfg.min_texture_share:
         return Origin(label="unknown", score=score, cues=_recorded(cues),
                       evidence="too little texture to judge")
     label = "converted" if score > cfg.threshold else "native"
-    return Origin(label=label, score=score, cues=_recorded(cues),
-                  evidence=deciding_evidence(model.contributions(cues), label))
+    evidence = deciding_evidence(model.contributions(cues), label)
+    if prior and label == "converted":
+        evidence += "; the page it came from names a conversion"
+    return Origin(label=label, score=score, cues=_recorded(cues), evidence=evidence)
 
 
 def deciding_evidence(contributions: dict[str, float], label: str, count: int = 2) -> str:

@@ -39,9 +39,10 @@ class Model:
         return {name: c * x for name, c, x in zip(self.features, self.coef, self.inputs(cues),
                                                   strict=True)}
 
-    def score(self, cues: dict[str, float | None]) -> float:
-        """The probability that the pair is converted, 0-1."""
-        logit = self.intercept + sum(self.contributions(cues).values())
+    def score(self, cues: dict[str, float | None], prior: float = 0.0) -> float:
+        """The probability that the pair is converted, 0-1; `prior`, log-odds added (other
+        evidence than the views')."""
+        logit = self.intercept + prior + sum(self.contributions(cues).values())
         return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, logit))))
 
 
