@@ -128,3 +128,30 @@ def test_a_page_naming_a_conversion_weighs_in_but_never_decides_alone():
     (cues,) = measured([middlebury])
     assert model.score(cues, weight) <= Recipe().origin.threshold
     assert model.score(cues, weight) > model.score(cues)
+
+
+def test_the_screen_judges_a_conversion_before_the_download(tmp_path):
+    """`fetch --screen`'s verdict on a few seconds: a pan over Middlebury's native pair is
+    stereo and native; the same pan over a conversion of its left view (a smooth backward warp)
+    is judged converted, which a fetch records as the status `converted`."""
+    from origin_clips import pan_clip
+
+    from wsvdcurate.fetch.download import _verdict
+    from wsvdcurate.fetch.records import SourceRecord
+    from wsvdcurate.fetch.screen import screen_file
+
+    require_test_data()
+    middlebury = next(p for p in native_pairs(clips=False) if p.name == "middlebury")
+    left, right = convert(middlebury.left, dense_disparity(middlebury), "backward_smooth", 0.03)
+    converted = pan_clip(working(Labelled("c", left, right, True, "backward_smooth")),
+                         tmp_path / "converted.mp4")
+    native = pan_clip(working(middlebury), tmp_path / "native.mp4")
+    recipe = Recipe()
+    screens = {path.stem: screen_file(path, recipe.stereo_format, 1.0, recipe.origin)
+               for path in (native, converted)}
+    assert screens["native"].label == screens["converted"].label == "sbs"
+    assert screens["native"].origin_label == "native", screens["native"]
+    assert screens["converted"].origin_label == "converted", screens["converted"]
+    record = _verdict(SourceRecord(source="x", status="ok", fetched_at="now"),
+                      screens["converted"])
+    assert record.status == "converted" and "removed" in record.error  # screened whole

@@ -137,14 +137,16 @@ def fetch(sources: tuple[str, ...], folder: Path, jobs: int, rate: str | None, m
     of them) into DIR with yt-dlp, recording what became of each in DIR/sources.jsonl."""
     rate_bytes = _bandwidth(rate)
     try:
-        stereo_format = load_recipe(*recipes).stereo_format
+        recipe = load_recipe(*recipes)
     except RecipeError as exc:
         raise click.UsageError(str(exc)) from exc
+    stereo_format = recipe.stereo_format
     options = FetchOptions(
         max_height=max_height, retries=retries, timeout_s=timeout_s,
         rate_bytes_s=rate_bytes / jobs if rate_bytes else None, max_per_source=max_per_source,
         screen=screen, screen_seconds=screen_seconds, stereo_format=stereo_format,
-        cookies=cookies, cookies_from_browser=_browser_cookies(cookies_from_browser),
+        origin=recipe.origin if recipe.origin.enabled else None, cookies=cookies,
+        cookies_from_browser=_browser_cookies(cookies_from_browser),
         sleep_s=sleep_s, max_per_hour=max_per_hour)
     log_to_stderr(log_level)
     summary = _fetch(list(sources), folder, options, jobs, retry_unavailable)

@@ -26,7 +26,7 @@ from typing import Any
 
 import av
 
-from ..recipe import StereoFormatConfig
+from ..recipe import OriginConfig, StereoFormatConfig
 from ..video import sha256_file
 from .clips import ClipCancelled, Cut, cut_clip
 from .evidence import conversion_evidence, format_selector, says_stereo, site_evidence
@@ -60,6 +60,7 @@ class FetchOptions:
     screen: bool = False                # judge a few seconds before fetching a video whole
     screen_seconds: float = 4.0
     stereo_format: StereoFormatConfig = field(default_factory=StereoFormatConfig)
+    origin: OriginConfig | None = None  # the screen judges a stereo video's origin too
     cookies: Path | None = None         # a Netscape cookies.txt, as yt-dlp's --cookies
     cookies_from_browser: tuple | None = None  # yt-dlp's (browser, profile, keyring, container)
     sleep_s: float = 0.0                # between requests to a site, and before each download
@@ -88,7 +89,7 @@ def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threadi
         whole = None
         if options.screen:
             record, whole = _screened(record, info, options, stop)
-            if record.status == "not_stereo":
+            if record.status in ("not_stereo", "converted"):
                 return record
         fetched = (_kept_whole(source, info, folder, whole, options, stop) if whole is not None
                    else _download(source, info, folder, options, stop))
@@ -96,8 +97,8 @@ def fetch_one(source: Source, folder: Path, options: FetchOptions, stop: threadi
             from .screen import screen_file  # the format stage's imports: only for --screen
 
             record = _verdict(record, screen_file(fetched.path, options.stereo_format,
-                                                  options.screen_seconds))
-            if record.status == "not_stereo":
+                                                  options.screen_seconds, options.origin))
+            if record.status in ("not_stereo", "converted"):
                 fetched.path.unlink()
                 return record
     except FetchCancelled:
@@ -209,7 +210,8 @@ def _screened(record: SourceRecord, info: dict[str, Any], options: FetchOptions,
     cfg, seconds = options.stereo_format, options.screen_seconds
     try:
         screen, whole = screen_remote(info, cfg, seconds, options.timeout_s, stop,
-                                      _clip_center(record.start, record.end, seconds))
+                                      _clip_center(record.start, record.end, seconds),
+                                      options.origin)
     except ReadCancelled:
         raise FetchCancelled from None
     except ScreenError as exc:
@@ -260,6 +262,12 @@ def _verdict(record: SourceRecord, screen: Screen) -> SourceRecord:
             message += ("; the site says it is 3D (site_evidence): the format chosen may carry "
                         "one eye, try another (--max-height, or yt-dlp -F to list them)")
         update |= {"status": "not_stereo", "error": message, "fetched_at": now_utc()}
+    elif screen.origin_label == "converted":
+        kept = "removed" if screen.method == "whole_file" else "not downloaded"
+        update |= {"status": "converted", "fetched_at": now_utc(),
+                   "error": f"judged a 2D-to-3D conversion on {screen.seconds:g} s from "
+                   f"{screen.start_s:g} s (origin score {screen.origin_score:g}): {kept}; "
+                   "fetch it without --screen, or with [origin] enabled = false, to keep it"}
     return record.model_copy(update=update)
 
 

@@ -89,7 +89,7 @@ class FetchProgress:
 
     def ended(self, record: SourceRecord, reused: bool) -> None:
         kind = ("ok" if record.status == "ok" else
-                "screened out" if record.status == "not_stereo" else "failed")
+                "screened out" if record.status in ("not_stereo", "converted") else "failed")
         with self._lock:
             self.counts["done"] += 1
             self.counts[kind] += 1

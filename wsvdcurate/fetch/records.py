@@ -29,11 +29,11 @@ RECORDS_FILE = "sources.jsonl"
 
 LOCK_FILE = ".sources.lock"
 
-FetchStatus = Literal["ok", "not_stereo", "unavailable", "forbidden", "not_video", "invalid",
-                      "refused", "blocked", "timeout", "network_error", "server_error",
+FetchStatus = Literal["ok", "not_stereo", "converted", "unavailable", "forbidden", "not_video",
+                      "invalid", "refused", "blocked", "timeout", "network_error", "server_error",
                       "truncated", "error"]
 # A rerun will not change these (without --retry-unavailable for the remote ones)...
-REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video", "not_stereo"}
+REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video", "not_stereo", "converted"}
 PERMANENT = {"ok", "invalid", "refused", *REMOTE_PERMANENT}
 # ... and may fix these: exit status 1 while any is left.
 RETRYABLE = {"blocked", "timeout", "network_error", "server_error", "truncated", "error"}
@@ -42,6 +42,8 @@ STATUS_MEANING = {
     "ok": "fetched: `file` is complete (its bytes and sha256 are recorded)",
     "not_stereo": "--screen judged a few seconds of it mono (or anaglyph): not downloaded, "
                   "not retried; `screen` has the format scores",
+    "converted": "--screen judged a few seconds of its stereo a 2D-to-3D conversion ([origin]): "
+                 "not downloaded, not retried; `screen` has the origin score",
     "unavailable": "removed, private or not found (HTTP 404/410): not retried",
     "forbidden": "refused by the site (HTTP 403, geo- or age-restricted): not retried",
     "not_video": "the page holds no video yt-dlp can find: not retried",
@@ -92,6 +94,11 @@ class Screen(BaseModel):
     scores: dict[str, float] = Field(description="the format stage's scores per label")
     frames_sampled: int
     decided_by: str = Field(description="content, or container (its declared packing)")
+    origin_label: str | None = Field(
+        None, description="the origin judgement on the middle sample's views (native, "
+        "converted, unknown); null: not stereo, not perspective, or [origin] off")
+    origin_score: float | None = Field(None, description="its score, the probability of a "
+                                       "conversion")
 
 
 class SourceRecord(BaseModel):

@@ -20,13 +20,14 @@ from typing import Any
 from urllib.parse import urljoin
 
 import av
+import cv2
 import numpy as np
 
-from ..recipe import StereoFormatConfig
+from ..recipe import OriginConfig, StereoFormatConfig
 from ..stages.stereo_format import STEREO_LABELS, anaglyph_score, detect_format, sample_scores
 from ..units.analysis import ANALYSIS_SCALER
 from ..units.threads import on_cores
-from ..video import frame_container_stereo, scaled_size, to_rgb
+from ..video import frame_container_stereo, scaled_size, split_views, to_rgb
 from .ranges import RangeReader, open_remote, read_all
 from .records import Screen
 
@@ -44,42 +45,70 @@ def is_stereo(screen: Screen) -> bool:
 
 def screen_remote(info: dict[str, Any], cfg: StereoFormatConfig, seconds: float,
                   timeout_s: float, stop: threading.Event | None = None,
-                  center_s: float | None = None) -> tuple[Screen, bytes | None]:
+                  center_s: float | None = None, origin: OriginConfig | None = None
+                  ) -> tuple[Screen, bytes | None]:
     """Screen the format yt-dlp chose (`info`'s url, protocol and headers) on `seconds` around
     `center_s` (a clip's middle; None: the video's); with the whole file where the screen
     happened to read all of it (a video not much longer than `seconds`), so that it is not
     transferred twice."""
     url, headers = info["url"], info.get("http_headers")
     if str(info.get("protocol") or "") in HLS_PROTOCOLS:
-        return _screen_hls(url, headers, cfg, seconds, timeout_s, center_s), None
+        return _screen_hls(url, headers, cfg, seconds, timeout_s, center_s, origin), None
     reader = open_remote(url, headers, timeout_s, stop)
     try:
         method = "range" if isinstance(reader, RangeReader) else "from_start"
-        start, decoded, fmt = _judge(reader, cfg, seconds, method == "range", center_s)
+        start, decoded, fmt = _judge(reader, cfg, seconds, method == "range", center_s, origin)
     finally:
         reader.close()
     whole = reader.whole() if isinstance(reader, RangeReader) else None
     return _screen(method, start, decoded, reader.bytes_read, reader.size, fmt), whole
 
 
-def screen_file(path: Path, cfg: StereoFormatConfig, seconds: float) -> Screen:
+def screen_file(path: Path, cfg: StereoFormatConfig, seconds: float,
+                origin: OriginConfig | None = None) -> Screen:
     """Screen a file downloaded whole (no part of it could be read alone)."""
     with open(path, "rb") as file:
-        start, decoded, fmt = _judge(file, cfg, seconds, True)
+        start, decoded, fmt = _judge(file, cfg, seconds, True, origin=origin)
     size = path.stat().st_size
     return _screen("whole_file", start, decoded, size, size, fmt)
 
 
 def _screen(method: str, start: float, decoded: float, bytes_read: int, size: int | None,
-            fmt: Any) -> Screen:
+            judged: tuple[Any, Any]) -> Screen:
+    fmt, origin = judged
     return Screen(method=method, start_s=round(start, 3), seconds=round(decoded, 3),
                   bytes_read=bytes_read, file_bytes=size, label=fmt.label,
                   confidence=fmt.confidence, scores=fmt.scores,
-                  frames_sampled=fmt.frames_sampled, decided_by=fmt.source)
+                  frames_sampled=fmt.frames_sampled, decided_by=fmt.source,
+                  origin_label=origin.label if origin else None,
+                  origin_score=origin.score if origin else None)
+
+
+_WORKING_WIDTH = 640  # the stereo checks' default working width, one view
+
+
+def screened_origin(frames: list[np.ndarray], fmt: Any, cfg: OriginConfig | None) -> Any:
+    """The origin judgement on the middle sample's views, un-squeezed to their display aspect
+    at the checks' working width, where the format is stereo and perspective; else None."""
+    if cfg is None or not cfg.enabled or fmt.label not in ("sbs", "top_bottom") or (
+            fmt.projection != "perspective"):
+        return None
+    from ..flow import create_backend
+    from ..stages.origin import judge_origin
+    from ..stages.stereo_checks import compute_disparity
+
+    left, right = split_views(frames[len(frames) // 2], fmt.label, fmt.layout.right_first)
+    h, w = left.shape[:2]
+    size = scaled_size(round(w * fmt.layout.squeeze_x), round(h * fmt.layout.squeeze_y),
+                       _WORKING_WIDTH)
+    left, right = (cv2.resize(v, size, interpolation=cv2.INTER_AREA) for v in (left, right))
+    disp = compute_disparity(left, right, create_backend("sgbm"), 1.0)
+    return judge_origin(left, right, disp, cfg)
 
 
 def _judge(file: Any, cfg: StereoFormatConfig, seconds: float, seek: bool,
-           center_s: float | None = None) -> tuple[float, float, Any]:
+           center_s: float | None = None, origin: OriginConfig | None = None
+           ) -> tuple[float, float, tuple[Any, Any]]:
     """(where the decoded stretch starts, its length, the format) of `seconds` of `file`
     around `center_s` (None: its middle) where it can `seek`, else from its start."""
     try:
@@ -101,7 +130,7 @@ def _judge(file: Any, cfg: StereoFormatConfig, seconds: float, seek: bool,
     scored = on_cores(functools.partial(sample_scores, cfg=cfg), frames)
     fmt = detect_format(frames, stream.width, stream.height, cfg, frame_container_stereo(first),
                         scored, lambda s: on_cores(functools.partial(anaglyph_score, cfg=cfg), s))
-    return t0, t1 - t0, fmt
+    return t0, t1 - t0, (fmt, screened_origin(frames, fmt, origin))
 
 
 def _sampled(container: Any, stream: Any, cfg: StereoFormatConfig, seconds: float,
@@ -127,7 +156,8 @@ def _sampled(container: Any, stream: Any, cfg: StereoFormatConfig, seconds: floa
 
 
 def _screen_hls(url: str, headers: dict[str, str] | None, cfg: StereoFormatConfig,
-                seconds: float, timeout_s: float, center_s: float | None) -> Screen:
+                seconds: float, timeout_s: float, center_s: float | None,
+                origin: OriginConfig | None = None) -> Screen:
     """The segments of an HLS media playlist that cover `seconds` at its middle, fetched and
     decoded as one stream (MPEG-TS segments concatenate; an fMP4 stream's init comes first)."""
     playlist = read_all(url, headers, timeout_s)
@@ -145,7 +175,7 @@ def _screen_hls(url: str, headers: dict[str, str] | None, cfg: StereoFormatConfi
     data = bytearray(read_all(init, headers, timeout_s) if init else b"")
     for segment in chosen:
         data += read_all(segment, headers, timeout_s)
-    _, decoded, fmt = _judge(io.BytesIO(bytes(data)), cfg, seconds, False)
+    _, decoded, fmt = _judge(io.BytesIO(bytes(data)), cfg, seconds, False, origin=origin)
     return _screen("hls_segments", start or 0.0, decoded, len(playlist) + len(data), None, fmt)
 
 
