@@ -98,6 +98,11 @@ def test_a_converted_clip_is_rejected_and_its_native_kept(tmp_path):
     assert reason["value"] == shot["origin"]["score"] > reason["threshold"] == 0.5
     assert shot["origin"]["evidence"] in reason["message"]
     assert found["fox_converted.mp4"]["converted_share"] == 1.0
+    video_id = found["fox_converted.mp4"]["video"]["id"]
+    evidence = out / "review" / "thumbs" / video_id / "shot_0000.origin.jpg"
+    assert evidence.stat().st_size > 1000  # the review page's picture of what decided
+    assert not (out / "review" / "thumbs" / found["fox.mp4"]["video"]["id"] /
+                "shot_0000.origin.jpg").exists()
 
     # (its 30 frames move less than the static check asks: that check off here)
     recipe.write_text("[text]\nenabled = false\n[origin]\naction = \"flag\"\n"

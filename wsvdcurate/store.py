@@ -190,8 +190,8 @@ class OutStore:
 
     @staticmethod
     def thumbs_key(video_id: str, shot: int, kind: str) -> str:
-        """A review picture of a shot: kind "left.jpg", "disparity.jpg", "valid.png", "json" or
-        "strip.jpg"."""
+        """A review picture of a shot: kind "left.jpg", "disparity.jpg", "valid.png", "json",
+        "strip.jpg" or "origin.jpg" (a converted shot's evidence)."""
         return f"{THUMBS}/{video_id}/shot_{shot:04d}.{kind}"
 
     @staticmethod

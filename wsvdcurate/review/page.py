@@ -41,11 +41,12 @@ def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
 
 
 def _pictures(out: OutStore, video_id: str, index: int) -> dict[str, Any]:
-    """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip)
-    and the colour map's range."""
+    """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip,
+    o: a converted shot's evidence) and the colour map's range."""
     thumbs = ShotThumbs.of(out, video_id, index)
     have = "".join(flag for flag, path in (("l", thumbs.left), ("d", thumbs.disparity),
-                                           ("v", thumbs.valid), ("s", thumbs.strip))
+                                           ("v", thumbs.valid), ("s", thumbs.strip),
+                                           ("o", thumbs.origin))
                    if thumbs.has(path))
     found: dict[str, Any] = {"p": have}
     try:

@@ -36,12 +36,13 @@ class ShotThumbs:
     valid: str
     meta: str
     strip: str
+    origin: str  # a converted shot's evidence (review/origin_picture.py)
 
     @classmethod
     def of(cls, store: OutStore, video_id: str, index: int) -> ShotThumbs:
         return cls(store, *(store.thumbs_key(video_id, index, kind)
                             for kind in ("left.jpg", "disparity.jpg", "valid.png", "json",
-                                         "strip.jpg")))
+                                         "strip.jpg", "origin.jpg")))
 
     def has(self, key: str) -> bool:
         return self.store.is_file(key)

@@ -20,6 +20,7 @@ from ..manifest import (
     Shot,
 )
 from ..recipe import Recipe
+from ..review.origin_picture import write_evidence_picture
 from ..review.thumbs import ShotThumbs, write_check_thumbnails
 from ..stages.brightness import check_brightness
 from ..stages.letterbox import Bars, bars_differ, detect_bars
@@ -124,6 +125,10 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
         reason = converted_reason(shot.origin, recipe.origin)
         if reason is not None and not reasons:
             reasons = [reason]
+        if shot.origin.label == "converted":
+            write_evidence_picture(task.store, thumbs.origin, left, right, disp)
+        elif thumbs.has(thumbs.origin):  # an earlier recipe's verdict
+            task.store.remove(thumbs.origin)
     return (rejected(shot, reasons) if reasons else shot), bars, rig
 
 

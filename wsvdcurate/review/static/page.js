@@ -193,6 +193,7 @@
       metricTable(video, shot));
     if (shot.r.length) card.append(reasonList(shot.r));
     if (shot.p.includes("s")) card.append(el("img", { class: "strip", src: thumb(video.id, shot.i, "strip.jpg"), alt: "kept frames", loading: "lazy" }));
+    if (shot.p.includes("o")) card.append(el("img", { class: "strip", src: thumb(video.id, shot.i, "origin.jpg"), alt: "origin evidence: left and right views around the band only the right eye sees (outlined)", title: "judged converted: the band only the right eye sees, left and right views side by side", loading: "lazy" }));
     card.append(...[controls(video, shot.i, [["accept", "accept"], ["reject", "reject"], [null, "clear"]])].filter(Boolean));
     return card;
   }
