@@ -9,6 +9,8 @@ converters make a second view (SOURCES.md of converted/):
 - `forward_stretch`: forward warp by disparity (nearest wins), holes filled by stretching the
   background beside them (generic DIBR);
 - `forward_inpaint`: the same, holes inpainted (cv2.inpaint, Telea);
+- `forward_texture`: the same, holes filled with the background's own texture beside them
+  (mirrored into the hole), as learned inpainting (3d-photo-inpainting, diffusion) fills them;
 - `backward_smooth`: a backward warp with a smoothed disparity: texture stretched across the
   depth edges, no occluded band;
 - `simple_cues`: a depth from simple cues (lower in the frame is nearer, brighter is nearer),
@@ -32,7 +34,8 @@ from fixtures import SHARED
 
 WIDTH = 640  # the stereo checks' working width
 SOURCE_WIDTH = 1280  # the widest a pair is kept at for converting (converters work at source size)
-WAYS = ("forward_stretch", "forward_inpaint", "backward_smooth", "simple_cues", "half_way")
+WAYS = ("forward_stretch", "forward_inpaint", "forward_texture", "backward_smooth", "simple_cues",
+        "half_way")
 
 
 @dataclass
@@ -307,6 +310,27 @@ def fill_stretch(view: np.ndarray, holes: np.ndarray) -> np.ndarray:
     return view[rows, nearest]
 
 
+def fill_texture(view: np.ndarray, holes: np.ndarray) -> np.ndarray:
+    """Holes filled with the texture to their right mirrored into them: each hole pixel takes
+    the pixel as far beyond the hole's right end as it is before it."""
+    h, w = holes.shape
+    cols = np.arange(w)[None, :]
+    idx = np.where(~holes, cols, w)
+    end = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]  # first non-hole at or after x
+    source = np.where(holes, 2 * end - cols - 1, cols)
+    source = np.where((end < w) & (source < w), source, fill_index(holes))
+    return view[np.arange(h)[:, None], np.clip(source, 0, w - 1)]
+
+
+def fill_index(holes: np.ndarray) -> np.ndarray:
+    """The column each pixel takes in `fill_stretch` (for holes with nothing to mirror)."""
+    h, w = holes.shape
+    idx = np.where(~holes, np.arange(w)[None, :], w)
+    nearest = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
+    before = np.maximum.accumulate(np.where(~holes, np.arange(w)[None, :], -1), axis=1)
+    return np.where(nearest < w, nearest, np.clip(before, 0, w - 1))
+
+
 def backward_warp(view: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """view sampled at x + shift (a smooth shift: no holes)."""
     h, w = shift.shape
@@ -331,10 +355,12 @@ def convert(left: np.ndarray, disparity: np.ndarray, way: str, share: float = 0.
     if way == "simple_cues":
         disparity = simple_cue_depth(left)
     d = scaled(disparity, share)
-    if way in ("forward_stretch", "forward_inpaint"):
+    if way in ("forward_stretch", "forward_inpaint", "forward_texture"):
         right, holes = forward_warp(left, d)
         if way == "forward_stretch":
             return left, fill_stretch(right, holes)
+        if way == "forward_texture":
+            return left, fill_texture(right, holes)
         bgr = cv2.cvtColor(right, cv2.COLOR_RGB2BGR)
         filled = cv2.inpaint(bgr, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
         return left, cv2.cvtColor(filled, cv2.COLOR_BGR2RGB)
