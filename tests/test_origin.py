@@ -23,14 +23,14 @@ def _scores(pairs: list[Labelled]) -> dict[str, float]:
 
 def test_real_converters_outputs_are_judged_converted():
     """The outputs of three converters the weights never saw: Depth Anything V2 warp-and-fill
-    (spatial_maker, 3 of 3), iw3's polyline warp (2 of 2) and 3d-photo-inpainting (genji: its
-    faintest conversions, x_shift_range 0.0075, upscaled, pass for native: 3 of 6 caught)."""
+    (spatial_maker, 3 of 3), iw3's polyline warp (2 of 2) and 3d-photo-inpainting (genji, its
+    conversions faint, x_shift_range 0.0075, and upscaled: 5 of 6)."""
     require_test_data(SHARED / "converted")
     threshold = Recipe().origin.threshold
     scores = _scores(real_converted())
     caught = {name for name, score in scores.items() if score > threshold}
     assert {n for n in scores if n.startswith(("spatial_maker", "iw3"))} <= caught, scores
-    assert len(caught) >= 8, scores
+    assert len(caught) >= 10, scores
 
 
 def test_native_photos_and_ground_truth_pairs_are_judged_native():
