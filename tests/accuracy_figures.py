@@ -1,4 +1,5 @@
-"""The figures of docs/accuracy.md, measured (`make accuracy`; about 35 s on 2 cores).
+"""The figures of docs/accuracy.md, measured (`make accuracy`; about 35 s on 2 cores, and about
+2 min more for the origin judgement's table).
 
     python tests/accuracy_figures.py docs/accuracy-figures.md
 

@@ -324,7 +324,7 @@ def fill_texture(view: np.ndarray, holes: np.ndarray) -> np.ndarray:
 
 def fill_index(holes: np.ndarray) -> np.ndarray:
     """The column each pixel takes in `fill_stretch` (for holes with nothing to mirror)."""
-    h, w = holes.shape
+    w = holes.shape[1]
     idx = np.where(~holes, np.arange(w)[None, :], w)
     nearest = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
     before = np.maximum.accumulate(np.where(~holes, np.arange(w)[None, :], -1), axis=1)

@@ -66,6 +66,8 @@ def _by_video(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
 
 def _metrics(shot: dict[str, Any]) -> dict[str, float]:
     found = {name: shot[name] for name in SHOT_METRICS if shot[name] is not None}
+    if shot.get("origin_score") is not None:  # a column of its own (the shot's `origin`)
+        found["origin_score"] = shot["origin_score"]
     return found | dict(shot["other_metrics"] or [])
 
 

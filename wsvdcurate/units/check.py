@@ -122,10 +122,11 @@ def check_shot(task: ShotTask, recipe: Recipe) -> tuple[Shot, Bars, Rig | None]:
         # on a shot the stereo checks reject too, as `--what-if` of their thresholds needs it
         shot.origin = judge_origin(left, right, disp, recipe.origin, shot.rectification,
                                    task.site_says_converted)
+        decides = shot.origin.label == "converted" and not reasons  # rejects, or flags
         reason = converted_reason(shot.origin, recipe.origin)
-        if reason is not None and not reasons:
+        if reason is not None and decides:
             reasons = [reason]
-        if shot.origin.label == "converted":
+        if decides:  # the review page's picture of the evidence
             write_evidence_picture(task.store, thumbs.origin, left, right, disp)
         elif thumbs.has(thumbs.origin):  # an earlier recipe's verdict
             task.store.remove(thumbs.origin)

@@ -10,7 +10,7 @@
   const LABELS = {
     middle_mean_luma: "mean luma (middle frame)", text_coverage: "text coverage",
     vertical_fraction: "vertical disparity fraction", disparity_range: "disparity range (px)",
-    lr_fraction: "left-right consistent fraction",
+    lr_fraction: "left-right consistent fraction", origin_score: "origin score (converted)",
   };
   const specs = Object.fromEntries(data.metrics.map((m) => [m.key, m]));
   let page = 0;
