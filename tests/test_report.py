@@ -81,7 +81,7 @@ def test_the_dataset_table_gives_clips_frames_and_hours(numbers, manifest):
     assert d["formats"] == {"sbs": 1}
     assert d["disparity_range"]["median"] == pytest.approx(
         clips[0]["metrics"]["disparity_range"], abs=1e-3)
-    assert "origin" not in d  # (no such column in these tables)
+    assert d["origin"] == {"native": 1}  # the accepted shot's origin
     rectified = clips[0]["rectification"]  # aligned views: estimated, not applied
     assert (d["rectification"]["applied"], d["rectification"]["not_applied"]) == (0, 1)
     assert d["rectification"]["rectification_offset_y_px"]["median"] == pytest.approx(
@@ -95,7 +95,10 @@ def test_the_dataset_table_gives_clips_frames_and_hours(numbers, manifest):
 
 def test_each_check_s_distribution_counts_either_side_of_its_threshold(numbers, manifest):
     checks = {c["metric"]: c for c in numbers["checks"]}
-    by_shot = [s["metrics"] for s in manifest["shots"]]
+    # (the origin's score is the shot's `origin`, where it is not unknown)
+    by_shot = [s["metrics"] | ({"origin_score": s["origin"]["score"]}
+                               if s.get("origin") and s["origin"]["label"] != "unknown" else {})
+               for s in manifest["shots"]]
     for check in SHOT_CHECKS:
         found = checks[check.metric]
         values = [m[check.metric] for m in by_shot if check.metric in m]
@@ -126,8 +129,9 @@ def test_the_curves_are_what_if_s_answers(numbers, made_dataset):
             assert point["unknown"] == answer["shots_unknown"]
             assert point["shots_to_make"] == answer["shots_to_make"]
     low = numbers["checks"][[c.code for c in SHOT_CHECKS].index("disparity_range")]["curve"]
-    first = low["points"][0]  # the smallest range measured: the zero-baseline shot passes
-    assert (first["accepted"], first["shots_to_make"]) == (2, 1)
+    first = low["points"][0]  # the smallest range measured: the zero-baseline shot passes it,
+    # and is then rejected converted (the left view in both halves is a copy)
+    assert (first["accepted"], first["shots_to_make"]) == (1, 0)
     dark = numbers["checks"][0]["curve"]["points"][0]  # no brightness threshold: the dark
     assert dark["unknown"] == 1  # shot would reach checks that never measured it
 
@@ -137,7 +141,8 @@ def test_the_origin_is_shown_where_the_shots_table_has_it(made_dataset):
     videos = tables.read("videos")
     shots = tables.read("shots", shot_columns())
     labels = ["native", "unknown", "converted", "native"]
-    shots = shots.append_column("origin_label", pa.array(labels))
+    shots = shots.set_column(shots.schema.get_field_index("origin_label"), "origin_label",
+                             pa.array(labels))
     reasons = tables.read("reasons", ["video_id", "shot", "code", "stage"])
     steps = funnel(videos, shots, reasons, None)
     assert next(s for s in steps if s["step"] == "shots")["by"] == {
