@@ -29,11 +29,11 @@ RECORDS_FILE = "sources.jsonl"
 
 LOCK_FILE = ".sources.lock"
 
-FetchStatus = Literal["ok", "not_stereo", "unavailable", "forbidden", "not_video", "invalid",
-                      "refused", "blocked", "timeout", "network_error", "server_error",
+FetchStatus = Literal["ok", "not_stereo", "converted", "unavailable", "forbidden", "not_video",
+                      "invalid", "refused", "blocked", "timeout", "network_error", "server_error",
                       "truncated", "error"]
 # A rerun will not change these (without --retry-unavailable for the remote ones)...
-REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video", "not_stereo"}
+REMOTE_PERMANENT = {"unavailable", "forbidden", "not_video", "not_stereo", "converted"}
 PERMANENT = {"ok", "invalid", "refused", *REMOTE_PERMANENT}
 # ... and may fix these: exit status 1 while any is left.
 RETRYABLE = {"blocked", "timeout", "network_error", "server_error", "truncated", "error"}
@@ -42,6 +42,8 @@ STATUS_MEANING = {
     "ok": "fetched: `file` is complete (its bytes and sha256 are recorded)",
     "not_stereo": "--screen judged a few seconds of it mono (or anaglyph): not downloaded, "
                   "not retried; `screen` has the format scores",
+    "converted": "--screen judged a few seconds of its stereo a 2D-to-3D conversion ([origin]): "
+                 "not downloaded, not retried; `screen` has the origin score",
     "unavailable": "removed, private or not found (HTTP 404/410): not retried",
     "forbidden": "refused by the site (HTTP 403, geo- or age-restricted): not retried",
     "not_video": "the page holds no video yt-dlp can find: not retried",
@@ -92,6 +94,11 @@ class Screen(BaseModel):
     scores: dict[str, float] = Field(description="the format stage's scores per label")
     frames_sampled: int
     decided_by: str = Field(description="content, or container (its declared packing)")
+    origin_label: str | None = Field(
+        None, description="the origin judgement on the middle sample's views (native, "
+        "converted, unknown); null: not stereo, not perspective, or [origin] off")
+    origin_score: float | None = Field(None, description="its score, the probability of a "
+                                       "conversion")
 
 
 class SourceRecord(BaseModel):
@@ -134,6 +141,12 @@ class SourceRecord(BaseModel):
     site_says_stereo: bool | None = Field(
         None, description="true: the site marks the video 3D/VR; with a mono verdict, the "
         "format fetched carries one eye: choose another")
+    site_says_converted: bool | None = Field(
+        None, description="true: the title, description, tags or file name name a 2D-to-3D "
+        "conversion or a converter (`conversion_evidence`); it weighs in on each shot's origin, "
+        "never decisive alone")
+    conversion_evidence: list[str] = Field(
+        default_factory=list, description="the words that said so (`title: 2D to 3D`)")
     fetched_at: str = Field(description="when it ended, ISO 8601 UTC")
     attempts: int = Field(1, description="fetches of this source so far, reruns included")
 
@@ -145,7 +158,8 @@ class SourceRecord(BaseModel):
         return SourceInfo(url=self.webpage_url or self.url, id=self.id, extractor=self.extractor,
                           title=self.title, uploader=self.uploader, license=self.license,
                           upload_date=self.upload_date, start=self.start, end=self.end,
-                          clip_start_s=self.clip_start_s, site_says_stereo=self.site_says_stereo)
+                          clip_start_s=self.clip_start_s, site_says_stereo=self.site_says_stereo,
+                          site_says_converted=self.site_says_converted)
 
     def line(self) -> str:
         empty = {"site_evidence"} if not self.site_evidence else None

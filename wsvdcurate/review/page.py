@@ -50,11 +50,12 @@ def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
 
 
 def _pictures(out: OutStore, video_id: str, index: int) -> dict[str, Any]:
-    """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip)
-    and the colour map's range."""
+    """Which of the shot's pictures exist (l: left view, d: disparity, v: valid mask, s: strip,
+    o: a converted shot's evidence) and the colour map's range."""
     thumbs = ShotThumbs.of(out, video_id, index)
     have = "".join(flag for flag, path in (("l", thumbs.left), ("d", thumbs.disparity),
-                                           ("v", thumbs.valid), ("s", thumbs.strip))
+                                           ("v", thumbs.valid), ("s", thumbs.strip),
+                                           ("o", thumbs.origin))
                    if thumbs.has(path))
     found: dict[str, Any] = {"p": have}
     try:
@@ -74,6 +75,8 @@ def _by_video(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
 
 def _metrics(shot: dict[str, Any]) -> dict[str, float]:
     found = {name: shot[name] for name in SHOT_METRICS if shot[name] is not None}
+    if shot.get("origin_score") is not None:  # a column of its own (the shot's `origin`)
+        found["origin_score"] = shot["origin_score"]
     return found | dict(shot["other_metrics"] or [])
 
 
