@@ -65,16 +65,12 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
     disparity (more than 3 grey levels on average). Such a surface is `unsure`.
     """
     h, w = disparity.shape
-    edge = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3),
-                         cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)) / 8
-    flat = ((support <= _FLAT_SUPPORT) & (edge <= _FLAT_GRADIENT)).astype(np.uint8)
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(flat, connectivity=4)
+    flat = ((support <= _FLAT_SUPPORT) & _gentle(gray)).view(np.uint8)
+    labels, large = _large_regions(flat, min_area * h * w)
     anchors = support > _ANCHOR_SUPPORT
     ring = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * _ANCHOR_RING + 1,) * 2)
     rng = np.random.default_rng(0)  # the same planes on every run
-    large = np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area * h * w)[0] + 1  # 0: not flat
-    for k in large:
-        x0, y0, bw, bh = stats[k, :4]
+    for k, (x0, y0, bw, bh) in large:
         pad = _ANCHOR_RING + 1
         box = (slice(max(0, y0 - pad), min(h, y0 + bh + pad)),
                slice(max(0, x0 - pad), min(w, x0 + bw + pad)))
@@ -87,6 +83,35 @@ def fit_flat_surfaces(fill: np.ndarray, disparity: np.ndarray, support: np.ndarr
             fill[sy, sx] = plane[0] * sx + plane[1] * sy + plane[2]
         elif unsure is not None:
             _mark_unsure_fill(unsure, fill, surface, box, band, gray, other)
+
+
+def _gentle(gray: np.ndarray) -> np.ndarray:
+    """Where the grey level changes by at most _FLAT_GRADIENT a pixel (the 3x3 Sobel gradient's
+    magnitude over 8). Sobel's sums of a uint8 image are whole numbers, so the squared magnitude
+    is compared exactly in integers: the same pixels as the float magnitude's test, for about
+    half its cost."""
+    gx = cv2.Sobel(gray, cv2.CV_16S, 1, 0, ksize=3).astype(np.int32)
+    gy = cv2.Sobel(gray, cv2.CV_16S, 0, 1, ksize=3).astype(np.int32)
+    gx *= gx
+    gy *= gy
+    gx += gy
+    return gx <= int((8 * _FLAT_GRADIENT) ** 2)
+
+
+def _large_regions(flat: np.ndarray, min_pixels: float
+                   ) -> tuple[np.ndarray, list[tuple[int, tuple[int, int, int, int]]]]:
+    """The 4-connected regions of a uint8 mask (labels, 0 outside) and those of at least
+    `min_pixels` with their bounding boxes (x, y, width, height), in label order: what
+    connectedComponentsWithStats gives, without its statistics for the hundreds of small
+    regions a view has (they cost twice the labelling itself)."""
+    count, labels = cv2.connectedComponents(flat, connectivity=4)
+    areas = np.bincount(labels.ravel(), minlength=count)
+    large = []
+    for k in np.nonzero(areas[1:] >= min_pixels)[0] + 1:
+        ys, xs = np.nonzero(labels == k)
+        x0, y0 = int(xs.min()), int(ys.min())
+        large.append((int(k), (x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1)))
+    return labels, large
 
 
 def _mark_unsure_fill(unsure: np.ndarray, fill: np.ndarray, surface: np.ndarray,
