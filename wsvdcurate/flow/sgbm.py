@@ -209,9 +209,10 @@ class SgbmStereo:
                 rig = tuple(c * to_view for c in fitted)
             v = self.vertical(u, rig[:6], to_view)
         reach = round(self.reselect_px * self.scale)
+        grey = [x.astype(np.float32) for x in small]  # each view is either direction's a and b
         flows = []
         for i in (0, 1):
-            flow = reselect_at_edges(small[i], small[1 - i], np.dstack([u[i], v[i]]), reach)
+            flow = reselect_at_edges(grey[i], grey[1 - i], np.dstack([u[i], v[i]]), reach)
             if i == 0:
                 matched &= np.abs(flow[..., 0] - u[0]) <= _RESELECTED_PX / to_view
             flow = cv2.resize(flow, (w, h), interpolation=cv2.INTER_LINEAR)

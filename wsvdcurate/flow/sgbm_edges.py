@@ -26,8 +26,8 @@ def reselect_at_edges(gray_a: np.ndarray, gray_b: np.ndarray, flow: np.ndarray,
     if reach_px < 2:
         return flow
     xs, ys = pixel_grid(*gray_a.shape)
-    a, b = gray_a.astype(np.float32), gray_b.astype(np.float32)
-    u, v = flow[..., 0], flow[..., 1]
+    a, b = (g.astype(np.float32, copy=False) for g in (gray_a, gray_b))  # uint8 or float32
+    u, v = np.ascontiguousarray(flow[..., 0]), flow[..., 1]  # u is read a dozen times
     map_y = ys + v
     best_u = u.copy()
     best_cost = _window_cost(a, b, xs + u, map_y)
