@@ -32,8 +32,9 @@ def frame_statistics(disp: Disparity, vertical_px: float) -> dict[str, float | N
     misalignment (the share over `vertical_px`) of its valid pixels: the manifest's frame
     fields, the frames table's columns. None where no pixel is valid."""
     valid = disp.valid
-    stats: dict[str, float | None] = {"valid_fraction": round(float(valid.mean()), 4)}
-    if not valid.any():
+    count = np.count_nonzero(valid)  # the fractions as mean() gives them: whole counts over n
+    stats: dict[str, float | None] = {"valid_fraction": round(float(count / valid.size), 4)}
+    if not count:
         return stats | dict.fromkeys(
             ("disparity_min", "disparity_median", "disparity_max", "vertical_fraction"))
     d = disp.disparity[valid]
@@ -41,5 +42,6 @@ def frame_statistics(disp: Disparity, vertical_px: float) -> dict[str, float | N
     return stats | {
         "disparity_min": round(float(low), 3), "disparity_median": round(float(median), 3),
         "disparity_max": round(float(high), 3),
-        "vertical_fraction": round(float((np.abs(disp.vertical[valid]) > vertical_px).mean()), 4),
+        "vertical_fraction": round(
+            float(np.count_nonzero((np.abs(disp.vertical) > vertical_px) & valid) / count), 4),
     }
