@@ -108,9 +108,8 @@ def _large_regions(flat: np.ndarray, min_pixels: float
     areas = np.bincount(labels.ravel(), minlength=count)
     large = []
     for k in np.nonzero(areas[1:] >= min_pixels)[0] + 1:
-        ys, xs = np.nonzero(labels == k)
-        x0, y0 = int(xs.min()), int(ys.min())
-        large.append((int(k), (x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1)))
+        x0, y0, bw, bh = cv2.boundingRect((labels == k).view(np.uint8))
+        large.append((int(k), (x0, y0, bw, bh)))
     return labels, large
 
 
