@@ -48,7 +48,8 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, othe
     coarse = (max(4, round(w * fill_scale)), max(4, round(h * fill_scale)))
     weight = (support * np.isfinite(disparity)).astype(np.float32, copy=False)  # support >= 0
     known = nan_to(disparity, 0.0)
-    total = cv2.resize(weight * known, coarse, interpolation=cv2.INTER_AREA)
+    supported = weight * known  # the data term, at full size: resized here, blended at the end
+    total = cv2.resize(supported, coarse, interpolation=cv2.INTER_AREA)
     count = cv2.resize(weight, coarse, interpolation=cv2.INTER_AREA)
     guide = cv2.resize(gray, coarse, interpolation=cv2.INTER_AREA).astype(np.float64)
     membrane = _solve_membrane(total.astype(np.float64), count.astype(np.float64), guide,
@@ -58,7 +59,10 @@ def fill_weak(disparity: np.ndarray, support: np.ndarray, gray: np.ndarray, othe
         membrane = cv2.resize(membrane, (w, h), interpolation=cv2.INTER_LINEAR)
     if plane_min_area > 0:
         fit_flat_surfaces(membrane, known, weight, gray, other, plane_min_area, unsure)
-    return (weight * known + (1 - weight) * membrane).astype(np.float32)
+    rest = 1 - weight  # float32 in place, as weight * known + (1 - weight) * membrane
+    rest *= membrane
+    supported += rest
+    return supported
 
 
 def _solve_membrane(weighted: np.ndarray, weight: np.ndarray, guide: np.ndarray,

@@ -60,10 +60,14 @@ def match_support(gray: np.ndarray, agreed: np.ndarray, texture: float) -> np.nd
 def texture_weight(gray: np.ndarray, texture: float) -> np.ndarray:
     """The horizontal gradient energy under each pixel (5x5, image in [0, 1]) over `texture`,
     capped at 1: `match_support` before the cross-check, which a match needs to count."""
-    image = gray.astype(np.float32) / 255
+    image = gray.astype(np.float32)
+    image /= 255
     gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3)
-    energy = np.maximum(cv2.boxFilter(gx * gx, -1, (_SUPPORT_WINDOW, _SUPPORT_WINDOW)), 0)
-    return np.minimum(energy / texture, 1)
+    gx *= gx
+    energy = cv2.boxFilter(gx, -1, (_SUPPORT_WINDOW, _SUPPORT_WINDOW))
+    np.maximum(energy, 0, out=energy)  # in place, each step as out of place (float32)
+    energy /= np.float32(texture)
+    return np.minimum(energy, 1, out=energy)
 
 
 # A match rests on texture where its weight is at least this: the fill then keeps at least half
