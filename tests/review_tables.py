@@ -24,7 +24,7 @@ FORMATS = ("sbs", "top_bottom")
 DRAWS = {"middle_mean_luma": (5.0, 150.0), "rectify_offset_px": (0.0, 17.0),
          "rectify_roll_deg": (0.0, 3.15), "rectify_scale": (0.0, 0.0315),
          "text_coverage": (0.0, 0.12), "vertical_fraction": (0.0, 0.12),
-         "disparity_range": (2.0, 40.0), "lr_fraction": (0.6, 1.0)}
+         "disparity_range": (2.0, 40.0), "lr_fraction": (0.6, 1.0), "origin_score": (0.0, 0.55)}
 
 
 def _table(name: str, columns: dict[str, object]) -> pa.Table:

@@ -71,7 +71,7 @@ def bad_stereo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path
 @pytest.mark.parametrize(("name", "codes"), [
     ("good.mp4", []),
     ("good_offset.mp4", []),
-    ("vertical_shift.mp4", ["vertical_disparity"]),
+    ("vertical_shift.mp4", []),  # corrected ([rectify]); test_rectify.py has it uncorrected
     ("zero_baseline.mp4", ["disparity_range"]),
     ("unrelated.mp4", ["lr_consistency"]),
 ])
@@ -87,6 +87,8 @@ def test_stereo_checks_verdicts(bad_stereo_run, name, codes):
         assert shot["status"] == "rejected"
     else:
         assert shot["status"] == "accepted", (shot["reasons"], shot["metrics"])
+    corrected = shot["rectification"]["applied"]
+    assert corrected == (name == "vertical_shift.mp4"), shot["rectification"]
     for reason in shot["reasons"]:
         assert reason["value"] is not None and reason["threshold"] is not None
 
@@ -118,15 +120,18 @@ def test_kept_frames_are_exrs_with_channels_and_attributes(bad_stereo_run):
 
 
 def _misaligned_run(tmp_path: Path, per: str, search: str = "coarse") -> tuple[dict, Path]:
-    """A run over a 10-frame full-SBS Middlebury pan whose right view is 0.6 px low, with the
-    rig's misalignment measured `per` shot or frame, and its frames searched over the `search`
+    """A run over a 10-frame full-SBS Middlebury pan whose right view is 0.6 px low, left
+    uncorrected (`[rectify] enabled = false`), with the rig's misalignment measured `per` shot
+    or frame, and its frames searched over the `search`
     range (the span a quarter-size match of each finds, or the full one)."""
     videos, out = tmp_path / f"videos_{per}_{search}", tmp_path / f"out_{per}_{search}"
     videos.mkdir()
     middlebury_sbs(videos / "low_right.mp4", frames=10, half=False, vertical_px=0.6)
     recipe = tmp_path / f"{per}_{search}.toml"
-    recipe.write_text(f'[text]\nenabled = false\n[flow.options]\nmisalignment = "{per}"\n'
-                      f'search_range = "{search}"\n')
+    # The right view as decoded: what sgbm's own misalignment field measures (rectify would
+    # correct it first: tests/test_rectify.py)
+    recipe.write_text(f'[text]\nenabled = false\n[rectify]\nenabled = false\n'
+                      f'[flow.options]\nmisalignment = "{per}"\nsearch_range = "{search}"\n')
     code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
                            "--recipe", str(recipe), "--log-level", "warning")
     assert code == 0, output

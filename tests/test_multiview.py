@@ -27,10 +27,12 @@ def mvhevc(shared: Path) -> Path:
 
 def relaxed(tmp_path: Path) -> Path:
     """A recipe that keeps the shot's frames: the synthetic pair is a gradient with one edge,
-    which the left-right check (70 %) and the static-frame check rightly find too weak."""
+    which the left-right check (70 %) and the static-frame check rightly find too weak, and
+    whose right view is the left's moved 6 px, which the origin judgement rightly finds a
+    copy (`converted`, score 1.0)."""
     recipe = tmp_path / "relaxed.toml"
     recipe.write_text("[stereo_checks]\nmin_lr_fraction = 0.3\n"
-                      "[frames]\nstatic_max_flow_px = 0.0\n")
+                      "[frames]\nstatic_max_flow_px = 0.0\n[origin]\nenabled = false\n")
     return recipe
 
 
@@ -86,7 +88,8 @@ def test_mv_hevc_is_stereo_with_its_rig_in_the_manifest_and_exrs(
     assert code == 0, output
     thumbs = out / "review" / "thumbs" / m["video"]["id"]
     assert {"shot_0000.left.jpg", "shot_0000.disparity.jpg"} <= {p.name for p in thumbs.iterdir()}
-    assert '"format":"multiview"' in (out / "review" / "index.html").read_text()
+    # The page's row of the video (id, path, status, format, ...), which its filters read
+    assert f'"{m["video"]["path"]}","ok","multiview"' in (out / "review" / "index.html").read_text()
 
 
 def _edge_mask(image: Path) -> np.ndarray:

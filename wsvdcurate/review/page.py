@@ -36,7 +36,7 @@ STATIC = Path(__file__).with_name("static")
 VIDEO_COLUMNS = ["video_id", "path", "status", "source", "source_url", "format", "right_first",
                  "error_code", "error_message", "recipe_hash", "video_override"]
 SHOT_COLUMNS = ["video_id", "shot", "start_frame", "end_frame", "status", "override",
-                *SHOT_METRICS, "other_metrics"]
+                *SHOT_METRICS, "origin_score", "other_metrics"]
 _PLACEHOLDER = re.compile(r"__(NONCE|TOKEN|STYLE|SCRIPT|DATA|OVERRIDES)__")
 
 def thresholds(recipe: dict[str, Any]) -> dict[str, float]:
