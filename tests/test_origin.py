@@ -5,6 +5,8 @@ converted clip made of a real one is rejected `converted` where the native clip 
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from conftest import manifests, run_cli
 from conversions import Labelled, convert, dense_disparity, native_pairs, real_converted, working
@@ -113,6 +115,20 @@ def test_a_converted_clip_is_rejected_and_its_native_kept(tmp_path):
     (flagged,) = manifests(out)["fox_converted.mp4"]["shots"]
     assert flagged["origin"]["label"] == "converted", flagged["reasons"]
     assert flagged["status"] == "accepted", flagged["reasons"]
+
+    # Marked native by hand: with the origin check rejecting again, the next run keeps it
+    recipe.write_text("[text]\nenabled = false\n[frames]\nstatic_max_flow_px = 0.0\n")
+    code, output = run_cli("override", str(out), "fox_converted.mp4", "--shot", "0", "--native")
+    assert code == 0, output
+    code, output = run_cli("run", str(videos), "--out", str(out), "--workers", "1",
+                           "--recipe", str(recipe))
+    assert code == 0, output
+    (marked,) = manifests(out)["fox_converted.mp4"]["shots"]
+    assert marked["status"] == "accepted" and marked["override"] == "native", marked["reasons"]
+    assert marked["origin"]["label"] == "native" and marked["frames"], marked["origin"]
+    assert "converted" not in [r["code"] for r in marked["reasons"]]
+    code, output = run_cli("inspect", str(out), "--what-if", "origin.threshold=0.4", "--json")
+    assert code == 0 and json.loads(output)["shots_accepted_to_rejected"] == 0, output
 
 
 def test_a_page_naming_a_conversion_weighs_in_but_never_decides_alone():

@@ -5,7 +5,8 @@ The runner asks two things before it works: which eye order to decode with
 (`effective_format`) and whether a checked shot still needs its frames (`shot_to_finish`).
 Once the work is done, `fold_overrides` writes the verdicts into the manifest: a manual reject
 is `rejected` with reason `manual` (stage `review`, the note in its message) and no frames; a
-manual accept keeps the automatic reasons it overruled.
+manual accept keeps the automatic reasons it overruled; a shot marked native loses its
+`converted` reason, and its origin label says native.
 """
 
 from __future__ import annotations
@@ -54,7 +55,20 @@ def shot_to_finish(checked: Shot, verdict: str | None) -> tuple[Shot, bool]:
         return checked, False
     if verdict == "accept" and checked.status == "rejected":
         return checked.model_copy(update={"status": "accepted"}), True
+    if verdict == "native":
+        native = mark_native(checked)
+        return native, native.status == "accepted"
     return checked, checked.status == "accepted"
+
+
+def mark_native(shot: Shot) -> Shot:
+    """A shot whose origin a person says is native: labelled so (its score and cues as they were
+    measured), without a `converted` reason; accepted where that was its only one."""
+    reasons = [r for r in shot.reasons if r.code != "converted"]
+    origin = (shot.origin.model_copy(update={"label": "native"}) if shot.origin is not None
+              else None)
+    status = "accepted" if shot.status == "accepted" or not reasons else "rejected"
+    return shot.model_copy(update={"origin": origin, "reasons": reasons, "status": status})
 
 
 def manual_reason(entry: Override, what: str) -> Reason:
@@ -67,6 +81,8 @@ def fold_shot(shot: Shot, entry: Override | None) -> Shot:
     """One shot with its manual verdict: a reject has no frames and ends with reason `manual`."""
     if entry is None:
         return shot
+    if entry.verdict == "native":
+        return mark_native(shot).model_copy(update={"override": "native"})
     if entry.verdict != "reject":
         return shot.model_copy(update={"override": "accept"})
     metrics = {k: v for k, v in shot.metrics.items() if k not in _FRAME_METRICS}

@@ -51,8 +51,9 @@ class Override(_Model):
 
     video: str = Field(description="the video's id")
     shot: int | None = Field(None, description="the shot's index; null: the whole video")
-    verdict: Literal["accept", "reject", "swap_eyes", "not_stereo"] = Field(
-        description="shots: accept, reject; videos: reject, swap_eyes, not_stereo"
+    verdict: Literal["accept", "reject", "native", "swap_eyes", "not_stereo"] = Field(
+        description="shots: accept, reject, native (its second view was shot by a second "
+        "camera, whatever [origin] judged); videos: reject, swap_eyes, not_stereo"
     )
     note: str = ""
     time: str = Field("", description="when it was given, ISO 8601 UTC")
@@ -347,9 +348,10 @@ class Shot(_Model):
         None, description="the shot of the video it is a view of (equirectangular videos)"
     )
     frames: list[Frame] = Field(default_factory=list)
-    override: Literal["accept", "reject"] | None = Field(
+    override: Literal["accept", "reject", "native"] | None = Field(
         None, description="the verdict given to this shot by hand, if any (its note and time "
-        "are in the manifest's overrides); an accepted shot with reasons was accepted over them"
+        "are in the manifest's overrides); an accepted shot with reasons was accepted over them; "
+        "native: its origin was set native by hand (`origin.label`)"
     )
 
 

@@ -8,8 +8,9 @@ honours them (`fold.py` folds them into the manifests):
                     "time": "2025-01-01T12:00:00+00:00"}, ...]}
 
 One entry per (video, shot); `shot` null is the video itself. Shot verdicts: `accept`,
-`reject`. Video verdicts: `swap_eyes` (the eyes are stored the other way round), `not_stereo`,
-`reject`. wsvdcurate.train reads the same file (`train/clips.py`).
+`reject`, `native` (its origin is native, whatever `[origin]` judged). Video verdicts:
+`swap_eyes` (the eyes are stored the other way round), `not_stereo`, `reject`.
+wsvdcurate.train reads the same file (`train/clips.py`).
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from pydantic import ValidationError
 from .manifest import Override
 from .store import OVERRIDES, OutStore
 
-Verdict = Literal["accept", "reject", "swap_eyes", "not_stereo"]
-SHOT_VERDICTS = ("accept", "reject")
+Verdict = Literal["accept", "reject", "native", "swap_eyes", "not_stereo"]
+SHOT_VERDICTS = ("accept", "reject", "native")
 VIDEO_VERDICTS = ("reject", "swap_eyes", "not_stereo")
 
 

@@ -159,6 +159,7 @@ def review(out: str, serve: bool, port: int, page_dir: Path, status: str | None,
 
 VERDICT_FLAGS = {"accept": "accept the shot (over the shot-level checks that rejected it)",
                  "reject": "reject the shot, or with no --shot the whole video",
+                 "native": "the shot's second view was shot by a second camera: not `converted`",
                  "swap-eyes": "the video's eyes are stored the other way round: redo its shots",
                  "not-stereo": "the video is not stereo: reject it",
                  "clear": "remove the verdict given to the shot (or video)"}
@@ -174,6 +175,7 @@ def _verdict_options(command: Callable[..., None]) -> Callable[..., None]:
 @main.command(epilog=examples(
     "wsvdcurate override dataset/ clip.mp4 --shot 3 --reject --note \"warped\"",
     "wsvdcurate override dataset/ clip.mp4 --swap-eyes   # VIDEO: a file name or id prefix",
+    "wsvdcurate override dataset/ clip.mp4 --shot 2 --native   # judged converted, it is not",
     "wsvdcurate run videos/ --out dataset/   # the same run again: applies them",
 ))
 @click.argument("out")

@@ -94,6 +94,10 @@ class ShotVerdicts:
         self.accepted_now = equal("status", "accepted")
         self.forced_accept, self.forced_reject = equal("override", "accept"), equal(
             "override", "reject")
+        native = equal("override", "native")  # past the origin check whatever its score
+        for c in SHOT_CHECKS:
+            if c.code == "converted" and self.enabled[c.key] is not None:
+                self.enabled[c.key] = self.enabled[c.key] & ~native
         self.kept = np.bincount(self.frame_shot, minlength=self.count).astype(np.int64)
         self.static_best = column("static_best")  # the largest max flow of a shot rejected static
         self.static = self.setting(STATIC, math.nan)
