@@ -148,9 +148,9 @@ def _merge(store: OutStore, name: str, keep: pa.Array, parts: list[str]) -> int:
 def _merge_recipes(store: OutStore, parts: list[str]) -> int:
     tables = [read_part(store, "recipes", video_id) for video_id in parts]
     if store.is_file(store.table_key("recipes")):
-        tables.append(pq.read_table(store.open(store.table_key("recipes"))))
-    used = set(pc.unique(pq.read_table(store.open(store.table_key("videos")),
-                                       columns=["recipe_hash"]).column(0)).to_pylist())
+        tables.append(read_whole(store, store.table_key("recipes")))
+    used = set(pc.unique(read_whole(store, store.table_key("videos"), ["recipe_hash"])
+                         .column(0)).to_pylist())
     recipes = {}
     for table in tables:
         for row in table.to_pylist():
@@ -176,13 +176,22 @@ def compacted_batches(store: OutStore, name: str, columns: list[str] | None = No
             yield _conformed(batch, name, wanted)
 
 
+def read_whole(store: OutStore, key: str, columns: list[str] | None = None) -> pa.Table:
+    """A Parquet file of OUT read whole on this thread, and closed. `pq.read_table` on a
+    Python file reads ahead on Arrow's I/O threads, which release the file's buffers later and
+    need the GIL to: a process that ended meanwhile aborted there (SIGABRT at exit, seen once
+    in a Ray run's driver)."""
+    with store.open(key) as f:
+        return pq.ParquetFile(f).read(columns=columns)
+
+
 def read_part(store: OutStore, name: str, video_id: str,
               columns: list[str] | None = None) -> pa.Table:
     key = store.table_part_key(name, video_id)
     wanted = columns or SCHEMAS[name].names
     if not store.is_file(key):  # a part the run was killed before writing: the video has none
         return SCHEMAS[name].empty_table().select(wanted)
-    table = pq.read_table(store.open(key))
+    table = read_whole(store, key)
     return pa.Table.from_batches([_conformed(b, name, wanted) for b in table.to_batches()],
                                  pa.schema([SCHEMAS[name].field(c) for c in wanted]))
 
