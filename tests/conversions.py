@@ -32,6 +32,8 @@ import cv2
 import numpy as np
 from fixtures import SHARED
 
+from wsvdcurate.stages.origin.band import fill_rows
+
 WIDTH = 640  # the stereo checks' working width
 SOURCE_WIDTH = 1280  # the widest a pair is kept at for converting (converters work at source size)
 WAYS = ("forward_stretch", "forward_inpaint", "forward_texture", "backward_smooth", "simple_cues",
@@ -247,23 +249,8 @@ def dense_disparity(pair: Labelled) -> np.ndarray:
 
 
 def _fill_rows(disparity: np.ndarray) -> np.ndarray:
-    """NaNs filled by the smaller of the nearest known values left and right (the background
-    of an occlusion), then by the image median where a row has none."""
-    d = disparity.copy()
-    known = np.isfinite(d)
-    if not known.any():
-        return np.zeros_like(d)
-    h, w = d.shape
-    idx = np.where(known, np.arange(w)[None, :], -1)
-    left_idx = np.maximum.accumulate(idx, axis=1)
-    idx_r = np.where(known, np.arange(w)[None, :], w)
-    right_idx = np.minimum.accumulate(idx_r[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(h)[:, None]
-    from_left = np.where(left_idx >= 0, d[rows, np.clip(left_idx, 0, w - 1)], np.inf)
-    from_right = np.where(right_idx < w, d[rows, np.clip(right_idx, 0, w - 1)], np.inf)
-    fill = np.minimum(from_left, from_right)
-    fill = np.where(np.isfinite(fill), fill, np.nanmedian(d))
-    return np.where(known, d, fill).astype(np.float32)
+    """NaNs filled as the origin judgement fills an occlusion (`band.fill_rows`)."""
+    return fill_rows(disparity.astype(np.float32))
 
 
 def scaled(disparity: np.ndarray, share_of_width: float) -> np.ndarray:

@@ -22,7 +22,12 @@ _RING_PX = 9  # the background beside a band it is compared with
 def background_disparity(disp: Disparity) -> np.ndarray:
     """The disparity where the left-right check passed; elsewhere the smaller (farther) of the
     nearest checked values on the row, as an occlusion is background."""
-    d = np.where(disp.valid, disp.disparity, np.nan).astype(np.float32)
+    return fill_rows(np.where(disp.valid, disp.disparity, np.nan).astype(np.float32))
+
+
+def fill_rows(d: np.ndarray) -> np.ndarray:
+    """NaNs filled by the smaller of the nearest known values left and right on the row (the
+    background of an occlusion), then by the image's median where a row has none."""
     h, w = d.shape
     known = np.isfinite(d)
     if not known.any():
