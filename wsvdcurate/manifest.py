@@ -1,12 +1,11 @@
-"""Manifest models (the contract other tools rely on), JSON-Schema export and atomic writes.
+"""Manifest models (the contract other tools rely on) and their JSON Schema; the store writes
+manifests (`store.OutStore.write_manifest`), so nothing here imports it.
 
 Field names and reason codes here are listed in manifests/README.md (the contract); rename nothing.
 """
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -392,9 +391,3 @@ def manifest_schema() -> dict[str, Any]:
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "wsvdcurate manifest"
     return schema
-
-
-def write_schema(path: Path) -> None:
-    from .store import atomic_write_text
-
-    atomic_write_text(path, json.dumps(manifest_schema(), indent=2) + "\n")

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
 
-from ..manifest import write_schema
+from ..manifest import manifest_schema
 from ..recipe import RecipeError, load_recipe, recipe_to_toml
 from .group import (
     examples,
@@ -52,7 +53,9 @@ def sample(path: Path) -> None:
                 default=Path("manifests/schema/manifest.schema.json"))
 def schema(path: Path) -> None:
     """Write the manifest JSON Schema (generated from the models)."""
-    write_schema(path)
+    from ..store import atomic_write_text
+
+    atomic_write_text(path, json.dumps(manifest_schema(), indent=2) + "\n")
     click.echo(f"wrote {path}")
 
 
