@@ -24,6 +24,7 @@ from wsvdcurate.recipe import Recipe, load_recipe
 from wsvdcurate.stages.rectify import Correction, rectify_shot
 from wsvdcurate.stages.stereo_checks import lr_consistent
 from wsvdcurate.store import OutStore
+from wsvdcurate.units.tasks import ShotTask
 from wsvdcurate.video import decode_frames, probe, sample_indices, split_views
 
 from .common import curate, kept_frames, kept_summary, process_cpu, ratio, table, verdict
@@ -132,14 +133,11 @@ def step_costs(clip: Path, recipe: Recipe, frames: int = 48
     return rows, inline / kept * 1000, wall / kept * 1000, len(result.frames)
 
 
-def rectify_costs(clip: Path, recipe: Recipe, repeat: int = 5) -> tuple[float, float]:
+def rectify_costs(task: ShotTask, recipe: Recipe, repeat: int = 5) -> tuple[float, float]:
     """CPU ms of a shot's rectification (`rectify_shot` on the sampled frames a check takes,
     grey views at the working size) and of correcting one right view (`Correction.apply`, a
-    roll, scale and offset: what every kept frame of a corrected shot pays)."""
-    info = probe(clip)
-    analysis = analyse_video(clip, info, recipe)
-    task = shot_tasks(clip, "bench", OutStore(Path(tempfile.gettempdir())), info, analysis,
-                      recipe)[0]
+    roll, scale and offset: what every kept frame of a corrected shot pays), on `task`'s
+    sampled frames."""
     middle = (task.start_frame + task.end_frame - 1) // 2
     sampled = read_frames(task, decode_size(task, recipe), middle, recipe.rectify.sample_frames)
     pairs = [views(task, rgb, task.bars) for rgb in sampled]
@@ -165,7 +163,8 @@ def bench_kept_frame(clip: Path, out: Path) -> None:
     it once, plus DIS medium both ways and the left-right check per kept frame."""
     recipe = load_recipe()
     info = probe(clip)
-    fmt = analyse_video(clip, info, recipe).format
+    analysis = analyse_video(clip, info, recipe)  # the clip's pass, once for what follows
+    fmt = analysis.format
     size, width, height = working_sizes(info, fmt, recipe.stereo_checks.working_width)
     # The machine's speed can drift from minute to minute (other work on it, other guests of its
     # host): the floor is measured right before and right after the run, and their mean taken.
@@ -208,9 +207,9 @@ def bench_kept_frame(clip: Path, out: Path) -> None:
           + [("total, all in line", inline_ms, "100%"),
              ("the same chunk as a worker runs it (decode ahead, write behind)", chunk_ms,
               f"{ratio(chunk_ms, inline_ms):.0%}")])
-    shots = len(shot_tasks(clip, "bench", OutStore(out), info, analyse_video(clip, info, recipe),
-                           recipe))
-    estimate, apply = rectify_costs(clip, recipe)
+    tasks = shot_tasks(clip, "bench", OutStore(out), info, analysis, recipe)
+    shots = len(tasks)
+    estimate, apply = rectify_costs(tasks[0], recipe)
     per_kept = estimate * shots / max(kept, 1)
     print(f"rectify: {estimate:.0f} CPU ms a shot to estimate its correction "
           f"({recipe.rectify.sample_frames} sampled frames; {shots} shots over {kept} kept frames: "
