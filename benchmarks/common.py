@@ -20,8 +20,8 @@ import cv2
 
 from wsvdcurate.executors.loopback_cluster import LoopbackCluster
 from wsvdcurate.manifest import Manifest
+from wsvdcurate.out import LocalStore
 from wsvdcurate.recipe import Recipe, load_recipe
-from wsvdcurate.store import OutStore
 from wsvdcurate.video import probe
 
 from .internals import analyse_video
@@ -246,7 +246,7 @@ def curate(paths: Sequence[Path], out: Path, workers: int, threads: int | None =
 
 def manifests(out: Path) -> list[Manifest]:
     """The manifests a run wrote into out, in id order."""
-    return list(OutStore(out).manifests())
+    return list(LocalStore(out).manifests())
 
 
 def kept_summary(out: Path) -> str:

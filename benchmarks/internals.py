@@ -12,9 +12,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from wsvdcurate.flow import misalignment, sgbm, sgbm_edges, sgbm_fill, sgbm_planes, sgbm_support
+from wsvdcurate.out import LocalStore
 from wsvdcurate.stages.rectify import Correction
 from wsvdcurate.stages.stereo_checks import lr_consistent
-from wsvdcurate.store import OutStore
 from wsvdcurate.units.analysis import ANALYSIS_SCALER, analyse_video
 from wsvdcurate.units.check import read_frames, start_shot
 from wsvdcurate.units.chunk import _TemporalFlow, process_chunk
@@ -57,7 +57,7 @@ STEPS: tuple[tuple[str, tuple[Callable[..., object], ...]], ...] = (
     ("left-right check", (lr_consistent,)),
     ("right view correction (a corrected shot's)", (Correction.apply,)),
     ("temporal flow (static check)", (_TemporalFlow.__call__, _TemporalFlow.prepare)),
-    ("EXR write", (OutStore.put_exr,)),
-    ("image write", (OutStore.put_image,)),
+    ("EXR write", (LocalStore.put_exr,)),
+    ("image write", (LocalStore.put_image,)),
 )
 NESTED = "  of it:"  # rows inside the row above: not added to the total

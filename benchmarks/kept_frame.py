@@ -20,10 +20,10 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from wsvdcurate.flow import create_backend
+from wsvdcurate.out import LocalStore
 from wsvdcurate.recipe import Recipe, load_recipe
 from wsvdcurate.stages.rectify import Correction, rectify_shot
 from wsvdcurate.stages.stereo_checks import lr_consistent
-from wsvdcurate.store import OutStore
 from wsvdcurate.units.tasks import ShotTask
 from wsvdcurate.video import decode_frames, probe, sample_indices, split_views
 
@@ -101,7 +101,7 @@ def step_costs(clip: Path, recipe: Recipe, frames: int = 48
     out = Path(tempfile.mkdtemp(prefix="wsvd-bench-steps-"))
     set_worker_threads(1)
     try:
-        for task in shot_tasks(clip, "bench", OutStore(out), info, analysis, recipe):
+        for task in shot_tasks(clip, "bench", LocalStore(out), info, analysis, recipe):
             shot, bars, rig = start_shot(task, recipe)
             if shot.status == "accepted":
                 break
@@ -207,7 +207,7 @@ def bench_kept_frame(clip: Path, out: Path) -> None:
           + [("total, all in line", inline_ms, "100%"),
              ("the same chunk as a worker runs it (decode ahead, write behind)", chunk_ms,
               f"{ratio(chunk_ms, inline_ms):.0%}")])
-    tasks = shot_tasks(clip, "bench", OutStore(out), info, analysis, recipe)
+    tasks = shot_tasks(clip, "bench", LocalStore(out), info, analysis, recipe)
     shots = len(tasks)
     estimate, apply = rectify_costs(tasks[0], recipe)
     per_kept = estimate * shots / max(kept, 1)

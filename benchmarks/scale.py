@@ -22,8 +22,8 @@ from pathlib import Path
 from .common import Child, Scale, TreeMemory, console_script, ratio, run_child, table
 
 WHAT_IF = "stereo_checks.min_lr_fraction=0.6"
-READ_EVERY_MANIFEST = ("from wsvdcurate.store import OutStore; import sys; "
-                       "print(sum(1 for _ in OutStore(sys.argv[1]).manifests()))")
+READ_EVERY_MANIFEST = ("from wsvdcurate.out import LocalStore; import sys; "
+                       "print(sum(1 for _ in LocalStore(sys.argv[1]).manifests()))")
 
 
 def _sources(root: Path) -> list[str]:

@@ -13,9 +13,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from wsvdcurate.out import LocalStore
 from wsvdcurate.recipe import Recipe
 from wsvdcurate.stages.checks import SHOT_CHECKS
-from wsvdcurate.store import OutStore
 from wsvdcurate.tables.schema import SCHEMAS
 
 RECIPE_HASH = "synthetic"
@@ -63,7 +63,7 @@ def write_tables(out: Path, videos: int, shots: int, seed: int = 0, failed: int 
     shot_ids = np.repeat(np.array(ids, object), shots)
     index = np.tile(np.arange(shots), videos)
     accepted = np.bincount(np.repeat(np.arange(videos), shots), status == "accepted", videos)
-    store = OutStore(out)
+    store = LocalStore(out)
     tables = {
         "videos": _videos(ids, shots, accepted, failed),
         "shots": _table("shots", {

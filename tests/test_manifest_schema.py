@@ -48,7 +48,7 @@ def test_the_contract_imports_nothing_of_the_store():
     tree = ast.parse(Path(wsvdcurate.manifest.__file__).read_text())
     imported = {node.module for node in ast.walk(tree)
                 if isinstance(node, ast.ImportFrom) and node.level > 0}
-    assert not imported & {"store", "objectstore", "storage", "frame_shards"}, imported
+    assert not {m for m in imported if m == "out" or m.startswith(("out.", "remote"))}, imported
     probe = ("import sys\nimport wsvdcurate.manifest\n"
              "print(sorted(m for m in sys.modules if m.startswith('wsvdcurate.')))\n")
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,

@@ -282,11 +282,11 @@ def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_ru
     import subprocess
     import threading
 
-    from wsvdcurate import objectstore
-    from wsvdcurate.store import RUN_LOCK, OutStore
+    from wsvdcurate.out import remote as objectstore
+    from wsvdcurate.out import RUN_LOCK, open_existing
 
     out = s3_run[0]
-    store = OutStore.existing(out)
+    store = open_existing(out)
     args = ("run", f"s3://{BUCKET}/videos/", "--out", out, "--workers", "1")
     fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/ds/{RUN_LOCK}"
     monkeypatch.setattr(objectstore, "LOCK_REFRESH_S", 0.05)
@@ -325,14 +325,14 @@ def test_of_two_runs_taking_over_one_stale_lock_one_wins(s3, monkeypatch):
     the first takes it over with a put conditional on that version (If-Match), and the second's
     put on the same version is refused. Removing it and creating it again, as before, let the
     second remove the first's new lock and both run."""
-    from wsvdcurate import objectstore
-    from wsvdcurate.store import RUN_LOCK, OutStore
+    from wsvdcurate.out import remote as objectstore
+    from wsvdcurate.out import RUN_LOCK, open_for_run
 
     out = f"s3://{BUCKET}/takeover"
     fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/takeover/{RUN_LOCK}"
     fs.pipe_file(lock, json.dumps({"pid": 1, "host": "elsewhere", "since": "x"}).encode())
     monkeypatch.setattr(objectstore, "LOCK_STALE_S", 0.0)  # as if 5 minutes went by
-    first, second = OutStore.for_run(out), OutStore.for_run(out)
+    first, second = open_for_run(out), open_for_run(out)
     judged = second._stale_version(RUN_LOCK)
     assert judged and judged == first._stale_version(RUN_LOCK)
     monkeypatch.setattr(second, "_stale_version", lambda key: judged)  # judged before: acts late
@@ -344,12 +344,12 @@ def test_of_two_runs_taking_over_one_stale_lock_one_wins(s3, monkeypatch):
 
 def test_a_run_whose_lock_another_took_over_stops_and_leaves_it(s3, monkeypatch):
     """The holder's refreshes are conditional on its own last version: where another run has
-    put its lock since, the holder stops its run (`objectstore.stop_run`: as Ctrl-C does, in
+    put its lock since, the holder stops its run (`out.remote.stop_run`: as Ctrl-C does, in
     the main thread, which is not this test's under xdist) and leaves the other's lock."""
     import threading
 
-    from wsvdcurate import objectstore
-    from wsvdcurate.store import RUN_LOCK, OutStore
+    from wsvdcurate.out import remote as objectstore
+    from wsvdcurate.out import RUN_LOCK, open_for_run
 
     out = f"s3://{BUCKET}/lost"
     fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/lost/{RUN_LOCK}"
@@ -357,7 +357,7 @@ def test_a_run_whose_lock_another_took_over_stops_and_leaves_it(s3, monkeypatch)
     stopped = threading.Event()
     monkeypatch.setattr(objectstore, "stop_run", stopped.set)
     other = json.dumps({"pid": 1, "host": "elsewhere", "since": "now"}).encode()
-    with OutStore.for_run(out).run_lock():
+    with open_for_run(out).run_lock():
         time.sleep(0.2)  # refreshed a few times: its own puts are no takeover
         assert not stopped.is_set()
         fs.pipe_file(lock, other)  # taken over, as if this run had stalled for 5 minutes

@@ -20,9 +20,9 @@ from browser import browser_page, nonblank
 from conftest import manifests, run_cli, sample_run_in
 from review_tables import write_tables
 
+from wsvdcurate.out import open_out
 from wsvdcurate.review.server import TOKEN_HEADER, ReviewServer
 from wsvdcurate.stages.checks import SHOT_CHECKS
-from wsvdcurate.store import OutStore
 from wsvdcurate.tables import Tables
 
 pytestmark = pytest.mark.slow
@@ -126,7 +126,7 @@ def _request(server: ReviewServer, method: str, path: str, body: object = None,
 def test_the_server_serves_only_the_page_and_pictures(server):
     out = server.out
     assert server.server_address[0] == "127.0.0.1"
-    m = next(OutStore.of(out).manifests())
+    m = next(open_out(out).manifests())
     frame = m.shots[0].frames[0]
     status, page = _request(server, "GET", "/review/index.html")
     assert status == 200 and server.token.encode() in page
@@ -145,7 +145,7 @@ def test_the_server_serves_only_the_page_and_pictures(server):
 
 def test_a_verdict_changes_only_with_the_page_token(server):
     out, token = server.out.path(), server.token
-    video = next(OutStore.of(out).manifests()).video.id
+    video = next(open_out(out).manifests()).video.id
     entry = {"video": video, "shot": 0, "verdict": "reject", "note": "no"}
     host = f"127.0.0.1:{server.server_address[1]}"
     json_type = {"Content-Type": "application/json", "Host": host}

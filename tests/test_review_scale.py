@@ -19,8 +19,8 @@ from browser import browser_page
 from conftest import SERIAL, run_cli
 from review_tables import write_tables
 
+from wsvdcurate.out import LocalStore
 from wsvdcurate.review.thumbs import ShotThumbs
-from wsvdcurate.store import OutStore
 
 pytestmark = [pytest.mark.slow, SERIAL]
 
@@ -28,7 +28,7 @@ VIDEOS, SHOTS = 500, 40
 
 
 def _grow(made_dataset: Path, out: Path) -> None:
-    made, grown = OutStore(made_dataset), OutStore(out)
+    made, grown = LocalStore(made_dataset), LocalStore(out)
     base = next(made.manifests())
     rng = np.random.default_rng(0)
     sources = [ShotThumbs.of(made, base.video.id, s.index) for s in base.shots]
@@ -99,10 +99,10 @@ PAGED_VIDEOS, PAGED_SHOTS = 25_000, 4  # 100,000 shots
 MAKE_PAGE = """
 import json, resource, sys, time
 from wsvdcurate.review.page import write_page
-from wsvdcurate.store import OutStore
+from wsvdcurate.out import LocalStore, OutStore
 from wsvdcurate.tables import Tables
 started, cpu = time.perf_counter(), time.process_time()
-write_page(OutStore(sys.argv[1]), Tables.open(sys.argv[1]))
+write_page(LocalStore(sys.argv[1]), Tables.open(sys.argv[1]))
 print(json.dumps({"wall": time.perf_counter() - started, "cpu": time.process_time() - cpu,
                   "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """

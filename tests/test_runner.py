@@ -16,7 +16,7 @@ import pytest
 from conftest import SERIAL, manifests, run_cli
 from fixtures import cuts_video, middlebury_sbs
 
-from wsvdcurate.store import OutStore
+from wsvdcurate.out import LocalStore
 
 VOLATILE = {"timing"}
 
@@ -228,7 +228,7 @@ def test_finished_video_is_skipped_unless_forced(videos, quick, tmp_path):
 
 
 def test_second_run_on_same_out_is_refused(videos, tmp_path):
-    with OutStore(tmp_path).run_lock():
+    with LocalStore(tmp_path).run_lock():
         second = subprocess.run(_cli("run", str(videos / "pan.mp4"), "--out", str(tmp_path)),
                                 capture_output=True, text=True)
     assert second.returncode == 2
@@ -275,7 +275,7 @@ def test_inspect_reason_lists_the_nearest_misses_first(tmp_path):
     """A threshold's near misses come first, whichever side of it failing lies."""
     from wsvdcurate.inspect import reason_rows
     from wsvdcurate.manifest import Manifest, Reason, Shot, VideoInfo
-    from wsvdcurate.store import OutStore
+    from wsvdcurate.out import LocalStore
     from wsvdcurate.tables import Tables, write_parts
 
     def shot(index: int, value: float) -> Shot:
@@ -287,7 +287,7 @@ def test_inspect_reason_lists_the_nearest_misses_first(tmp_path):
     m = Manifest(video=VideoInfo(path="v.mp4", id="abc", sha256="", size_bytes=1),
                  status="ok", recipe_hash="", tool_version="test",
                  shots=[shot(0, 0.2), shot(1, 0.69), shot(2, 0.5)])
-    store = OutStore(tmp_path)
+    store = LocalStore(tmp_path)
     store.write_manifest(m)
     write_parts(store, m)
     rows = reason_rows(Tables(store), "lr_consistency")

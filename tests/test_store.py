@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
-from wsvdcurate.store import OutStore
+from wsvdcurate.out import LocalStore
 
 
 def test_a_failed_write_leaves_neither_the_file_nor_a_temporary(tmp_path):
-    store = OutStore(tmp_path / "out")
+    store = LocalStore(tmp_path / "out")
     key = store.frame_key("abc", 3, 12, "exr")
     store.put_exr(key, {"disparity": np.ones((4, 6), np.float32)}, {"wsvd:frame": 12})
     before = store.read_exr(key)[0]["disparity"]
@@ -27,7 +27,7 @@ def test_a_failed_write_leaves_neither_the_file_nor_a_temporary(tmp_path):
 
 
 def test_a_killed_runs_temporaries_are_swept_and_finished_files_kept(tmp_path):
-    store = OutStore(tmp_path)
+    store = LocalStore(tmp_path)
     store.write_json(store.manifest_key("abc"), {"done": True})
     left = store.path(store.shot_key("abc", 0)) / ".0000001.tmp123-abcdef.exr"
     left.parent.mkdir(parents=True)
@@ -38,18 +38,18 @@ def test_a_killed_runs_temporaries_are_swept_and_finished_files_kept(tmp_path):
 
 
 def test_a_store_travels_to_a_worker_as_its_root(tmp_path):
-    store = OutStore(tmp_path / "out")
+    store = LocalStore(tmp_path / "out")
     copy = pickle.loads(pickle.dumps(store))
     assert copy == store and copy.path("index.json") == tmp_path / "out" / "index.json"
 
 
 def test_keys_are_the_paths_a_manifest_names(tmp_path):
-    store = OutStore(tmp_path)
+    store = LocalStore(tmp_path)
     assert store.frame_key("a3d3f4cd4ac72682", 1, 42, "jpg") == \
         "frames/a3d3f4cd4ac72682/shot_0001/0000042.jpg"
     assert store.frame_key("a3d3f4cd4ac72682", 1, 42, "flow.exr") == \
         "frames/a3d3f4cd4ac72682/shot_0001/0000042_flow.exr"
     frame = store.path("frames/a3d3f4cd4ac72682/shot_0001/0000042.jpg")
     assert store.key_of(frame) == "frames/a3d3f4cd4ac72682/shot_0001/0000042.jpg"
-    assert OutStore.frame_owner(frame) == (store, "a3d3f4cd4ac72682")
+    assert LocalStore.frame_owner(frame) == (store, "a3d3f4cd4ac72682")
     assert store.key_of(tmp_path.parent / "elsewhere.jpg") is None

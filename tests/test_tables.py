@@ -14,8 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import manifests, run_cli
 
+from wsvdcurate.out import LocalStore
 from wsvdcurate.outputs import read_exr
-from wsvdcurate.store import OutStore
 from wsvdcurate.tables import COLUMNS, NAMES, Tables, compact, write_parts
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,7 +80,7 @@ def test_a_rebuild_in_many_row_groups_has_each_row_once(sample_run, tmp_path, mo
     _, made = sample_run
     out = tmp_path / "out"
     shutil.copytree(made, out)
-    store = OutStore(out)
+    store = LocalStore(out)
     (m,) = store.manifests()
     for n in range(6):
         copy = m.model_copy(deep=True)
@@ -103,7 +103,7 @@ def test_a_killed_run_leaves_readable_tables_and_a_rerun_no_duplicates(sample_ru
     videos, made = sample_run
     out = tmp_path / "out"
     shutil.copytree(made, out)
-    store = OutStore(out)
+    store = LocalStore(out)
     (m,) = store.manifests()
     other = m.model_copy(deep=True)
     other.video.id, other.video.path = "ffff0000ffff0000", "elsewhere/other.mp4"
@@ -202,7 +202,7 @@ def test_manifests_readme_documents_every_column():
 
 def test_tables_reader_reads_parts_over_the_compacted_rows(run_copy):
     _, out = run_copy
-    store = OutStore(out)
+    store = LocalStore(out)
     (m,) = store.manifests()
     m.shots[0].metrics["lr_fraction"] = 0.123
     store.write_manifest(m)
@@ -218,10 +218,10 @@ def test_tables_an_older_version_wrote_are_read_and_made_again(run_copy):
     path = out / "tables" / "frames.parquet"
     full = pq.read_table(path)
     pq.write_table(full.drop_columns(["shard", "matched_fraction"]), path)
-    frames = Tables(OutStore(out)).read("frames", ["video_id", "matched_fraction"])
+    frames = Tables(LocalStore(out)).read("frames", ["video_id", "matched_fraction"])
     assert frames.num_rows == full.num_rows
     assert frames.column("matched_fraction").null_count == full.num_rows
-    compact(OutStore(out))
+    compact(LocalStore(out))
     assert pq.read_table(path).equals(full)
 
 

@@ -15,7 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from .store import HASHES, OutStore
+from .out import HASHES, OutStore
 from .video import VIDEO_EXTENSIONS, is_video_file, sha256_file
 
 log = logging.getLogger("wsvdcurate")

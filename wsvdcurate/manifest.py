@@ -1,5 +1,5 @@
 """Manifest models (the contract other tools rely on) and their JSON Schema; the store writes
-manifests (`store.OutStore.write_manifest`), so nothing here imports it.
+manifests (`out.OutStore.write_manifest`), so nothing here imports it.
 
 Field names and reason codes here are listed in manifests/README.md (the contract); rename nothing.
 """

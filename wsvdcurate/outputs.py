@@ -1,7 +1,7 @@
 """The per-frame payloads' codecs: EXR through OpenEXR's own bindings (read through OpenImageIO),
 the view as JPEG or PNG through OpenCV.
 
-They write to the path they are given; `store.OutStore` gives them a temporary one and puts it in
+They write to the path they are given; `out.OutStore` gives them a temporary one and puts it in
 place (`put_exr`, `put_image`).
 
 The EXR is written with OpenEXR's bindings rather than OpenImageIO: the same file (channels,

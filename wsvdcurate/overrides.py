@@ -23,7 +23,7 @@ from typing import Literal, get_args
 from pydantic import ValidationError
 
 from .manifest import Override
-from .store import OVERRIDES, OutStore
+from .out import OVERRIDES, OutStore, open_out
 
 Verdict = Literal["accept", "reject", "native", "swap_eyes", "not_stereo"]
 SHOT_VERDICTS = ("accept", "reject", "native")
@@ -46,7 +46,7 @@ def check_entry(verdict: str, shot: int | None) -> None:
 
 def read_overrides(out: OutStore | Path) -> list[Override]:
     """Every entry of OUT/overrides.json, in file order; none when it does not exist."""
-    store = OutStore.of(out)
+    store = open_out(out)
     path = store.url(OVERRIDES)
     try:
         data = json.loads(store.read_text(OVERRIDES))
@@ -68,7 +68,7 @@ def read_overrides(out: OutStore | Path) -> list[Override]:
 
 def write_overrides(out: OutStore | Path, entries: list[Override]) -> None:
     """OUT/overrides.json, atomically (readers never see half a file)."""
-    store = OutStore.of(out)
+    store = open_out(out)
     store.write_json(OVERRIDES, {"overrides": [e.model_dump(mode="json") for e in entries]},
                      indent=2)
 
@@ -78,7 +78,7 @@ def set_override(out: OutStore | Path, video: str, shot: int | None, verdict: st
     """Set (or with verdict None, clear) the entry of (video, shot); returns every entry."""
     if verdict is not None:
         check_entry(verdict, shot)
-    store = OutStore.of(out)
+    store = open_out(out)
     with store.overrides_lock():  # one writer at a time (the server's threads, `override`)
         entries = [e for e in read_overrides(store) if (e.video, e.shot) != (video, shot)]
         if verdict is not None:

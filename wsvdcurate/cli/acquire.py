@@ -24,11 +24,11 @@ from ..fetch import (
 )
 from ..fetch import fetch as fetch_sources
 from ..ingest import discover
+from ..out import MANIFESTS, VIDEOS, OutStore
 from ..overrides import OverridesError
 from ..recipe import Recipe, RecipeError, load_recipe
+from ..remote import StorageError, find_videos, is_url, parse_options
 from ..run import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Run, RunLockedError, RunSummary
-from ..storage import StorageError, find_videos, is_url, parse_options
-from ..store import MANIFESTS, VIDEOS, OutStore
 from ..units.tasks import CHUNK_FRAMES
 from ..video import VIDEO_EXTENSIONS
 from .group import (

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 import click
 
 from ..exit_codes import EXIT_USAGE
-from ..storage import StorageError, parse_options
-from ..store import OutError, OutStore
+from ..out import OutError, OutStore, open_existing, open_for_run
+from ..remote import StorageError, parse_options
 
 if TYPE_CHECKING:
     from ..tables import Tables
@@ -30,7 +30,7 @@ def out_store(out: str, for_run: bool = False, options: str | None = None) -> Ou
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     try:
-        return OutStore.for_run(out, parsed) if for_run else OutStore.existing(out, parsed)
+        return open_for_run(out, parsed) if for_run else open_existing(out, parsed)
     except (OutError, StorageError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_USAGE)

@@ -14,9 +14,9 @@ import click
 
 from ..exit_codes import EXIT_USAGE
 from ..manifest import ReasonCode
+from ..out import OVERRIDES, REPORT_PAGE, RunLockedError
 from ..overrides import OverridesError, read_overrides
-from ..storage import is_url
-from ..store import OVERRIDES, REPORT_PAGE, RunLockedError
+from ..remote import is_url
 from .group import (
     examples,
     main,

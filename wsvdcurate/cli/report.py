@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..store import REPORT_PAGE
+from ..out import REPORT_PAGE
 from .group import examples, main, open_tables, out_store, with_storage_options
 
 

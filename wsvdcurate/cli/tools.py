@@ -53,7 +53,7 @@ def sample(path: Path) -> None:
                 default=Path("manifests/schema/manifest.schema.json"))
 def schema(path: Path) -> None:
     """Write the manifest JSON Schema (generated from the models)."""
-    from ..store import atomic_write_text
+    from ..out import atomic_write_text
 
     atomic_write_text(path, json.dumps(manifest_schema(), indent=2) + "\n")
     click.echo(f"wrote {path}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from ..store import OutStore
+from ..out import OutStore
 from .base import Executor, ExecutorError, Unit
 
 __all__ = ["EXECUTORS", "Executor", "ExecutorError", "ExecutorSpec", "Unit", "open_executor"]

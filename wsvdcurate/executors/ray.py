@@ -22,9 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..objectstore import ObjectStore
-from ..storage import StoreFile
-from ..store import OutStore
+from ..out import ObjectStore, OutStore
+from ..remote import StoreFile
 from ..units.worker import set_worker_threads
 from .base import Backlog, ExecutorError, Job, Unit, internal_error, worker_crashed
 

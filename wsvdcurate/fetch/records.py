@@ -20,7 +20,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..manifest import SourceInfo
-from ..store import atomic_write_text
+from ..out import atomic_write_text
 from ..video import sha256_file
 from .sources import source_key
 

@@ -15,7 +15,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from . import pixel_grid
+from .base import pixel_grid
 
 # The rig's vertical misalignment: v = c . (1, x, y, x^2, xy, y^2) px of the view matched, with x
 # and y from -0.5 to 0.5 across it (`fit_misalignment`).

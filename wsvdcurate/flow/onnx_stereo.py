@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import pixel_grid
+from .base import pixel_grid
 
 __all__ = ["EDGE_PX", "DisparitySpreadError", "StereoSettings", "clipped_ends",
            "disparity_window", "pick_better", "plan_shifts", "shift_columns", "stereo_pair_flows"]

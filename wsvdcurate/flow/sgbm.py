@@ -68,7 +68,7 @@ import cv2
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from . import StereoMatch
+from .base import StereoMatch
 from .misalignment import Misalignment, fit_misalignment, vertical_of_rig, vertical_offset
 from .sgbm_edges import reselect_at_edges
 from .sgbm_fill import fill_weak

@@ -15,7 +15,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from . import pixel_grid
+from .base import pixel_grid
 
 
 def cross_checked(d_ab: np.ndarray, d_ba: np.ndarray,

@@ -14,7 +14,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from ..store import REPORT_PAGE, OutStore, atomic_write_bytes
+from ..out import REPORT_PAGE, OutStore, atomic_write_bytes, open_out
 from ..tables import Tables
 from ..tables.whatif import ShotVerdicts
 from .numbers import dataset_numbers
@@ -44,7 +44,7 @@ def build_report(out: OutStore | Path | str, to: Path | None = None) -> Report:
     from .figures import figures  # matplotlib, only for the command that draws
     from .page import render
 
-    store = OutStore.of(out)
+    store = open_out(out)
     tables = Tables(store)
     numbers = report_numbers(tables)
     files = {f"{name}.{kind}": data for name, made in figures(numbers)

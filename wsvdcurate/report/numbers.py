@@ -14,8 +14,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from ..out import FETCH_RECORDS
 from ..stages.checks import SHOT_CHECKS
-from ..store import FETCH_RECORDS
 from ..tables import Tables
 from ..tables.schema import SCHEMAS
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import cv2
 
 from ..manifest import Manifest, Shot
+from ..out import OutStore, open_out
 from ..recipe import Recipe
+from ..remote import video_source
 from ..stages.letterbox import Bars
 from ..stages.stereo_checks import Disparity
-from ..storage import video_source
-from ..store import OutStore
 from ..tables import Tables
 from ..units.check import write_shot_pictures
 from ..units.tasks import ShotTask
@@ -121,7 +121,7 @@ def build_review(out: OutStore | Path, selection: Selection = EVERY_SHOT
     """Make what pictures are missing and write OUT/review/index.html, from OUT's tables (a
     video's manifest is read only where its shots lack pictures); with a `selection`, for its
     shots only, and the page holds only them."""
-    out = OutStore.of(out)
+    out = open_out(out)
     tables = Tables(out)
     stats = ReviewStats()
     selected = selection.shots(tables)

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from ..manifest import Manifest
-from ..store import OutStore, atomic_write_bytes
+from ..out import OutStore, atomic_write_bytes, open_existing
 from .thumbs import COLORMAP, ShotThumbs
 
 GAP = 8  # px between panels
@@ -93,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from ..inspect import find_video
     from ..tables import Tables
 
-    store = OutStore.existing(args.out)
+    store = open_existing(args.out)
     if args.video is not None:
         manifests = [store.read_manifest(find_video(Tables(store), args.video))]
     else:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..store import OutStore
+from ..out import OutStore
 
 
 class ListedStore:

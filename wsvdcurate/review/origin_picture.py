@@ -11,9 +11,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..out import OutStore
 from ..stages.origin.band import disoccluded
 from ..stages.stereo_checks import Disparity
-from ..store import OutStore
 
 PICTURE_HEIGHT = 180  # px, each view's crop as shown
 _WINDOW = 96  # px of the working view around the band's densest point

@@ -20,9 +20,9 @@ from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from ..out import REVIEW_PAGE, REVIEW_SHOTS, THUMBS, OutStore
 from ..overrides import read_overrides
 from ..stages.checks import SHOT_CHECKS
-from ..store import REVIEW_PAGE, REVIEW_SHOTS, THUMBS, OutStore
 from ..tables import Tables
 from ..tables.schema import SHOT_METRICS
 from .listed import ListedStore

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..store import REVIEW_SHOTS
+from ..out import REVIEW_SHOTS
 
 ROWS_PER_FILE = 500  # rows (a shot, or a video without shots) in each file of cards' data
 HISTOGRAM_BINS = 30

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
+from ..out import REVIEW_PAGE, OutStore, open_out
 from ..overrides import OverridesError, read_overrides, set_override
-from ..store import REVIEW_PAGE, OutStore
 from ..tables import Tables
 from .page import overrides_json, paged_page_data, render_page, script_json, shots_file_text
 from .paging import file_key
@@ -45,7 +45,7 @@ class ReviewServer(ThreadingHTTPServer):
     def __init__(self, out: OutStore | Path, tables: Tables, port: int,
                  selection: Selection = EVERY_SHOT) -> None:
         super().__init__((HOST, port), ReviewHandler)
-        self.out = OutStore.of(out)
+        self.out = open_out(out)
         self.token = secrets.token_urlsafe(32)
         data = paged_page_data(self.out, tables, selection.shots(tables), selection.describe())
         self.data_json = script_json(data.summary)

@@ -15,8 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..out import OutStore
 from ..stages.stereo_checks import Disparity
-from ..store import OutStore
 
 THUMB_WIDTH = 320  # px: a card on the page shows the pictures at about this size
 STRIP_FRAMES = 8  # kept frames shown in an accepted shot's strip

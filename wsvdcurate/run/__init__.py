@@ -4,7 +4,7 @@
 """
 
 from ..exit_codes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
-from ..store import RunLockedError
+from ..out import RunLockedError
 from .jobs import RunSummary
 from .schedule import Run
 

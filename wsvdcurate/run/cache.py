@@ -13,8 +13,8 @@ from dataclasses import astuple
 from typing import Any, TypeVar
 
 from ..manifest import Format, Frame, Shot
+from ..out import OutStore
 from ..stages.letterbox import Bars
-from ..store import OutStore
 from ..units.tasks import CheckResult, ChunkResult, ChunkTask, ShotResult, VideoAnalysis
 
 T = TypeVar("T")

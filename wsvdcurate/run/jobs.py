@@ -15,8 +15,8 @@ from ..exit_codes import EXIT_FAILED, EXIT_OK
 from ..fetch.records import SourceLookup
 from ..ingest import Digest, content_digests
 from ..manifest import Manifest, Override, Shot, SourceInfo, VideoInfo
+from ..out import OutStore
 from ..overrides import overrides_of
-from ..store import OutStore
 from ..units.tasks import CheckResult, ChunkResult, VideoAnalysis
 from ..video import Probe, VideoError
 from .keys import Keys

@@ -9,11 +9,11 @@ import logging
 from pathlib import Path
 
 from ..fold import fold_overrides
-from ..frame_shards import split_member
 from ..manifest import Manifest, Shot
+from ..out import OutStore
+from ..out.layout import split_member
 from ..recipe import Recipe
-from ..storage import StoreFile, drop_scratch_copy, is_url
-from ..store import OutStore
+from ..remote import StoreFile, drop_scratch_copy, is_url
 from ..tables import write_parts
 from .assemble import build_manifest
 from .jobs import UNREADABLE_PREFIX, RunSummary, VideoJob

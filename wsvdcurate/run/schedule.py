@@ -16,11 +16,11 @@ from typing import Any
 
 from ..executors import ExecutorSpec, Unit, open_executor
 from ..fold import effective_format, rejects_video, shot_overrides, shot_to_finish
+from ..out import OutStore, open_for_run
 from ..overrides import read_overrides
 from ..recipe import Recipe, RecipeError
 from ..stages.rectify import Correction
 from ..stages.stereo_format import STEREO_LABELS
-from ..store import OutStore
 from ..tables import compact
 from ..units.analysis import video_unit
 from ..units.check import check_unit
@@ -59,7 +59,7 @@ class Run:
     def __init__(self, out: OutStore | Path, recipe: Recipe, workers: int | None, force: bool,
                  progress: Any | None = None, threads: int | None = None,
                  chunk_frames: int = CHUNK_FRAMES, executor: ExecutorSpec | None = None) -> None:
-        self.store = out if isinstance(out, OutStore) else OutStore.for_run(out)
+        self.store = out if isinstance(out, OutStore) else open_for_run(out)
         self.recipe, self.workers, self.force = recipe, workers, force
         self.threads, self.chunk_frames = threads, chunk_frames
         self.executor = executor or ExecutorSpec()

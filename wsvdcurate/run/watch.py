@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 import time
 
-from ..store import OutStore
+from ..out import OutStore
 from ..units.analysis import Progress
 from .jobs import VideoJob
 

@@ -24,7 +24,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ..manifest import Manifest
-from ..store import MANIFESTS, TABLE_PARTS, OutStore
+from ..out import MANIFESTS, TABLE_PARTS, OutStore
 from .derive import manifest_rows, to_table
 from .schema import NAMES, SCHEMAS
 

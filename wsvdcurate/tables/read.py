@@ -11,7 +11,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ..store import MANIFESTS, OutStore
+from ..out import MANIFESTS, OutStore, open_out
 from .build import compacted_batches, part_ids, read_part
 from .schema import SCHEMAS
 
@@ -34,7 +34,7 @@ class Tables:
 
     @classmethod
     def open(cls, out: OutStore | Path | str) -> Tables:
-        return cls(OutStore.of(out))
+        return cls(open_out(out))
 
     def batches(self, name: str, columns: list[str] | None = None,
                 batch_size: int = 64 * 1024) -> Iterator[pa.RecordBatch]:

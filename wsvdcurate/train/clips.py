@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ..inspect import frame_rows
-from ..store import MANIFESTS, OVERRIDES, OutStore
+from ..out import MANIFESTS, OVERRIDES, OutStore, open_out
 from ..tables import Tables
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT, SPLITS, split_of
 
@@ -52,7 +52,7 @@ class Clip:
 def manual_rejects(out: OutStore | Path) -> set[tuple[str, int | None]]:
     """(video id, shot index) pairs rejected by hand in OUT/overrides.json, (video id, None) for a
     whole video; empty when the file does not exist."""
-    store = OutStore.of(out)
+    store = open_out(out)
     path = store.url(OVERRIDES)
     if not store.is_file(OVERRIDES):
         return set()
@@ -87,7 +87,7 @@ def _clip(out: OutStore, row: dict[str, Any], following: dict[str, Any], split: 
 
 def read_tables(out: OutStore | Path) -> Tables:
     """A run's output's tables (OUT/tables): the listing every reader here takes."""
-    store = OutStore.of(out)
+    store = open_out(out)
     if not store.exists(MANIFESTS):
         raise FileNotFoundError(f"{store.url(MANIFESTS)} not found: pass the --out folder of "
                                 "a wsvdcurate run")
@@ -108,7 +108,7 @@ def list_clips(out: OutStore | Path, split: str | None = None,
     """Every training pair of OUT (split None), or those of the videos in one split."""
     if split not in (None, *SPLITS):
         raise ValueError(f"split must be None or one of {SPLITS}, not {split!r}")
-    out = OutStore.of(out).resolved()
+    out = open_out(out).resolved()
     rejects = manual_rejects(out)
     rows = [r for r in frame_rows(read_tables(out)) if not _is_rejected(r, rejects)]
     clips = []

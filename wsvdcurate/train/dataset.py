@@ -15,9 +15,9 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from ..flow import FlowBackend
+from ..out import LocalStore, OutStore, open_out
 from ..outputs import read_exr, read_image
 from ..recipe import Recipe
-from ..store import OutStore
 from ..units.worker import flow_backend
 from .clips import Clip, list_clips, video_recipes
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
@@ -26,7 +26,7 @@ from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 def _rewrite_hint(path: Path) -> str:
     """How to get a kept frame's file written again: a plain rerun skips a video that is done,
     and --force alone still takes its shots from the cache."""
-    owner = OutStore.frame_owner(path)
+    owner = LocalStore.frame_owner(path)
     if owner is not None:
         out, video = owner
         return (f"remove {out.url(out.cache_key(video))} and run `wsvdcurate run` on that "
@@ -64,7 +64,7 @@ class WSVDDataset(Dataset):
 
     def __init__(self, out: OutStore | Path | str, split: str | None = None,
                  ratios: Sequence[float] = DEFAULT_RATIOS, salt: str = DEFAULT_SALT) -> None:
-        self.out = OutStore.of(out)
+        self.out = open_out(out)
         self.clips: list[Clip] = list_clips(self.out, split, ratios, salt)
         self._recipes = video_recipes(self.out)
 

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from ..manifest import Manifest
-from ..store import OutStore
+from ..out import OutStore, open_out
 from .clips import Clip, list_clips
 from .splits import DEFAULT_RATIOS, DEFAULT_SALT
 
@@ -124,7 +124,7 @@ def write_shards(out: OutStore | Path, directory: Path, shard_size: int = DEFAUL
     Returns the shards and the number of samples."""
     if shard_size < 1:
         raise ValueError(f"shard_size must be at least 1, not {shard_size}")
-    out = OutStore.of(out).resolved()
+    out = open_out(out).resolved()
     clips = list_clips(out, split, ratios, salt)
     manifests = _Manifests(out)
     directory.mkdir(parents=True, exist_ok=True)

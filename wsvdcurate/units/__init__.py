@@ -6,5 +6,5 @@
 
 `tasks` holds what they take and return; `geometry`, `threads` and `worker` what they share
 (sizes and views, threads inside a unit, what a worker process keeps between units). A unit
-writes only through the `store.OutStore` its task carries.
+writes only through the `out.OutStore` its task carries.
 """

@@ -26,6 +26,7 @@ from ..manifest import (
     EyeOrder,
     Format,
 )
+from ..out import OutStore
 from ..recipe import FlowConfig, Recipe, StereoFormatConfig
 from ..stages.eye_order import Votes, decide_eye_order, occlusion_votes
 from ..stages.letterbox import detect_bars
@@ -46,7 +47,6 @@ from ..stages.stereo_format import (
     layout_for,
     sample_scores,
 )
-from ..store import OutStore
 from ..video import (
     Probe,
     VideoError,

@@ -20,17 +20,18 @@ import numpy as np
 from .. import outputs
 from ..flow import FlowBackend, StereoMatch, stereo_match
 from ..flow.onnx import FlowModelError
-from ..frame_shards import SHARDS, ShardWriter
 from ..manifest import (
     Frame,
     Shot,
 )
+from ..out import OutStore
+from ..out.layout import SHARDS
+from ..out.shards import ShardWriter
 from ..recipe import FramesConfig, Recipe, StereoChecksConfig
 from ..stages.frames import frame_statistics, is_static, robust_max_flow, static_shot_reason
 from ..stages.stereo_checks import (
     disparity_of_match,
 )
-from ..store import OutStore
 from ..video import VideoError, iter_frames, scaled_size, to_rgb
 from .check import flow_error_reason
 from .geometry import decode_size, disparity_scale, rig_attributes, views

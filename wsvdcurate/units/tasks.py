@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from ..manifest import Format, Frame, Reason, Shot, View
+from ..out import OutStore
 from ..recipe import Recipe
 from ..stages.letterbox import Bars
 from ..stages.rectify import Correction
 from ..stages.reproject import views_for
-from ..store import OutStore
 from ..video import Probe, VideoError
 
 # What a shot's check measured on its middle frame for the shot's frames, where the backend
@@ -132,7 +132,7 @@ def write_error(task: ShotTask, exc: OSError) -> VideoError:
     """Decoding errors are VideoErrors already: an OSError in a unit is the output side. What
     to fix depends on where OUT is: a folder (its space, its permissions) or a store (its
     endpoint, the credentials; its writes were retried already)."""
-    from ..storage import is_url
+    from ..remote import is_url
 
     where = exc.filename or task.store
     fix = ("check the store's endpoint and credentials (the writes were retried)"

@@ -1,16 +1,16 @@
 """Kept frames packed in shards (recipe `[output] frames = "shards"`): each chunk of an accepted
 shot's kept frames is one tar, in the WebDataset layout, instead of two or three files a frame.
 
-    frames/<id>/shot_NNNN/SSSSSSS_EEEEEEE.tar     the chunk's frames [S, E) (`OutStore.shard_key`)
+    frames/<id>/shot_NNNN/SSSSSSS_EEEEEEE.tar     the chunk's frames [S, E) (`layout.shard_key`)
         NNNNNNN.exr  NNNNNNN.jpg  NNNNNNN.json      a kept frame's disparity, left view and entry
         NNNNNNN.flow.exr                            its temporal flow, with `write_flow`
 
 A manifest names a member as `<shard key>#<member>`: a kept frame's `image` is for example
-`frames/<id>/shot_0002/0000096_0000128.tar#0000101.jpg`. `OutStore` reads such a key as it
-reads a file's (read_bytes, read_exr, read_image, is_file, modified_ns), so every reader takes
-both layouts. The tar is written whole once its chunk is done, before the chunk's cache entry:
-a killed chunk leaves no shard. Members have a fixed owner, mode and time: the same frames, the
-same bytes.
+`frames/<id>/shot_0002/0000096_0000128.tar#0000101.jpg`. Every store reads such a key as it
+reads a file's (`base.OutStore`: read_bytes, read_exr, read_image, is_file, modified_ns), so
+every reader takes both layouts. The tar is written whole once its chunk is done, before the
+chunk's cache entry: a killed chunk leaves no shard. Members have a fixed owner, mode and time:
+the same frames, the same bytes.
 """
 
 from __future__ import annotations
@@ -22,40 +22,14 @@ import tarfile
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
-from . import outputs
-
-if TYPE_CHECKING:
-    from .manifest import Frame
-    from .store import OutStore
-
-MEMBER = "#"  # between a shard's key and a member's name, in a manifest's paths
-FILES, SHARDS = "files", "shards"
-
-
-def split_member(key: str) -> tuple[str, str | None]:
-    """(shard key, member name) of a member's key; (key, None) for a file's."""
-    shard, sep, member = key.partition(MEMBER)
-    return (shard, member) if sep else (key, None)
-
-
-def member_key(shard: str, name: str) -> str:
-    return f"{shard}{MEMBER}{name}"
-
-
-def member_name(frame: int, suffix: str) -> str:
-    """A frame's member: `suffix` "exr", the image's format, or "flow.exr" (the WebDataset key
-    is the frame number, the part before the first dot)."""
-    return f"{frame:07d}.{suffix}"
-
-
-def index(handle: BinaryIO) -> dict[str, tuple[int, int]]:
-    """Each member's (offset of its data, size) in a tar, from its headers."""
-    with tarfile.open(fileobj=handle, mode="r:") as tar:
-        return {m.name: (m.offset_data, m.size) for m in tar if m.isfile()}
+from .. import outputs
+from ..manifest import Frame
+from .base import OutStore
+from .layout import member_key, member_name, split_member
 
 
 def pack(members: Iterable[tuple[str, bytes]]) -> bytes:

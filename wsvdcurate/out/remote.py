@@ -1,12 +1,13 @@
-"""OUT on object storage: the `OutStore` whose keys are objects under a URL (s3://bucket/prefix,
+"""OUT on object storage: the store whose keys are objects under a URL (s3://bucket/prefix,
 gs://..., memory://...), read and written through fsspec.
 
-The layout, the done markers and the readers are `store.OutStore`'s; only the file-system calls
+The layout, the done markers and the readers are `base.OutStore`'s; only the file-system calls
 differ. Every object is put whole (`pipe_file`, all-or-nothing on S3: never a temporary and a
 rename, which a store does as a copy and a delete), so there are no temporaries to sweep, and a
 video's manifest is still put after everything it names. OpenImageIO and OpenCV write to a local
 staging file whose bytes are then put. A failed put is tried again with a doubling pause
-(`storage.retried`); what still fails raises OSError, which a unit reports as `write_error`.
+(`wsvdcurate.remote.retried`); what still fails raises OSError, which a unit reports as
+`write_error`.
 The run's lock is an object created with a conditional put (If-None-Match: *): of two runs, one
 creates it and the other is refused. A stale lock (a killed run's) is taken over with a put
 conditional on the version that was judged stale (S3's If-Match), so of two runs taking it over
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import _thread
 import fnmatch
-import io
 import json
 import logging
 import os
@@ -34,17 +34,10 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from . import outputs
-from .frame_shards import MEMBER, split_member
-from .storage import (
-    READ_BLOCK,
-    StorageError,
-    connect_problem,
-    endpoint,
-    filesystem,
-    retried,
-)
-from .store import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK, OutError, OutStore, RunLockedError
+from .. import outputs
+from ..remote import READ_BLOCK, StorageError, connect_problem, endpoint, filesystem, retried
+from .base import OutError, OutStore, RunLockedError, decode_image
+from .layout import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK
 
 log = logging.getLogger("wsvdcurate")
 INDEX_BLOCK = 1 << 16  # a shard's headers are read in blocks this small
@@ -152,26 +145,16 @@ class ObjectStore(OutStore):
 
     # ------------------------------------------------------------ reading
 
-    def exists(self, key: str) -> bool:
-        if MEMBER in key:
-            return self._member_span(key) is not None
+    def _exists(self, key: str) -> bool:
         return self.fs.exists(self._full(key))
 
-    def is_file(self, key: str) -> bool:
-        if MEMBER in key:
-            return self._member_span(key) is not None
+    def _is_file(self, key: str) -> bool:
         return self.fs.isfile(self._full(key))
 
-    def read_bytes(self, key: str) -> bytes:
-        if MEMBER in key:
-            return self._read_member(key)
+    def _read_bytes(self, key: str) -> bytes:
         return self.fs.cat_file(self._full(key))
 
-    def read_text(self, key: str) -> str:
-        return self.read_bytes(key).decode("utf-8")
-
-    def modified_ns(self, key: str) -> int | None:
-        key = split_member(key)[0]  # a member's: its shard's
+    def _modified_ns(self, key: str) -> int | None:
         try:
             return _modified_ns(self.fs.info(self._full(key)))
         except (OSError, NotImplementedError):
@@ -186,9 +169,7 @@ class ObjectStore(OutStore):
         return sorted(f"{prefix}/{name}" for name in names
                       if name and fnmatch.fnmatchcase(name, pattern))
 
-    def open(self, key: str) -> BinaryIO:
-        if MEMBER in key:
-            return io.BytesIO(self._read_member(key))
+    def _open(self, key: str) -> BinaryIO:
         return self.fs.open(self._full(key), "rb", block_size=READ_BLOCK, cache_type="readahead")
 
     def modified(self, prefix: str, pattern: str = "*") -> dict[str, int]:
@@ -211,23 +192,17 @@ class ObjectStore(OutStore):
     def _read_range(self, key: str, offset: int, size: int) -> bytes:
         return self.fs.cat_file(self._full(key), start=offset, end=offset + size)
 
-    def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
-        if MEMBER in key:
-            return self._read_member_exr(key)
+    def _read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
         with _staged(key) as local:
-            local.write_bytes(self.read_bytes(key))
+            local.write_bytes(self._read_bytes(key))
             return outputs.read_exr(local)
 
-    def read_image(self, key: str) -> np.ndarray | None:
-        import cv2
-
-        if MEMBER in key:
-            return self._read_member_image(key)
+    def _read_image(self, key: str) -> np.ndarray | None:
         try:
-            data = self.read_bytes(key)
+            data = self._read_bytes(key)
         except OSError:
             return None
-        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        return decode_image(data)
 
     # ------------------------------------------------------------ writing (whole objects)
 

@@ -1,5 +1,7 @@
-"""Object storage (s3://, gs://, az://, memory://) through fsspec: URLs, their filesystems, and
-input videos that live on a store.
+"""Files on object storage (s3://, gs://, az://, memory://), through fsspec: which arguments are
+URLs, their filesystems, endpoints and retries, and the input videos that live on a store
+(`StoreFile`, found under a prefix by `find_videos`, copied to a scratch folder once per
+machine). OUT on a store is `out.remote.ObjectStore`, which uses the same URLs and retries.
 
 Credentials and endpoints come from where each filesystem looks by itself (AWS_* variables and
 profiles, AWS_ENDPOINT_URL, GOOGLE_APPLICATION_CREDENTIALS, ...) and from `--storage-options`,
