@@ -143,6 +143,15 @@ def retried(action: Callable[[], T], what: str, attempts: int | None = None,
     raise AssertionError("unreachable")
 
 
+def modified_ns(info: Mapping[str, Any]) -> int:
+    """An object's modification time (ns) from its info or a listing's entry, whatever the
+    filesystem calls it (S3: LastModified, memory: created, local: mtime)."""
+    value = info.get("LastModified") or info.get("mtime") or info.get("created") or 0
+    if hasattr(value, "timestamp"):
+        return int(value.timestamp() * 1e9)
+    return int(float(value) * 1e9)
+
+
 def _short(exc: BaseException) -> str:
     return str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
 
@@ -197,11 +206,9 @@ class StoreFile:
         info = fs.info(path)
         if info.get("type") == "directory":
             raise IsADirectoryError(f"{self.url} is a prefix, not an object")
-        modified = info.get("LastModified") or info.get("mtime") or info.get("created") or 0
-        stamp = int(modified.timestamp() * 1e9) if hasattr(modified, "timestamp") else int(
-            float(modified) * 1e9)
         tag = str(info.get("ETag") or info.get("etag") or info.get("md5") or "").strip('"')
-        return StoreStat(int(info["size"]), stamp, int(tag[:15], 16) if _is_hex(tag) else 0)
+        return StoreStat(int(info["size"]), modified_ns(info),
+                         int(tag[:15], 16) if _is_hex(tag) else 0)
 
     def exists(self) -> bool:
         fs, path = self._fs()

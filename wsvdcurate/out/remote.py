@@ -35,7 +35,15 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from .. import outputs
-from ..remote import READ_BLOCK, StorageError, connect_problem, endpoint, filesystem, retried
+from ..remote import (
+    READ_BLOCK,
+    StorageError,
+    connect_problem,
+    endpoint,
+    filesystem,
+    modified_ns,
+    retried,
+)
 from .base import OutError, OutStore, RunLockedError, decode_image
 from .layout import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK
 
@@ -156,7 +164,7 @@ class ObjectStore(OutStore):
 
     def _modified_ns(self, key: str) -> int | None:
         try:
-            return _modified_ns(self.fs.info(self._full(key)))
+            return modified_ns(self.fs.info(self._full(key)))
         except (OSError, NotImplementedError):
             return None
 
@@ -181,7 +189,7 @@ class ObjectStore(OutStore):
         for entry in entries:
             name = posixpath.basename(str(entry["name"]).rstrip("/"))
             if entry.get("type") == "file" and fnmatch.fnmatchcase(name, pattern):
-                found[f"{prefix}/{name}"] = _modified_ns(entry)
+                found[f"{prefix}/{name}"] = modified_ns(entry)
         return dict(sorted(found.items()))
 
     def _open_for_index(self, shard: str) -> BinaryIO:
@@ -384,7 +392,7 @@ class ObjectStore(OutStore):
         except FileNotFoundError:
             return None
         version = info.get("ETag") or ""
-        if time.time() - _modified_ns(info) / 1e9 > LOCK_STALE_S:
+        if time.time() - modified_ns(info) / 1e9 > LOCK_STALE_S:
             return version
         data = self.read_json(key, None)
         if not isinstance(data, dict) or "pid" not in data or "host" not in data:
@@ -430,15 +438,6 @@ def _precondition_failed(exc: BaseException) -> bool:
     cause = exc.__cause__ or exc.__context__
     code = getattr(cause, "response", {}).get("Error", {}).get("Code")
     return code in ("PreconditionFailed", "412") or "pre-condition" in str(exc).lower()
-
-
-def _modified_ns(info: Mapping[str, Any]) -> int:
-    """An object's modification time (ns) from a listing's entry, whatever the filesystem calls
-    it (S3: LastModified, memory: created, local: mtime)."""
-    value = info.get("LastModified") or info.get("mtime") or info.get("created") or 0
-    if hasattr(value, "timestamp"):
-        return int(value.timestamp() * 1e9)
-    return int(float(value) * 1e9)
 
 
 @contextmanager
