@@ -39,6 +39,21 @@ class OutStore(ABC):
     (`remote.ObjectStore`). Keys are POSIX paths relative to it (`layout.py`). Every write is
     whole or absent, and a store pickles to where it is, so units carry it to workers."""
 
+    # ------------------------------------------------------------ which OUT it is
+
+    @abstractmethod
+    def __str__(self) -> str:
+        """Where OUT is: its folder or its URL. Two stores of one kind there are the same."""
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and str(other) == str(self)
+
+    def __hash__(self) -> int:
+        return hash(str(self))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self)!r})"
+
     # ------------------------------------------------------------ layout (pure)
 
     manifest_key = staticmethod(layout.manifest_key)
@@ -120,12 +135,7 @@ class OutStore(ABC):
 
     def read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
         """A disparity EXR's channels and attributes (OpenImageIO reads a local file)."""
-        if MEMBER not in key:
-            return self._read_exr(key)
-        with tempfile.TemporaryDirectory(prefix="wsvd-member-") as folder:
-            local = Path(folder) / "member.exr"
-            local.write_bytes(self._read_member(key))
-            return outputs.read_exr(local)
+        return decode_exr(self._read_member(key)) if MEMBER in key else self._read_exr(key)
 
     def read_image(self, key: str) -> np.ndarray | None:
         """An image as OpenCV reads it (BGR), or None where it is missing or unreadable."""
@@ -299,6 +309,15 @@ def member_spans(handle: BinaryIO) -> dict[str, tuple[int, int]]:
     """Each member's (offset of its data, size) in a tar, from its headers."""
     with tarfile.open(fileobj=handle, mode="r:") as tar:
         return {m.name: (m.offset_data, m.size) for m in tar if m.isfile()}
+
+
+def decode_exr(data: bytes) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    """An EXR's channels and attributes from its bytes (staged in a local file: OpenImageIO
+    reads paths)."""
+    with tempfile.TemporaryDirectory(prefix="wsvd-exr-") as folder:
+        local = Path(folder) / "read.exr"
+        local.write_bytes(data)
+        return outputs.read_exr(local)
 
 
 def decode_image(data: bytes) -> np.ndarray | None:

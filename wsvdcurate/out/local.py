@@ -39,15 +39,6 @@ class LocalStore(OutStore):
     def __reduce__(self) -> tuple[type[LocalStore], tuple[str]]:
         return LocalStore, (str(self.root),)
 
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, LocalStore) and other.root == self.root
-
-    def __hash__(self) -> int:
-        return hash(self.root)
-
-    def __repr__(self) -> str:
-        return f"LocalStore({str(self.root)!r})"
-
     def __str__(self) -> str:
         return str(self.root)
 

@@ -44,7 +44,7 @@ from ..remote import (
     modified_ns,
     retried,
 )
-from .base import OutError, OutStore, RunLockedError, decode_image
+from .base import OutError, OutStore, RunLockedError, decode_exr, decode_image
 from .layout import MANIFESTS, OVERRIDES_LOCK, RUN_LOCK
 
 log = logging.getLogger("wsvdcurate")
@@ -67,15 +67,6 @@ class ObjectStore(OutStore):
 
     def __reduce__(self) -> tuple[type[ObjectStore], tuple[str, dict[str, Any]]]:
         return ObjectStore, (self.address, self.options)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, ObjectStore) and other.address == self.address
-
-    def __hash__(self) -> int:
-        return hash(self.address)
-
-    def __repr__(self) -> str:
-        return f"ObjectStore({self.address!r})"
 
     def __str__(self) -> str:
         return self.address
@@ -201,9 +192,7 @@ class ObjectStore(OutStore):
         return self.fs.cat_file(self._full(key), start=offset, end=offset + size)
 
     def _read_exr(self, key: str) -> tuple[dict[str, np.ndarray], dict[str, object]]:
-        with _staged(key) as local:
-            local.write_bytes(self._read_bytes(key))
-            return outputs.read_exr(local)
+        return decode_exr(self._read_bytes(key))
 
     def _read_image(self, key: str) -> np.ndarray | None:
         try:
@@ -442,7 +431,7 @@ def _precondition_failed(exc: BaseException) -> bool:
 
 @contextmanager
 def _staged(key: str) -> Iterator[Path]:
-    """A local file for a library that reads or writes only paths, its extension the key's
-    (OpenImageIO and OpenCV pick the format from it); removed afterwards."""
+    """A local file for a library that writes only paths, its extension the key's (OpenEXR and
+    OpenCV pick the format from it); removed once its bytes are put."""
     with tempfile.TemporaryDirectory(prefix="wsvd-stage-") as folder:
         yield Path(folder) / f"object{posixpath.splitext(key)[1]}"
