@@ -13,6 +13,7 @@ metric would decide, the shot is counted unknown. A threshold that changes what 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,22 +107,27 @@ class ShotVerdicts:
         self.kept_share = _kept_share(shots)
         self._recipe_verdicts()
 
+    def _per_shot(self, value_of: Callable[[dict[str, Any] | None], Any], null: Any,
+                  dtype: type) -> np.ndarray:
+        """A value of each shot's recipe: `value_of` its settings by section (None: a recipe
+        the tables do not hold), worked out once a recipe; `null` for a shot with no recipe."""
+        values = [value_of(self._recipes.get(h)) for h in self._hashes.to_pylist()]
+        by_recipe = np.array([*values, null], dtype=dtype)  # (the last: a null hash)
+        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
+
     def setting(self, key: str, default: Any) -> np.ndarray:
         """Each shot's recipe's value of `section.name` (`default` where it has none)."""
         section, name = key.split(".")
-        values = [self._recipes.get(h, {}).get(section, {}).get(name, default)
-                  for h in self._hashes.to_pylist()]
-        by_recipe = np.array([*values, default], dtype=float)  # (the last: a null hash)
-        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
+        return self._per_shot(lambda r: (r or {}).get(section, {}).get(name, default), default,
+                              float)
 
     def switched_on(self, key: str) -> np.ndarray:
         """A check's switch per shot; off in a recipe without its section (a version before
         the stage ran none of it)."""
         section, name = key.split(".")
-        values = [bool(self._recipes[h].get(section, {}).get(name, section in self._recipes[h]))
-                  if h in self._recipes else True for h in self._hashes.to_pylist()]
-        by_recipe = np.array([*values, True])  # (the last: a null hash)
-        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
+        return self._per_shot(
+            lambda r: True if r is None else bool(r.get(section, {}).get(name, section in r)),
+            True, bool)
 
     def rejecting(self, check: ShotCheck) -> np.ndarray | None:
         """Where a check that can also only flag (`ShotCheck.rejecting`: `[origin] action`)
@@ -130,10 +136,8 @@ class ShotVerdicts:
             return None
         key, value = check.rejecting
         section, name = key.split(".")
-        values = [self._recipes.get(h, {}).get(section, {}).get(name, value) == value
-                  for h in self._hashes.to_pylist()]
-        by_recipe = np.array([*values, True])  # (the last: a null hash)
-        return by_recipe[pc.fill_null(self._recipe_of, len(values)).to_numpy()]
+        return self._per_shot(lambda r: (r or {}).get(section, {}).get(name, value) == value,
+                              True, bool)
 
     def measured(self, key: str) -> np.ndarray:
         """The shots a check (its threshold's key) measured, where it is on."""
