@@ -282,8 +282,8 @@ def test_a_second_run_on_a_store_out_is_refused_by_its_conditional_put(s3, s3_ru
     import subprocess
     import threading
 
-    from wsvdcurate.out import remote as objectstore
     from wsvdcurate.out import RUN_LOCK, open_existing
+    from wsvdcurate.out import remote as objectstore
 
     out = s3_run[0]
     store = open_existing(out)
@@ -325,8 +325,8 @@ def test_of_two_runs_taking_over_one_stale_lock_one_wins(s3, monkeypatch):
     the first takes it over with a put conditional on that version (If-Match), and the second's
     put on the same version is refused. Removing it and creating it again, as before, let the
     second remove the first's new lock and both run."""
-    from wsvdcurate.out import remote as objectstore
     from wsvdcurate.out import RUN_LOCK, open_for_run
+    from wsvdcurate.out import remote as objectstore
 
     out = f"s3://{BUCKET}/takeover"
     fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/takeover/{RUN_LOCK}"
@@ -348,8 +348,8 @@ def test_a_run_whose_lock_another_took_over_stops_and_leaves_it(s3, monkeypatch)
     the main thread, which is not this test's under xdist) and leaves the other's lock."""
     import threading
 
-    from wsvdcurate.out import remote as objectstore
     from wsvdcurate.out import RUN_LOCK, open_for_run
+    from wsvdcurate.out import remote as objectstore
 
     out = f"s3://{BUCKET}/lost"
     fs, lock = fsspec.filesystem("s3"), f"{BUCKET}/lost/{RUN_LOCK}"
