@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
 import pyarrow.compute as pc
 
 from .manifest import Manifest, Override
@@ -18,11 +19,27 @@ _LINE_COLUMNS = ["video_id", "path", "status", "format", "shots", "accepted_shot
                  "kept_frames", "reason_codes", "error_code", "error_message", "overrides"]
 
 
+def totals(videos: pa.Table, reasons: pa.Table) -> dict[str, Any]:
+    """The counts `inspect` gives at its top (and the report its overview), from the videos'
+    status, format, shots, accepted_shots, kept_frames, error_code and overrides columns and
+    the reasons' codes."""
+    codes = {r["values"]: r["counts"] for r in pc.value_counts(reasons.column("code")).to_pylist()}
+    return {
+        "videos": videos.num_rows,
+        "by_status": dict(Counter(videos.column("status").to_pylist())),
+        "by_format": dict(Counter(f or "unknown" for f in videos.column("format").to_pylist())),
+        "shots": int(pc.sum(videos.column("shots")).as_py() or 0),
+        "shots_accepted": int(pc.sum(videos.column("accepted_shots")).as_py() or 0),
+        "frames": int(pc.sum(videos.column("kept_frames")).as_py() or 0),
+        "reasons": dict(sorted(codes.items(), key=lambda kv: (-kv[1], kv[0]))),
+        "errors": dict(Counter(c for c in videos.column("error_code").to_pylist() if c)),
+        "overrides": int(pc.sum(videos.column("overrides")).as_py() or 0),
+    }
+
+
 def summarise(tables: Tables) -> dict[str, Any]:
     videos = tables.read("videos", _LINE_COLUMNS)
     c = {name: videos.column(name).to_pylist() for name in _LINE_COLUMNS}
-    codes = tables.read("reasons", ["code"]).column("code")
-    reasons = {r["values"]: r["counts"] for r in pc.value_counts(codes).to_pylist()}
     errors = [{"code": code, "message": message} if code is not None else None
               for code, message in zip(c["error_code"], c["error_message"], strict=True)]
     per_video = [
@@ -31,18 +48,7 @@ def summarise(tables: Tables) -> dict[str, Any]:
         for vid, path, status, fmt, shots, accepted, frames, codes_, error in zip(
             c["video_id"], c["path"], c["status"], c["format"], c["shots"],
             c["accepted_shots"], c["kept_frames"], c["reason_codes"], errors, strict=True)]
-    return {
-        "videos": len(per_video),
-        "by_status": dict(Counter(c["status"])),
-        "by_format": dict(Counter(f or "unknown" for f in c["format"])),
-        "shots": sum(c["shots"]),
-        "shots_accepted": sum(c["accepted_shots"]),
-        "frames": sum(c["kept_frames"]),
-        "reasons": dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0]))),
-        "errors": dict(Counter(code for code in c["error_code"] if code)),
-        "overrides": sum(c["overrides"]),
-        "per_video": per_video,
-    }
+    return {**totals(videos, tables.read("reasons", ["code"])), "per_video": per_video}
 
 
 def render_text(summary: dict[str, Any]) -> str:

@@ -1,7 +1,7 @@
-"""The report's numbers from OUT's tables: the overview `inspect` gives, the funnel, the reasons
-by stage, the dataset's figures as a paper's Table 1 gives them, per source and per format, and
-the run's cost. Every function here returns plain data (numbers, lists, dicts), which the page
-and `numbers.json` show as they are and the figures draw."""
+"""The report's numbers from OUT's tables: the overview `inspect` gives (`inspect.totals`), the
+funnel, the reasons by stage, the dataset's figures as a paper's Table 1 gives them, per source
+and per format, and the run's cost. Every function here returns plain data (numbers, lists,
+dicts), which the page and `numbers.json` show as they are and the figures draw."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from ..inspect import totals
 from ..out import FETCH_RECORDS
 from ..stages.checks import SHOT_CHECKS
 from ..tables import Tables
@@ -43,22 +44,6 @@ def _counts(values: list[Any]) -> dict[str, int]:
     """Counts by value, largest first (None as "unknown")."""
     found = Counter("unknown" if v is None else str(v) for v in values)
     return dict(sorted(found.items(), key=lambda kv: (-kv[1], kv[0])))
-
-
-def overview(videos: pa.Table, reasons: pa.Table) -> dict[str, Any]:
-    """What `inspect --json` gives at its top, from the same columns."""
-    codes = {r["values"]: r["counts"] for r in pc.value_counts(reasons.column("code")).to_pylist()}
-    return {
-        "videos": videos.num_rows,
-        "by_status": dict(Counter(videos.column("status").to_pylist())),
-        "by_format": dict(Counter(f or "unknown" for f in videos.column("format").to_pylist())),
-        "shots": int(pc.sum(videos.column("shots")).as_py() or 0),
-        "shots_accepted": int(pc.sum(videos.column("accepted_shots")).as_py() or 0),
-        "frames": int(pc.sum(videos.column("kept_frames")).as_py() or 0),
-        "reasons": dict(sorted(codes.items(), key=lambda kv: (-kv[1], kv[0]))),
-        "errors": dict(Counter(c for c in videos.column("error_code").to_pylist() if c)),
-        "overrides": int(pc.sum(videos.column("overrides")).as_py() or 0),
-    }
 
 
 def fetch_statuses(tables: Tables) -> dict[str, int] | None:
@@ -302,7 +287,7 @@ def dataset_numbers(tables: Tables) -> dict[str, Any]:
     shots = tables.read("shots", shot_columns())
     reasons = tables.read("reasons", ["video_id", "shot", "code", "stage"])
     return {
-        "overview": overview(videos, reasons),
+        "overview": totals(videos, reasons),
         "funnel": funnel(videos, shots, reasons, fetch_statuses(tables)),
         "reasons": reasons_by_stage(reasons),
         "dataset": dataset_figures(videos, shots),
