@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..stages.checks import SHOT_CHECKS, ShotCheck
-from ..tables.whatif import STATIC, ShotVerdicts
+from ..tables.whatif import STATIC, ShotVerdicts, used_values
 
 BINS = 30  # of a distribution
 POINTS = 33  # of a curve
@@ -52,12 +52,11 @@ def distribution(verdicts: ShotVerdicts, check: ShotCheck) -> dict[str, Any]:
     return {
         "metric": check.metric, "key": check.key, "code": check.code,
         "rejects": check.rejects, "threshold": threshold,
-        "thresholds_used": [float(v) for v in np.unique(verdicts.thresholds[check.key])
-                            if not math.isnan(v)],
+        "thresholds_used": used_values(verdicts.thresholds[check.key]),
         "measured": int(values.size), "fail": int(fails.sum()),
         "pass": int(values.size - fails.sum()),
         "near_fail": int((close & fails).sum()), "near_pass": int((close & ~fails).sum()),
-        "not_measured": int((~measured & (enabled if enabled is not None else True)).sum()),
+        "not_measured": int((~measured & verdicts.on(check.key)).sum()),
         "off": int((~enabled).sum()) if enabled is not None else 0,
         "histogram": {"edges": [round(float(e), 5) for e in edges], "counts": counts.tolist()},
     }
@@ -70,11 +69,10 @@ def _point(verdicts: ShotVerdicts, changes: dict[str, float]) -> dict[str, Any]:
     accepted = v.accepted == 1
     made = accepted & (v.frames >= 0)
     to_make = accepted & (v.frames < 0)
-    span = (verdicts.span[to_make] // np.maximum(verdicts.stride[to_make], 1)).sum()
     share = verdicts.kept_share or 0.0
     return {"accepted": int(accepted.sum()), "unknown": int((v.accepted == -1).sum()),
             "frames": int(v.frames[made].sum()), "shots_to_make": int(to_make.sum()),
-            "frames_to_make": round(float(span) * share)}
+            "frames_to_make": round(float(verdicts.frames_to_make(to_make)) * share)}
 
 
 def curve(verdicts: ShotVerdicts, key: str, values: np.ndarray,

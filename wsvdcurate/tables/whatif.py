@@ -139,11 +139,22 @@ class ShotVerdicts:
         return self._per_shot(lambda r: (r or {}).get(section, {}).get(name, value) == value,
                               True, bool)
 
+    def on(self, key: str) -> np.ndarray | bool:
+        """Where a check (its threshold's key) is on: per shot, or True for a check that has no
+        switch."""
+        enabled = self.enabled[key]
+        return True if enabled is None else enabled
+
+    def frames_to_make(self, shots: np.ndarray) -> int:
+        """The frames a rerun would consider for `shots` (won back, their frames never made):
+        their span at their recipe's stride, before any frame is dropped static."""
+        return int((self.span[shots] // np.maximum(self.stride[shots], 1)).sum())
+
     def measured(self, key: str) -> np.ndarray:
         """The shots a check (its threshold's key) measured, where it is on."""
         if key not in self._measured:
             check = next(c for c in SHOT_CHECKS if c.key == key)
-            on = self.enabled[key] if self.enabled[key] is not None else True
+            on = self.on(key)
             self._measured[key] = on & ~np.isnan(self.metrics[check.metric])
         return self._measured[key]
 
@@ -158,7 +169,7 @@ class ShotVerdicts:
             measured = self.measured(c.key)
             self._fails_now[c.key] = measured & c.fails(self.metrics[c.metric],
                                                         self.thresholds[c.key])
-            on = self.enabled[c.key] if self.enabled[c.key] is not None else True
+            on = self.on(c.key)
             self._never_measured |= on & np.isnan(self.metrics[c.metric])
         self._static_now = self._static_part(None)
 
@@ -222,10 +233,10 @@ class ShotVerdicts:
             metric, old = self.metrics[c.metric], self.thresholds[c.key]
             fails_now = measured & c.fails(metric, old)
             fails_then = measured & c.fails(metric, changes[c.key])
-            on = self.enabled[c.key] if self.enabled[c.key] is not None else True
+            on = self.on(c.key)
             per_check.append({
                 "key": c.key, "code": c.code, "value": changes[c.key],
-                "now": _values(old),
+                "now": used_values(old),
                 "would_pass": int((fails_now & ~fails_then).sum()),
                 "would_fail": int((~fails_now & fails_then).sum()),
                 "not_measured": int((on & np.isnan(metric)).sum()),
@@ -240,18 +251,17 @@ class ShotVerdicts:
             "frames_lost": int(self.kept[dropped].sum() + lost[stays].sum()),
             "frames_kept_now": int(self.kept.sum()),
             "shots_to_make": int(to_make.sum()),
-            "frames_to_make_span": int((self.span[to_make]
-                                        // np.maximum(self.stride[to_make], 1)).sum()),
+            "frames_to_make_span": self.frames_to_make(to_make),
             "kept_share": self.kept_share,
             "frames_gained_unknown_shots": int(
                 (stays & (verdicts.static < self.static)).sum()),
         }
         if STATIC in changes:
-            result["static"] = {"value": changes[STATIC], "now": _values(self.static)}
+            result["static"] = {"value": changes[STATIC], "now": used_values(self.static)}
         return result
 
 
-def _values(thresholds: np.ndarray) -> list[float]:
+def used_values(thresholds: np.ndarray) -> list[float]:
     """The thresholds the shots were held to, each once (none: unset)."""
     return [float(v) for v in np.unique(thresholds[~np.isnan(thresholds)])]
 
